@@ -1,0 +1,63 @@
+# The README's two commands are `make demo` and `make test`; each sets itself up on a fresh
+# machine (MuJoCo and the model files come from PyPI wheels; nothing else is downloaded).
+
+CARGO ?= cargo
+PYTHON ?= python3
+REF_VENV := .venv-reference
+REF_PY := $(REF_VENV)/bin/python
+FIXTURES := tests/fixtures/parity/hopper.json.gz
+
+.PHONY: all deps build demo test lint fmt parity fixtures reference-venv bench bench-env clean
+
+all: build
+
+## deps: download MuJoCo 3.17.0 (library + headers) and the task model files into deps/
+deps:
+	@bash scripts/fetch-deps.sh
+
+## build: the lmbope binary (dev profile; dependencies optimised)
+build: deps
+	$(CARGO) build --workspace
+
+## demo: the main job on a small embedded default
+demo: build
+	$(CARGO) run -q -p lmbope-cli -- demo
+
+## test: every test (parity fixtures are recorded first if they are missing)
+test: deps $(FIXTURES)
+	$(CARGO) fmt --all --check
+	$(CARGO) test --workspace
+
+## lint: clippy with warnings as errors
+lint: deps
+	$(CARGO) clippy --workspace --all-targets -- -D warnings
+
+fmt:
+	$(CARGO) fmt --all
+
+## reference-venv: gymnasium + dm_control on MuJoCo 3.17.0, for parity traces and benchmarks
+reference-venv: $(REF_PY)
+$(REF_PY):
+	$(PYTHON) -m venv $(REF_VENV)
+	$(REF_PY) -m pip install -q "gymnasium[mujoco]==1.2.3" mujoco==3.17.0 dm-control==1.0.50
+
+## fixtures: record the parity traces from the reference simulators (committed; rerun on demand)
+fixtures: $(REF_PY)
+	$(REF_PY) scripts/parity_traces.py record --out tests/fixtures/parity --seed 0
+$(FIXTURES):
+	$(MAKE) fixtures
+
+## parity: replay fresh reference traces (other seeds than the fixtures) through the binary
+parity: build $(REF_PY)
+	$(REF_PY) scripts/parity_traces.py check --bin target/debug/lmbope --seed $${SEED:-777}
+
+## bench-env: env steps/s of lmbope and of gymnasium / dm_control, same machine, same way
+bench-env: deps $(REF_PY)
+	$(CARGO) build --release -p lmbope-cli
+	./target/release/lmbope bench env --json
+	$(REF_PY) scripts/bench_reference_env.py
+
+bench: bench-env
+
+clean:
+	$(CARGO) clean

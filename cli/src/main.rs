@@ -1,0 +1,40 @@
+//! `lmbope`: the command-line tool over the lmbope library. Flags are parsed by clap into the
+//! structs below, then each command validates them into library objects; errors are printed
+//! once, with their causes, and the process exits non-zero.
+
+mod commands;
+
+use clap::{Parser, Subcommand};
+
+/// Model-based offline planning (L-MBOP-E and baselines) on MuJoCo tasks.
+#[derive(Parser)]
+#[command(name = "lmbope", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Simulated tasks: list them, replay actions from a state, measure random returns.
+    #[command(subcommand)]
+    Task(commands::task::TaskCommand),
+    /// Benchmarks that print their figures (JSON with --json).
+    #[command(subcommand)]
+    Bench(commands::bench::BenchCommand),
+    /// The small embedded demo: a short random-policy episode on every task.
+    Demo(commands::demo::DemoArgs),
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Task(c) => commands::task::run(c),
+        Command::Bench(c) => commands::bench::run(c),
+        Command::Demo(a) => commands::demo::run(a),
+    };
+    if let Err(e) = result {
+        eprintln!("lmbope: error: {e:#}");
+        std::process::exit(1);
+    }
+}

@@ -1,0 +1,6 @@
+//! Integration tests: parity of the tasks with gymnasium and dm_control, and the commands.
+//! One test binary (ripgrep's layout); helpers in `util`.
+
+mod cli_task;
+mod parity;
+mod util;

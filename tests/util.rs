@@ -1,0 +1,35 @@
+//! Helpers shared by the integration tests.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// The repository root.
+pub fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// Runs the `lmbope` binary with `args`.
+pub fn lmbope(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_lmbope"))
+        .args(args)
+        .output()
+        .expect("the lmbope binary runs")
+}
+
+/// Stdout of a run that must succeed.
+pub fn lmbope_ok(args: &[&str]) -> String {
+    let out = lmbope(args);
+    assert!(
+        out.status.success(),
+        "lmbope {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).expect("utf-8 output")
+}
+
+/// Stderr of a run that must fail.
+pub fn lmbope_err(args: &[&str]) -> String {
+    let out = lmbope(args);
+    assert!(!out.status.success(), "lmbope {args:?} should have failed");
+    String::from_utf8(out.stderr).expect("utf-8 output")
+}
