@@ -370,13 +370,19 @@ mod reference_score_tests {
             let n = 8;
             let mean = (0..n)
                 .map(|seed| {
-                    let mut p = UniformRandom::new(spec.action_low.clone(), spec.action_high.clone(), seed);
-                    run_episode(&mut task, &mut p, seed, 1000).expect("episode").episode_return
+                    let mut p =
+                        UniformRandom::new(spec.action_low.clone(), spec.action_high.clone(), seed);
+                    run_episode(&mut task, &mut p, seed, 1000)
+                        .expect("episode")
+                        .episode_return
                 })
                 .sum::<f64>()
                 / n as f64;
             let reference = spec.reference_scores.min;
-            assert!((mean - reference).abs() < 4.0 * std / (n as f64).sqrt(), "{name}: {mean} vs {reference}");
+            assert!(
+                (mean - reference).abs() < 4.0 * std / (n as f64).sqrt(),
+                "{name}: {mean} vs {reference}"
+            );
         }
     }
 }

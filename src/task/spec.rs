@@ -183,8 +183,12 @@ pub(crate) fn dmc_scores(task: &str) -> ReferenceScores {
 
 /// Measured uniform-random mean returns of humanoid-walk, humanoid-run, quadruped-walk,
 /// quadruped-run (see [`dmc_scores`]); a test re-measures them on fewer episodes.
-pub(crate) const DMC_RANDOM_RETURNS: [f64; 4] =
-    [1.0099558970608253, 0.8219882901349588, 99.80967023393927, 100.78466201404196];
+pub(crate) const DMC_RANDOM_RETURNS: [f64; 4] = [
+    1.0099558970608253,
+    0.8219882901349588,
+    99.80967023393927,
+    100.78466201404196,
+];
 
 #[cfg(test)]
 mod tests {
