@@ -7,7 +7,7 @@ REF_VENV := .venv-reference
 REF_PY := $(REF_VENV)/bin/python
 FIXTURES := tests/fixtures/parity/hopper.json.gz
 
-.PHONY: all deps build demo test lint fmt parity fixtures reference-venv bench bench-env clean
+.PHONY: all deps build demo test lint fmt parity fixtures reference-venv minari-check bench bench-env clean
 
 all: build
 
@@ -26,7 +26,8 @@ demo: build
 ## test: every test (parity fixtures are recorded first if they are missing)
 test: deps $(FIXTURES)
 	$(CARGO) fmt --all --check
-	$(CARGO) test --workspace
+	$(CARGO) test --workspace --doc
+	$(CARGO) test --workspace --all-targets
 
 ## lint: clippy with warnings as errors
 lint: deps
@@ -50,6 +51,12 @@ $(FIXTURES):
 ## parity: replay fresh reference traces (other seeds than the fixtures) through the binary
 parity: build $(REF_PY)
 	$(REF_PY) scripts/parity_traces.py check --bin target/debug/lmbope --seed $${SEED:-777}
+
+## minari-check: a dataset we write loads in Python's minari with identical arrays (throwaway venv)
+minari-check: build
+	@d=$$(mktemp -d) && $(PYTHON) -m venv $$d/venv && $$d/venv/bin/pip install -q "minari[hdf5]==0.5.4" && \
+	  $$d/venv/bin/python scripts/minari_roundtrip.py --bin target/debug/lmbope \
+	    --source $${SOURCE:-../shared/data/hopper/medium.hdf5}; rc=$$?; rm -rf $$d; exit $$rc
 
 ## bench-env: env steps/s of lmbope and of gymnasium / dm_control, same machine, same way
 bench-env: deps $(REF_PY)

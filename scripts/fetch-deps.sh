@@ -4,10 +4,26 @@
 #   - gymnasium v5 locomotion models, from the `gymnasium==1.2.3` wheel;
 #   - dm_control suite models (humanoid, quadruped, common/*), from `dm-control==1.0.50`.
 # Everything lands in deps/ (ignored by git). Re-running is cheap: a stamp file skips work.
+# Also installs Debian's libhdf5-dev and pkg-config when they are missing (as root).
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 deps="$root/deps"
 stamp="$deps/.fetched-v1"
+
+# System libraries from Debian's packages: HDF5 (read by the hdf5-metno crate) and pkg-config.
+need=()
+dpkg -s libhdf5-dev >/dev/null 2>&1 || need+=(libhdf5-dev)
+command -v pkg-config >/dev/null 2>&1 || need+=(pkg-config)
+if [ ${#need[@]} -gt 0 ]; then
+    if [ "$(id -u)" = 0 ]; then
+        echo "fetch-deps: installing ${need[*]} with apt-get"
+        apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -q "${need[@]}" >/dev/null
+    else
+        echo "fetch-deps: please install ${need[*]} (sudo apt-get install ${need[*]})" >&2
+        exit 1
+    fi
+fi
+
 if [ -f "$stamp" ]; then exit 0; fi
 
 python="${PYTHON:-python3}"

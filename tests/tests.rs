@@ -2,5 +2,6 @@
 //! One test binary (ripgrep's layout); helpers in `util`.
 
 mod cli_task;
+mod data;
 mod parity;
 mod util;

@@ -33,3 +33,21 @@ pub fn lmbope_err(args: &[&str]) -> String {
     assert!(!out.status.success(), "lmbope {args:?} should have failed");
     String::from_utf8(out.stderr).expect("utf-8 output")
 }
+
+/// The reference data folder `../shared/data` beside the checkout. When it is absent the
+/// tests that need it say so and return early, except under CI (`CI` set), where they fail.
+pub fn shared_data() -> Option<PathBuf> {
+    let p = repo().join("../shared/data");
+    if p.join("hopper/medium.hdf5").exists() {
+        return Some(p);
+    }
+    let msg = format!(
+        "reference data missing: {} (see the README, 'Reference data')",
+        p.display()
+    );
+    if std::env::var_os("CI").is_some() {
+        panic!("{msg}");
+    }
+    eprintln!("SKIPPED: {msg}");
+    None
+}

@@ -19,6 +19,9 @@ enum Command {
     /// Simulated tasks: list them, replay actions from a state, measure random returns.
     #[command(subcommand)]
     Task(commands::task::TaskCommand),
+    /// Datasets: inspect, convert, generate.
+    #[command(subcommand)]
+    Data(commands::data::DataCommand),
     /// Benchmarks that print their figures (JSON with --json).
     #[command(subcommand)]
     Bench(commands::bench::BenchCommand),
@@ -30,6 +33,7 @@ fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Task(c) => commands::task::run(c),
+        Command::Data(c) => commands::data::run(c),
         Command::Bench(c) => commands::bench::run(c),
         Command::Demo(a) => commands::demo::run(a),
     };
