@@ -7,5 +7,8 @@
 
 pub mod dataset;
 pub mod eval;
+pub mod generate;
+pub mod nn;
 pub mod policy;
+pub mod sac;
 pub mod task;

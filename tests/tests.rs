@@ -3,5 +3,6 @@
 
 mod cli_task;
 mod data;
+mod generate;
 mod parity;
 mod util;

@@ -3,6 +3,7 @@
 //! datasets or D4RL files, and viewed as transitions for training.
 
 mod d4rl;
+pub mod episode_log;
 mod error;
 mod hdf5_io;
 mod info;

@@ -1,6 +1,10 @@
 //! Policies: anything that maps an observation to an action. The BC policy, SAC actors and
 //! extrinsic policies of later stages implement [`Policy`] too.
 
+mod sac_actor;
+
+pub use sac_actor::{Dense, SacActor, SacPolicy};
+
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 

@@ -13,6 +13,22 @@ use serde::Serialize;
 pub enum BenchCommand {
     /// Environment steps per second, one copy and vectorised, per task.
     Env(EnvArgs),
+    /// SAC gradient steps per second (batch 256, 2x256 networks) and the whole training loop.
+    Sac(SacArgs),
+}
+
+/// Arguments of `bench sac`.
+#[derive(Args)]
+pub struct SacArgs {
+    /// Task.
+    #[arg(long, default_value = "hopper")]
+    task: String,
+    /// Gradient steps to time.
+    #[arg(long, default_value_t = 300)]
+    updates: usize,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
 }
 
 /// Arguments of `bench env`.
@@ -55,6 +71,7 @@ struct VecFigure {
 pub fn run(cmd: BenchCommand) -> Result<()> {
     match cmd {
         BenchCommand::Env(a) => env(a),
+        BenchCommand::Sac(a) => sac(a),
     }
 }
 
@@ -154,4 +171,64 @@ fn vector_copies(name: &str, copies: usize, threads: usize, steps_per_copy: usiz
         }
     }
     Ok((steps_per_copy.max(1) * copies) as f64 / start.elapsed().as_secs_f64())
+}
+
+fn sac(args: SacArgs) -> Result<()> {
+    use lmbope::nn::TrainBackend;
+    use lmbope::sac::{ReplayBuffer, SacConfig, SacLearner};
+    use rand::SeedableRng;
+    let mut task = make(&args.task)?;
+    let spec = task.spec().clone();
+    let cfg = SacConfig::default();
+    let dev = Default::default();
+    let mut learner = SacLearner::<TrainBackend>::new(&cfg, spec.obs_dim, spec.act_dim, &dev);
+    let mut buffer = ReplayBuffer::new(20_000, spec.obs_dim, spec.act_dim);
+    let mut policy = UniformRandom::new(spec.action_low.clone(), spec.action_high.clone(), 0);
+    let mut obs = task.reset(0)?;
+    let mut ep = 0;
+    for _ in 0..10_000 {
+        let a = policy.act(&obs);
+        let s = task.step(&a)?;
+        let f = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
+        buffer.push(&f(&obs), &f(&a), s.reward as f32, &f(&s.obs), s.terminated);
+        obs = if s.terminated || s.truncated {
+            ep += 1;
+            task.reset(ep)?
+        } else {
+            s.obs
+        };
+    }
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(0);
+    for _ in 0..20 {
+        learner.update(&buffer.sample(cfg.batch_size, &mut rng));
+    }
+    let start = Instant::now();
+    for _ in 0..args.updates {
+        learner.update(&buffer.sample(cfg.batch_size, &mut rng));
+    }
+    let secs = start.elapsed().as_secs_f64();
+    let ups = args.updates as f64 / secs;
+    let o: Vec<f32> = obs.iter().map(|&x| x as f32).collect();
+    let t = Instant::now();
+    for _ in 0..1000 {
+        std::hint::black_box(learner.act_sample(&o, 1));
+    }
+    let act_ms = t.elapsed().as_secs_f64();
+    if args.json {
+        println!(
+            "{}",
+            serde_json::json!({"task": args.task, "batch_size": cfg.batch_size, "hidden": cfg.hidden, "updates_per_sec": ups, "ms_per_update": 1e3 / ups, "ms_per_action": act_ms})
+        );
+    } else {
+        println!(
+            "SAC on {}: {:.1} gradient steps/s ({:.2} ms each), batch {}, hidden {:?}; acting {:.3} ms per step",
+            args.task,
+            ups,
+            1e3 / ups,
+            cfg.batch_size,
+            cfg.hidden,
+            act_ms
+        );
+    }
+    Ok(())
 }

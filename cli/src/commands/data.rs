@@ -16,6 +16,36 @@ pub enum DataCommand {
     Info(InfoArgs),
     /// Converts between D4RL HDF5 files and Minari dataset folders.
     Convert(ConvertArgs),
+    /// D4RL's recipe: train SAC, keep actors of four qualities, write random / medium /
+    /// medium-replay / medium-expert / expert datasets (resumes when OUT holds a run).
+    Generate(GenerateArgs),
+}
+
+/// Arguments of `data generate`.
+#[derive(Args)]
+pub struct GenerateArgs {
+    /// Task name.
+    #[arg(long)]
+    task: String,
+    /// Output folder (SAC run, policies, datasets under OUT/lmbope/, summary.json).
+    #[arg(long)]
+    out: PathBuf,
+    /// TOML file with `[sac]` and `[generate]` sections (every key optional).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// SAC environment steps (overrides sac.total_steps).
+    #[arg(long)]
+    steps: Option<usize>,
+    /// Transitions per dataset (overrides generate.size).
+    #[arg(long)]
+    size: Option<usize>,
+    /// Evaluate and snapshot the actor every this many steps (overrides sac.eval_every and
+    /// sac.checkpoint_every).
+    #[arg(long)]
+    eval_every: Option<usize>,
+    /// Seed (overrides sac.seed and generate.seed).
+    #[arg(long)]
+    seed: Option<u64>,
 }
 
 /// Arguments of `data info`.
@@ -50,6 +80,7 @@ pub fn run(cmd: DataCommand) -> Result<()> {
     match cmd {
         DataCommand::Info(a) => info(a),
         DataCommand::Convert(a) => convert(a),
+        DataCommand::Generate(a) => generate(a),
     }
 }
 
@@ -145,5 +176,97 @@ fn convert(a: ConvertArgs) -> Result<()> {
         ds.num_transitions(),
         out.display()
     );
+    Ok(())
+}
+
+fn generate(a: GenerateArgs) -> Result<()> {
+    use indicatif::{ProgressBar, ProgressStyle};
+    use lmbope::generate::{GenerateEvent, GenerateFile, generate};
+    use lmbope::sac::TrainEvent;
+    spec(&a.task)?;
+    let mut file: GenerateFile = match &a.config {
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            toml::from_str(&text).with_context(|| {
+                format!(
+                    "{}: expected sections [sac] and [generate] with known keys",
+                    p.display()
+                )
+            })?
+        }
+        None => GenerateFile::default(),
+    };
+    if let Some(s) = a.steps {
+        file.sac.total_steps = s;
+        file.sac.learning_starts = file.sac.learning_starts.min(s / 2);
+    }
+    if let Some(s) = a.size {
+        file.generate.size = s;
+    }
+    if let Some(k) = a.eval_every {
+        file.sac.eval_every = k;
+        file.sac.checkpoint_every = k;
+    }
+    if let Some(s) = a.seed {
+        file.sac.seed = s;
+        file.generate.seed = s;
+    }
+    file.sac.validate().map_err(anyhow::Error::msg)?;
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let resolved = toml::to_string_pretty(&file)?;
+    std::fs::write(a.out.join("generate.toml"), resolved)?;
+    let bar = ProgressBar::new(file.sac.total_steps as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{prefix:>14} [{bar:30}] {pos}/{len} {msg} ({eta})")?
+            .progress_chars("=> "),
+    );
+    bar.set_prefix("SAC");
+    let dev = Default::default();
+    let summary =
+        generate::<lmbope::nn::TrainBackend>(&a.task, &file, &a.out, &dev, &mut |e| match e {
+            GenerateEvent::Train(TrainEvent::Step(s)) => bar.set_position(s as u64),
+            GenerateEvent::Train(TrainEvent::Resumed(s)) => {
+                bar.println(format!("resumed SAC at step {s}"))
+            }
+            GenerateEvent::Train(TrainEvent::Eval(r)) => {
+                bar.set_message(format!(
+                    "eval {:.1} (score {:.1}, {:.0} steps/s)",
+                    r.mean_return, r.normalized_score, r.steps_per_sec
+                ));
+                bar.println(format!(
+                    "step {:>8}: deterministic return {:.1} +- {:.1}",
+                    r.step, r.mean_return, r.std_return
+                ));
+            }
+            GenerateEvent::Collect(q, n, total) => {
+                if bar.prefix() != q {
+                    bar.set_prefix(q);
+                    bar.set_length(total as u64);
+                    bar.set_message("");
+                }
+                bar.set_position(n as u64);
+            }
+            GenerateEvent::Skipped(q) => bar.println(format!("{q}: already made, kept")),
+        })?;
+    bar.finish_and_clear();
+    for act in &summary.actors {
+        println!(
+            "actor {:<14} step {:>8}  return {:>9.1}  score {:>6.1}  {}",
+            act.quality, act.train_steps, act.eval_return, act.normalized_score, act.file
+        );
+    }
+    for d in &summary.datasets {
+        println!(
+            "data  {:<14} {:>6} episodes {:>8} steps  return {:>9.1}  score {:>6.1}  {}",
+            d.quality,
+            d.episodes,
+            d.transitions,
+            d.return_mean,
+            d.normalized_return_mean,
+            d.dataset_id
+        );
+    }
+    println!("summary: {}", a.out.join("summary.json").display());
     Ok(())
 }

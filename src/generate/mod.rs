@@ -1,0 +1,520 @@
+//! `data generate`: D4RL's recipe on any task. Train SAC (evaluating the deterministic policy
+//! every K steps and keeping each evaluated actor); expert = the best actor; medium = the first
+//! actor whose return reaches a fraction (default 1/3) of the expert's; low and medium-expert
+//! likewise (1/6, 0.8) for the extrinsic-quality ablation. Then the datasets: random (uniform
+//! actions), medium and expert (each actor's own stochastic actions), medium-replay (SAC's
+//! training episodes up to the medium checkpoint, in order, the last ones cut there), and
+//! medium-expert (medium followed by expert). Each is a Minari-compatible folder under
+//! `OUT/lmbope/`, so `MINARI_DATASETS_PATH=OUT` loads `lmbope/TASK-QUALITY-v0`.
+//!
+//! Every phase resumes: training from its checkpoint, and each output is written under a
+//! temporary name and skipped when it exists.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::dataset::{
+    Dataset, DatasetError, DatasetMeta, EpisodeData, MinariDescription, ReadOptions, read,
+    read_d4rl, write_minari,
+};
+use crate::policy::{Policy, SacActor, SacPolicy, UniformRandom};
+use crate::sac::{EvalRecord, SacConfig, SacRunError, TrainEvent, read_evals, train_sac};
+use crate::task::{ReferenceScores, Task, TaskError, TaskFamily, VecTask};
+
+/// Settings of `data generate` (TOML section `[generate]`; SAC's in `[sac]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GenerateConfig {
+    /// Transitions per dataset (random, medium, expert; medium-expert has twice as many).
+    /// Default 1000000, as D4RL.
+    pub size: usize,
+    /// medium = first actor reaching this fraction of the expert's return. Default 1/3.
+    pub medium_fraction: f64,
+    /// low = first actor reaching this fraction. Default 1/6.
+    pub low_fraction: f64,
+    /// medium-expert actor = first actor reaching this fraction. Default 0.8.
+    pub medium_expert_fraction: f64,
+    /// Task copies stepped in parallel while collecting. Default 8.
+    pub collect_envs: usize,
+    /// Threads for collecting (0: one per core). Default 0.
+    pub threads: usize,
+    /// Seed of the collection episodes. Default 0.
+    pub seed: u64,
+}
+
+impl Default for GenerateConfig {
+    fn default() -> Self {
+        Self {
+            size: 1_000_000,
+            medium_fraction: 1.0 / 3.0,
+            low_fraction: 1.0 / 6.0,
+            medium_expert_fraction: 0.8,
+            collect_envs: 8,
+            threads: 0,
+            seed: 0,
+        }
+    }
+}
+
+/// The TOML file of `data generate --config`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GenerateFile {
+    /// SAC settings.
+    pub sac: SacConfig,
+    /// Generation settings.
+    pub generate: GenerateConfig,
+}
+
+/// An actor kept for a quality.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ActorChoice {
+    /// low, medium, medium-expert, expert.
+    pub quality: String,
+    /// Training step of the snapshot.
+    pub train_steps: usize,
+    /// Its measured deterministic return (mean over the evaluation episodes).
+    pub eval_return: f64,
+    /// Normalised score of that return.
+    pub normalized_score: f64,
+    /// Where it is saved (shared SAC actor layout).
+    pub file: String,
+}
+
+/// One dataset made.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DatasetMade {
+    /// random, medium, medium-replay, medium-expert, expert.
+    pub quality: String,
+    /// Minari id (`lmbope/hopper-medium-v0`).
+    pub dataset_id: String,
+    /// Folder.
+    pub path: String,
+    /// Episodes.
+    pub episodes: usize,
+    /// Transitions.
+    pub transitions: usize,
+    /// Mean episode return.
+    pub return_mean: f64,
+    /// Mean normalised score.
+    pub normalized_return_mean: f64,
+}
+
+/// `summary.json`: what was made.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GenerateSummary {
+    /// Task.
+    pub task: String,
+    /// SAC environment steps.
+    pub sac_steps: usize,
+    /// The evaluation curve.
+    pub learning_curve: Vec<(usize, f64)>,
+    /// Actors kept.
+    pub actors: Vec<ActorChoice>,
+    /// Datasets made.
+    pub datasets: Vec<DatasetMade>,
+    /// Reference scores written into the datasets.
+    pub reference_scores: ReferenceScores,
+}
+
+/// Errors of generation.
+#[derive(Debug, thiserror::Error)]
+pub enum GenerateError {
+    /// SAC failed.
+    #[error(transparent)]
+    Sac(#[from] SacRunError),
+    /// A dataset failed.
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+    /// The task failed.
+    #[error(transparent)]
+    Task(#[from] TaskError),
+    /// Anything else, said plainly.
+    #[error("{0}")]
+    Other(String),
+}
+
+/// Progress of generation, for a display.
+#[derive(Debug, Clone)]
+pub enum GenerateEvent {
+    /// From SAC training.
+    Train(TrainEvent),
+    /// A dataset is being collected: (quality, transitions so far, target).
+    Collect(String, usize, usize),
+    /// A phase's output already existed and was kept.
+    Skipped(String),
+}
+
+/// Runs the whole recipe into `out`.
+pub fn generate<B: burn::tensor::backend::AutodiffBackend>(
+    task: &str,
+    file: &GenerateFile,
+    out: &Path,
+    device: &B::Device,
+    on_event: &mut dyn FnMut(GenerateEvent),
+) -> Result<GenerateSummary, GenerateError> {
+    let g = &file.generate;
+    if !(0.0 < g.low_fraction
+        && g.low_fraction <= g.medium_fraction
+        && g.medium_fraction <= g.medium_expert_fraction
+        && g.medium_expert_fraction <= 1.0)
+    {
+        return Err(GenerateError::Other(
+            "generate: expected 0 < low_fraction <= medium_fraction <= medium_expert_fraction <= 1"
+                .into(),
+        ));
+    }
+    if g.size == 0 || g.collect_envs == 0 {
+        return Err(GenerateError::Other(
+            "generate: size and collect_envs must be positive".into(),
+        ));
+    }
+    let sac_dir = out.join("sac");
+    let run = train_sac::<B>(task, &file.sac, &sac_dir, device, &mut |e| {
+        on_event(GenerateEvent::Train(e))
+    })?;
+    let evals = if run.evals.is_empty() {
+        read_evals(&sac_dir.join("eval.jsonl"))?
+    } else {
+        run.evals
+    };
+    if evals.is_empty() {
+        return Err(GenerateError::Other(format!(
+            "SAC made no evaluation in {} steps (eval_every = {})",
+            file.sac.total_steps, file.sac.eval_every
+        )));
+    }
+    let spec = crate::task::spec(task)?;
+    let actors = choose_actors(&evals, g, out)?;
+    let expert_return = actors
+        .iter()
+        .find(|a| a.quality == "expert")
+        .map_or(0.0, |a| a.eval_return);
+    let scores = match spec.family {
+        TaskFamily::Gymnasium => spec.reference_scores.clone(),
+        // SPEC: DMC R_max = the dataset's expert return when it has one.
+        TaskFamily::DmControl => ReferenceScores {
+            min: spec.reference_scores.min,
+            max: expert_return,
+            source: format!("{task}: uniform-random mean / this generation's expert return"),
+        },
+    };
+    let mut made = Vec::new();
+    let root = out.join("lmbope");
+    let actor_of = |q: &str| -> Result<SacActor, GenerateError> {
+        let a = actors
+            .iter()
+            .find(|a| a.quality == q)
+            .ok_or_else(|| GenerateError::Other(format!("no {q} actor")))?;
+        SacActor::load(Path::new(&a.file)).map_err(|e| GenerateError::Other(e.to_string()))
+    };
+    for quality in [
+        "random",
+        "medium",
+        "expert",
+        "medium-replay",
+        "medium-expert",
+    ] {
+        let id = format!("lmbope/{task}-{quality}-v0");
+        let path = root.join(format!("{task}-{quality}-v0"));
+        if !path.exists() {
+            let mut ds = match quality {
+                "random" => {
+                    let mk = |seed| -> Box<dyn Policy> {
+                        Box::new(UniformRandom::new(
+                            spec.action_low.clone(),
+                            spec.action_high.clone(),
+                            seed,
+                        ))
+                    };
+                    collect(task, g, quality, &mk, on_event)?
+                }
+                "medium" | "expert" => {
+                    let actor = actor_of(quality)?;
+                    let mk = |seed| -> Box<dyn Policy> {
+                        Box::new(SacPolicy::new(actor.clone(), false, seed))
+                    };
+                    collect(task, g, quality, &mk, on_event)?
+                }
+                "medium-replay" => {
+                    let step = actors
+                        .iter()
+                        .find(|a| a.quality == "medium")
+                        .map_or(0, |a| a.train_steps);
+                    replay_until(&sac_dir, task, step, spec.obs_dim, spec.act_dim)?
+                }
+                _ => {
+                    let mut m = read(
+                        &root.join(format!("{task}-medium-v0")),
+                        ReadOptions::default(),
+                    )?;
+                    m.extend(&read(
+                        &root.join(format!("{task}-expert-v0")),
+                        ReadOptions::default(),
+                    )?)?;
+                    m
+                }
+            };
+            ds.meta.task = Some(task.to_string());
+            ds.meta.quality = Some(quality.to_string());
+            ds.meta.reference_scores = Some(scores.clone());
+            let desc = MinariDescription {
+                action_low: Some(spec.action_low.clone()),
+                action_high: Some(spec.action_high.clone()),
+                algorithm_name: if quality == "random" {
+                    "uniform".into()
+                } else {
+                    format!("sac {quality}")
+                },
+                code_permalink: "lmbope data generate".into(),
+                author: "lmbope".into(),
+            };
+            write_minari(&ds, &path, &desc)?;
+        } else {
+            on_event(GenerateEvent::Skipped(quality.to_string()));
+        }
+        let ds = read(&path, ReadOptions::default())?;
+        let info = ds.info();
+        made.push(DatasetMade {
+            quality: quality.to_string(),
+            dataset_id: id,
+            path: path.display().to_string(),
+            episodes: info.episodes,
+            transitions: info.transitions,
+            return_mean: info.return_mean,
+            normalized_return_mean: scores.normalize(info.return_mean),
+        });
+    }
+    let summary = GenerateSummary {
+        task: task.to_string(),
+        sac_steps: file.sac.total_steps,
+        learning_curve: evals.iter().map(|e| (e.step, e.mean_return)).collect(),
+        actors,
+        datasets: made,
+        reference_scores: scores,
+    };
+    let p = out.join("summary.json");
+    let text =
+        serde_json::to_string_pretty(&summary).map_err(|e| GenerateError::Other(e.to_string()))?;
+    let tmp = out.join(".summary.json.tmp");
+    std::fs::write(&tmp, text)
+        .and_then(|_| std::fs::rename(&tmp, &p))
+        .map_err(|e| GenerateError::Other(format!("{}: {e}", p.display())))?;
+    Ok(summary)
+}
+
+/// The four actors from the learning curve; copied to `OUT/policies/sac-QUALITY.safetensors`.
+fn choose_actors(
+    evals: &[EvalRecord],
+    g: &GenerateConfig,
+    out: &Path,
+) -> Result<Vec<ActorChoice>, GenerateError> {
+    let best = evals
+        .iter()
+        .max_by(|a, b| a.mean_return.total_cmp(&b.mean_return))
+        .ok_or_else(|| GenerateError::Other("no evaluation".into()))?;
+    let first_reaching = |f: f64| {
+        // Returns can be negative early on; measure the fraction from the worst evaluation.
+        let worst = evals
+            .iter()
+            .map(|e| e.mean_return)
+            .fold(f64::INFINITY, f64::min)
+            .min(0.0);
+        let target = worst + f * (best.mean_return - worst);
+        evals
+            .iter()
+            .find(|e| e.mean_return >= target)
+            .unwrap_or(best)
+    };
+    let picks = [
+        ("low", first_reaching(g.low_fraction)),
+        ("medium", first_reaching(g.medium_fraction)),
+        ("medium-expert", first_reaching(g.medium_expert_fraction)),
+        ("expert", best),
+    ];
+    std::fs::create_dir_all(out.join("policies"))
+        .map_err(|e| GenerateError::Other(e.to_string()))?;
+    let mut chosen = Vec::new();
+    for (q, e) in picks {
+        let mut actor =
+            SacActor::load(Path::new(&e.actor)).map_err(|x| GenerateError::Other(x.to_string()))?;
+        actor.metadata.insert("quality".into(), q.to_string());
+        let file = out.join("policies").join(format!("sac-{q}.safetensors"));
+        actor
+            .save(&file)
+            .map_err(|x| GenerateError::Other(x.to_string()))?;
+        chosen.push(ActorChoice {
+            quality: q.to_string(),
+            train_steps: e.step,
+            eval_return: e.mean_return,
+            normalized_score: e.normalized_score,
+            file: file.display().to_string(),
+        });
+    }
+    Ok(chosen)
+}
+
+/// `size` transitions of episodes of the policies `make_policy(seed)`, collected on parallel
+/// copies; episodes enter in the order they finish; the last one is cut to fit (truncated).
+fn collect(
+    task: &str,
+    g: &GenerateConfig,
+    quality: &str,
+    make_policy: &dyn Fn(u64) -> Box<dyn Policy>,
+    on_event: &mut dyn FnMut(GenerateEvent),
+) -> Result<Dataset, GenerateError> {
+    let n = g.collect_envs;
+    let mut envs = VecTask::new(task, n, g.threads)?;
+    let spec = envs.spec().clone();
+    let mut ds = Dataset::new(spec.obs_dim, spec.act_dim, DatasetMeta::default());
+    let base = g.seed.wrapping_mul(1_000_003)
+        ^ quality
+            .bytes()
+            .fold(0u64, |h, b| h.wrapping_mul(31).wrapping_add(b as u64));
+    let mut next = 0u64;
+    let mut seeds = Vec::new();
+    let mut policies: Vec<Box<dyn Policy>> = Vec::new();
+    for _ in 0..n {
+        seeds.push(base.wrapping_add(next));
+        policies.push(make_policy(base.wrapping_add(next)));
+        next += 1;
+    }
+    let mut obs = envs.reset(&seeds)?;
+    let mut eps: Vec<EpisodeData> = obs
+        .iter()
+        .map(|o| EpisodeData {
+            observations: o.iter().map(|&x| x as f32).collect(),
+            ..Default::default()
+        })
+        .collect();
+    let mut states: Vec<Vec<(Vec<f64>, Vec<f64>)>> = vec![Vec::new(); n];
+    let with_states = quality == "random";
+    while ds.num_transitions() < g.size {
+        if with_states {
+            for (i, s) in states.iter_mut().enumerate() {
+                s.push(envs.get_mut(i).state());
+            }
+        }
+        let actions: Vec<Vec<f64>> = policies
+            .iter_mut()
+            .zip(&obs)
+            .map(|(p, o)| p.act(o))
+            .collect();
+        let results = envs.step(&actions);
+        for (i, r) in results.into_iter().enumerate() {
+            let s = r?;
+            let e = &mut eps[i];
+            e.actions.extend(actions[i].iter().map(|&x| x as f32));
+            e.rewards.push(s.reward as f32);
+            e.terminations.push(s.terminated);
+            e.truncations.push(s.truncated && !s.terminated);
+            e.observations.extend(s.obs.iter().map(|&x| x as f32));
+            obs[i] = s.obs;
+            if s.terminated || s.truncated {
+                let mut done = std::mem::take(e);
+                if with_states {
+                    let st = std::mem::take(&mut states[i]);
+                    done.qpos = Some(st.iter().flat_map(|(q, _)| q.iter().copied()).collect());
+                    done.qvel = Some(st.iter().flat_map(|(_, v)| v.iter().copied()).collect());
+                }
+                let left = g.size.saturating_sub(ds.num_transitions());
+                if left > 0 {
+                    cut(
+                        &mut done,
+                        left,
+                        spec.obs_dim,
+                        spec.act_dim,
+                        spec.nq,
+                        spec.nv,
+                    );
+                    ds.push_episode(done, "collected episode")?;
+                }
+                let seed = base.wrapping_add(next);
+                next += 1;
+                policies[i] = make_policy(seed);
+                obs[i] = envs.get_mut(i).reset(seed)?;
+                eps[i].observations = obs[i].iter().map(|&x| x as f32).collect();
+            }
+        }
+        if ds.num_transitions() % 1000 < n {
+            on_event(GenerateEvent::Collect(
+                quality.to_string(),
+                ds.num_transitions(),
+                g.size,
+            ));
+        }
+    }
+    Ok(ds)
+}
+
+/// Cuts an episode to at most `left` steps, marking the cut as a truncation.
+fn cut(e: &mut EpisodeData, left: usize, d: usize, a: usize, nq: usize, nv: usize) {
+    if e.rewards.len() <= left {
+        return;
+    }
+    e.observations.truncate((left + 1) * d);
+    e.actions.truncate(left * a);
+    e.rewards.truncate(left);
+    e.terminations.truncate(left);
+    e.truncations.truncate(left);
+    e.terminations[left - 1] = false;
+    e.truncations[left - 1] = true;
+    if let Some(q) = &mut e.qpos {
+        q.truncate(left * nq);
+    }
+    if let Some(v) = &mut e.qvel {
+        v.truncate(left * nv);
+    }
+}
+
+/// SAC's training episodes up to `step`: every chunk up to the last checkpoint at or before
+/// it, then the episodes that were running at that checkpoint, cut there.
+fn replay_until(
+    sac_dir: &Path,
+    task: &str,
+    step: usize,
+    d: usize,
+    a: usize,
+) -> Result<Dataset, GenerateError> {
+    let dir = sac_dir.join("episodes");
+    let mut files: Vec<(usize, PathBuf)> = std::fs::read_dir(&dir)
+        .map_err(|e| GenerateError::Other(format!("{}: {e}", dir.display())))?
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            let name = e.file_name().to_string_lossy().into_owned();
+            let k = name
+                .strip_prefix("chunk_")?
+                .strip_suffix(".hdf5")?
+                .parse()
+                .ok()?;
+            Some((k, e.path()))
+        })
+        .filter(|(k, _)| *k <= step)
+        .collect();
+    files.sort();
+    let mut ds = Dataset::new(
+        d,
+        a,
+        DatasetMeta {
+            task: Some(task.to_string()),
+            ..Default::default()
+        },
+    );
+    for (_, f) in &files {
+        ds.extend(&read_d4rl(f, ReadOptions::default())?)?;
+    }
+    if let Some((k, _)) = files.last() {
+        let partial = dir.join(format!("partial_{k:08}.hdf5"));
+        if partial.exists() {
+            ds.extend(&read_d4rl(&partial, ReadOptions::default())?)?;
+        }
+    }
+    if ds.num_episodes() == 0 {
+        return Err(GenerateError::Other(format!(
+            "no SAC training episodes up to step {step} in {}",
+            dir.display()
+        )));
+    }
+    Ok(ds)
+}

@@ -1,0 +1,100 @@
+//! SAC's hyper-parameters, as a plain serde struct (TOML and JSON).
+
+use serde::{Deserialize, Serialize};
+
+/// SAC settings. Every field has a default; unknown keys are rejected.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SacConfig {
+    /// Hidden layer sizes of the actor and of each critic. Default [256, 256].
+    pub hidden: Vec<usize>,
+    /// Adam learning rate of actor, critics and temperature. Default 3e-4.
+    pub learning_rate: f64,
+    /// Mini-batch size. Default 256.
+    pub batch_size: usize,
+    /// Discount. Default 0.99.
+    pub gamma: f64,
+    /// Polyak coefficient of the target critics. Default 0.005.
+    pub tau: f64,
+    /// Environment steps with uniform random actions before learning starts. Default 10000.
+    pub learning_starts: usize,
+    /// Replay buffer capacity in transitions. Default 1000000.
+    pub buffer_size: usize,
+    /// Environment steps in all (summed over the parallel environments). Default 1000000.
+    pub total_steps: usize,
+    /// Environments stepped in parallel; one gradient step per environment step. Default 1.
+    pub num_envs: usize,
+    /// Evaluate the deterministic policy every this many environment steps. Default 10000.
+    pub eval_every: usize,
+    /// Episodes per evaluation. Default 10.
+    pub eval_episodes: usize,
+    /// Write a resumable checkpoint every this many environment steps. Default 10000.
+    pub checkpoint_every: usize,
+    /// Entropy target; default `-act_dim`.
+    pub target_entropy: Option<f64>,
+    /// Initial temperature alpha. Default 1.0 (SB3's "auto").
+    pub initial_alpha: f64,
+    /// Clip range of the actor's log-std. Default [-20, 2].
+    pub log_std_range: (f64, f64),
+    /// Threads for stepping the environments (0: one per core). Default 0.
+    pub env_threads: usize,
+    /// Seed of networks, noise, sampling and environments. Default 0.
+    pub seed: u64,
+}
+
+impl Default for SacConfig {
+    fn default() -> Self {
+        Self {
+            hidden: vec![256, 256],
+            learning_rate: 3e-4,
+            batch_size: 256,
+            gamma: 0.99,
+            tau: 0.005,
+            learning_starts: 10_000,
+            buffer_size: 1_000_000,
+            total_steps: 1_000_000,
+            num_envs: 1,
+            eval_every: 10_000,
+            eval_episodes: 10,
+            checkpoint_every: 10_000,
+            target_entropy: None,
+            initial_alpha: 1.0,
+            log_std_range: (-20.0, 2.0),
+            env_threads: 0,
+            seed: 0,
+        }
+    }
+}
+
+impl SacConfig {
+    /// Checks ranges; the message names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        let bad = |f: &str, why: &str| Err(format!("sac.{f}: {why}"));
+        if self.hidden.is_empty() || self.hidden.contains(&0) {
+            return bad("hidden", "expected one or more positive layer sizes");
+        }
+        if self.learning_rate.is_nan() || self.learning_rate <= 0.0 {
+            return bad("learning_rate", "expected > 0");
+        }
+        if self.batch_size == 0 || self.buffer_size < self.batch_size {
+            return bad("batch_size", "expected 0 < batch_size <= buffer_size");
+        }
+        if !(0.0..=1.0).contains(&self.gamma) || !(0.0..=1.0).contains(&self.tau) {
+            return bad("gamma / tau", "expected values in [0, 1]");
+        }
+        if self.num_envs == 0
+            || self.eval_every == 0
+            || self.checkpoint_every == 0
+            || self.eval_episodes == 0
+        {
+            return bad(
+                "num_envs / eval_every / checkpoint_every / eval_episodes",
+                "expected > 0",
+            );
+        }
+        if self.initial_alpha.is_nan() || self.initial_alpha <= 0.0 {
+            return bad("initial_alpha", "expected > 0");
+        }
+        Ok(())
+    }
+}

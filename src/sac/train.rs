@@ -1,0 +1,499 @@
+//! The SAC training loop on vectorised tasks, with periodic evaluation, actor snapshots, the
+//! training episodes kept as datasets (medium-replay is made from them), and resumable
+//! checkpoints.
+//!
+//! Run folder:
+//! - `config.json`: the task and the resolved [`SacConfig`];
+//! - `eval.jsonl`: one [`EvalRecord`] per evaluation;
+//! - `actors/step_NNNNNNNN.safetensors`: the actor at each evaluation (shared SAC layout, with
+//!   `train_steps` and `eval_return` metadata);
+//! - `episodes/chunk_NNNNNNNN.hdf5`: training episodes finished since the previous
+//!   checkpoint, in order; `episodes/partial_NNNNNNNN.hdf5`: the episodes still running at that
+//!   checkpoint, cut there (their last step marked truncated);
+//! - `checkpoint/`: the latest checkpoint (networks and optimisers as burn records at full
+//!   precision, the replay buffer, counters and random-generator states in `state.json`),
+//!   replaced atomically.
+//!
+//! A run that is killed resumes from its last checkpoint: the environments start new episodes,
+//! and the episodes that were running at that checkpoint enter the record cut (as in
+//! `partial_*`).
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use burn::module::Module;
+use burn::optim::Optimizer;
+use burn::record::{BinFileRecorder, FullPrecisionSettings, Recorder};
+use burn::tensor::backend::AutodiffBackend;
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+use serde::{Deserialize, Serialize};
+
+use super::{ReplayBuffer, SacConfig, SacLearner};
+use crate::dataset::{
+    Dataset, DatasetError, DatasetMeta, EpisodeData, ReadOptions, read_d4rl, write_d4rl,
+};
+use crate::policy::SacActor;
+use crate::task::{Task, TaskError, VecTask};
+
+/// One evaluation of the deterministic policy.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalRecord {
+    /// Environment steps so far.
+    pub step: usize,
+    /// Mean return over the evaluation episodes.
+    pub mean_return: f64,
+    /// Standard deviation of the returns.
+    pub std_return: f64,
+    /// Normalised score of the mean return.
+    pub normalized_score: f64,
+    /// Seconds since the run started (this process).
+    pub wall_secs: f64,
+    /// Environment steps per second since the last evaluation.
+    pub steps_per_sec: f64,
+    /// The actor snapshot file.
+    pub actor: String,
+}
+
+/// What a training run left.
+#[derive(Debug, Clone)]
+pub struct SacRun {
+    /// The run folder.
+    pub dir: PathBuf,
+    /// Every evaluation, in order.
+    pub evals: Vec<EvalRecord>,
+}
+
+/// Errors of a SAC run.
+#[derive(Debug, thiserror::Error)]
+pub enum SacRunError {
+    /// Bad settings.
+    #[error("SAC config: {0}")]
+    Config(String),
+    /// The task failed.
+    #[error(transparent)]
+    Task(#[from] TaskError),
+    /// Writing or reading episode files failed.
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+    /// Checkpoint I/O failed.
+    #[error("{path}: {detail}")]
+    Io {
+        /// The file.
+        path: String,
+        /// What failed.
+        detail: String,
+    },
+}
+
+fn io_err(path: &Path, e: impl std::fmt::Display) -> SacRunError {
+    SacRunError::Io {
+        path: path.display().to_string(),
+        detail: e.to_string(),
+    }
+}
+
+/// Counters and generators saved in `checkpoint/state.json`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct State {
+    step: usize,
+    episodes_started: u64,
+    rng: Pcg64Mcg,
+    learner_rng: Pcg64Mcg,
+    last_chunk_step: usize,
+}
+
+/// The run's `config.json`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct RunConfig {
+    task: String,
+    sac: SacConfig,
+    library_version: String,
+}
+
+/// Progress events for a display.
+#[derive(Debug, Clone)]
+pub enum TrainEvent {
+    /// Environment steps so far (sent every few hundred steps).
+    Step(usize),
+    /// An evaluation finished.
+    Eval(EvalRecord),
+    /// Resumed from a checkpoint at this step.
+    Resumed(usize),
+}
+
+type Recorder_ = BinFileRecorder<FullPrecisionSettings>;
+
+/// Trains SAC on `task` in `dir` (resuming when `dir` holds a checkpoint of the same task and
+/// settings), reporting progress to `on_event`.
+pub fn train_sac<B: AutodiffBackend>(
+    task: &str,
+    cfg: &SacConfig,
+    dir: &Path,
+    device: &B::Device,
+    on_event: &mut dyn FnMut(TrainEvent),
+) -> Result<SacRun, SacRunError> {
+    cfg.validate().map_err(SacRunError::Config)?;
+    for sub in ["actors", "episodes"] {
+        std::fs::create_dir_all(dir.join(sub)).map_err(|e| io_err(dir, e))?;
+    }
+    let run_cfg = RunConfig {
+        task: task.to_string(),
+        sac: cfg.clone(),
+        library_version: env!("CARGO_PKG_VERSION").into(),
+    };
+    let cfg_path = dir.join("config.json");
+    if cfg_path.exists() {
+        let old: RunConfig = serde_json::from_str(
+            &std::fs::read_to_string(&cfg_path).map_err(|e| io_err(&cfg_path, e))?,
+        )
+        .map_err(|e| io_err(&cfg_path, e))?;
+        if old.task != run_cfg.task || old.sac != run_cfg.sac {
+            return Err(SacRunError::Config(format!(
+                "{} holds a run of task {} with other settings; use another folder or the same settings",
+                dir.display(),
+                old.task
+            )));
+        }
+    } else {
+        std::fs::write(
+            &cfg_path,
+            serde_json::to_string_pretty(&run_cfg).map_err(|e| io_err(&cfg_path, e))?,
+        )
+        .map_err(|e| io_err(&cfg_path, e))?;
+    }
+
+    let mut envs = VecTask::new(task, cfg.num_envs, cfg.env_threads)?;
+    let spec = envs.spec().clone();
+    let (d, a) = (spec.obs_dim, spec.act_dim);
+    let mut learner = SacLearner::<B>::new(cfg, d, a, device);
+    let mut buffer = ReplayBuffer::new(cfg.buffer_size, d, a);
+    let mut state = State {
+        step: 0,
+        episodes_started: 0,
+        rng: Pcg64Mcg::seed_from_u64(cfg.seed ^ 0x5eed),
+        learner_rng: learner.rng.clone(),
+        last_chunk_step: 0,
+    };
+    let mut finished = Dataset::new(d, a, episode_meta(task));
+    let ckpt = dir.join("checkpoint");
+    if ckpt.join("state.json").exists() {
+        state = load_checkpoint(&ckpt, &mut learner, &mut buffer, device)?;
+        // The episodes that were running at the checkpoint enter the record cut.
+        let partial = dir
+            .join("episodes")
+            .join(format!("partial_{:08}.hdf5", state.step));
+        if partial.exists() {
+            finished.extend(&read_d4rl(&partial, ReadOptions::default())?)?;
+        }
+        on_event(TrainEvent::Resumed(state.step));
+    }
+    let mut evals = read_evals(&dir.join("eval.jsonl"))?;
+    evals.retain(|e| e.step <= state.step);
+
+    let n = cfg.num_envs;
+    let mut eval_envs = VecTask::new(task, cfg.eval_episodes, cfg.env_threads)?;
+    let seeds: Vec<u64> = (0..n).map(|_| next_seed(cfg, &mut state)).collect();
+    let mut obs = envs.reset(&seeds)?;
+    let mut running: Vec<EpisodeData> = vec![EpisodeData::default(); n];
+    for (r, o) in running.iter_mut().zip(&obs) {
+        r.observations.extend(o.iter().map(|&x| x as f32));
+    }
+    let start = Instant::now();
+    let mut last_eval = (Instant::now(), state.step);
+    while state.step < cfg.total_steps {
+        let flat: Vec<f32> = obs.iter().flatten().map(|&x| x as f32).collect();
+        let actions: Vec<Vec<f64>> = if state.step < cfg.learning_starts {
+            (0..n)
+                .map(|_| {
+                    (0..a)
+                        .map(|j| {
+                            state
+                                .rng
+                                .random_range(spec.action_low[j]..=spec.action_high[j])
+                        })
+                        .collect()
+                })
+                .collect()
+        } else {
+            let act = learner.act_sample(&flat, n);
+            act.chunks(a)
+                .map(|c| c.iter().map(|&x| x as f64).collect())
+                .collect()
+        };
+        let results = envs.step(&actions);
+        for (i, r) in results.into_iter().enumerate() {
+            let s = r?;
+            let o32: Vec<f32> = obs[i].iter().map(|&x| x as f32).collect();
+            let a32: Vec<f32> = actions[i].iter().map(|&x| x as f32).collect();
+            let n32: Vec<f32> = s.obs.iter().map(|&x| x as f32).collect();
+            buffer.push(&o32, &a32, s.reward as f32, &n32, s.terminated);
+            let ep = &mut running[i];
+            ep.observations.extend_from_slice(&n32);
+            ep.actions.extend_from_slice(&a32);
+            ep.rewards.push(s.reward as f32);
+            ep.terminations.push(s.terminated);
+            ep.truncations.push(s.truncated && !s.terminated);
+            obs[i] = s.obs;
+            if s.terminated || s.truncated {
+                let done = std::mem::take(ep);
+                finished.push_episode(done, "training episode")?;
+                let seed = next_seed(cfg, &mut state);
+                obs[i] = envs.get_mut(i).reset(seed)?;
+                running[i]
+                    .observations
+                    .extend(obs[i].iter().map(|&x| x as f32));
+            }
+        }
+        state.step += n;
+        if state.step >= cfg.learning_starts {
+            for _ in 0..n {
+                let batch = buffer.sample(cfg.batch_size, &mut state.rng);
+                learner.update(&batch);
+            }
+        }
+        if state.step % 500 < n {
+            on_event(TrainEvent::Step(state.step));
+        }
+        if state.step % cfg.eval_every < n {
+            let rec = evaluate(&learner, &mut eval_envs, state.step, dir, start, last_eval)?;
+            last_eval = (Instant::now(), state.step);
+            append_eval(&dir.join("eval.jsonl"), &rec)?;
+            on_event(TrainEvent::Eval(rec.clone()));
+            evals.push(rec);
+        }
+        if state.step % cfg.checkpoint_every < n || state.step >= cfg.total_steps {
+            let chunk = dir
+                .join("episodes")
+                .join(format!("chunk_{:08}.hdf5", state.step));
+            if finished.num_episodes() > 0 {
+                write_d4rl(&finished, &chunk)?;
+            }
+            finished = Dataset::new(d, a, episode_meta(task));
+            let mut partial = Dataset::new(d, a, episode_meta(task));
+            for ep in running.iter().filter(|e| !e.rewards.is_empty()) {
+                let mut cut = ep.clone();
+                let last = cut.rewards.len() - 1;
+                cut.truncations[last] = true;
+                partial.push_episode(cut, "running episode")?;
+            }
+            if partial.num_episodes() > 0 {
+                write_d4rl(
+                    &partial,
+                    &dir.join("episodes")
+                        .join(format!("partial_{:08}.hdf5", state.step)),
+                )?;
+            }
+            state.last_chunk_step = state.step;
+            state.learner_rng = learner.rng.clone();
+            save_checkpoint(&ckpt, &learner, &buffer, &state)?;
+        }
+    }
+    Ok(SacRun {
+        dir: dir.to_path_buf(),
+        evals,
+    })
+}
+
+fn episode_meta(task: &str) -> DatasetMeta {
+    DatasetMeta {
+        task: Some(task.to_string()),
+        policy: Some("sac replay buffer".into()),
+        ..Default::default()
+    }
+}
+
+fn next_seed(cfg: &SacConfig, state: &mut State) -> u64 {
+    state.episodes_started += 1;
+    cfg.seed
+        .wrapping_mul(1_000_003)
+        .wrapping_add(state.episodes_started)
+}
+
+/// Mean deterministic return over the evaluation copies (fixed seeds, so evaluations compare).
+fn evaluate<B: AutodiffBackend>(
+    learner: &SacLearner<B>,
+    envs: &mut VecTask,
+    step: usize,
+    dir: &Path,
+    start: Instant,
+    last: (Instant, usize),
+) -> Result<EvalRecord, SacRunError> {
+    let k = envs.len();
+    let spec = envs.spec().clone();
+    let seeds: Vec<u64> = (0..k as u64).map(|i| 1_000_000_000 + i).collect();
+    let mut obs = envs.reset(&seeds)?;
+    let mut returns = vec![0.0; k];
+    let mut live = vec![true; k];
+    while live.iter().any(|&l| l) {
+        let flat: Vec<f32> = obs.iter().flatten().map(|&x| x as f32).collect();
+        let act = learner.act_deterministic(&flat, k);
+        let actions: Vec<Vec<f64>> = act
+            .chunks(spec.act_dim)
+            .map(|c| c.iter().map(|&x| x as f64).collect())
+            .collect();
+        for (i, r) in envs.step(&actions).into_iter().enumerate() {
+            if !live[i] {
+                continue;
+            }
+            let s = r?;
+            returns[i] += s.reward;
+            live[i] = !(s.terminated || s.truncated);
+            obs[i] = s.obs;
+        }
+    }
+    let mean = returns.iter().sum::<f64>() / k as f64;
+    let std = (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / k as f64).sqrt();
+    let mut actor: SacActor = learner.actor.to_sac_actor(learner_range(learner));
+    for (key, v) in [
+        ("env_id", spec.reference.clone()),
+        ("task", spec.name.clone()),
+        ("train_steps", step.to_string()),
+        ("eval_return", format!("{mean:.3}")),
+    ] {
+        actor.metadata.insert(key.to_string(), v);
+    }
+    let path = dir
+        .join("actors")
+        .join(format!("step_{step:08}.safetensors"));
+    actor.save(&path).map_err(|e| io_err(&path, e))?;
+    let secs = last.0.elapsed().as_secs_f64().max(1e-9);
+    Ok(EvalRecord {
+        step,
+        mean_return: mean,
+        std_return: std,
+        normalized_score: spec.normalized_score(mean),
+        wall_secs: start.elapsed().as_secs_f64(),
+        steps_per_sec: (step - last.1) as f64 / secs,
+        actor: path.display().to_string(),
+    })
+}
+
+fn learner_range<B: AutodiffBackend>(l: &SacLearner<B>) -> (f64, f64) {
+    l.log_std_range()
+}
+
+fn append_eval(path: &Path, rec: &EvalRecord) -> Result<(), SacRunError> {
+    let mut f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .map_err(|e| io_err(path, e))?;
+    writeln!(
+        f,
+        "{}",
+        serde_json::to_string(rec).map_err(|e| io_err(path, e))?
+    )
+    .map_err(|e| io_err(path, e))
+}
+
+/// The evaluations logged so far in `eval.jsonl` (none if absent).
+pub fn read_evals(path: &Path) -> Result<Vec<EvalRecord>, SacRunError> {
+    if !path.exists() {
+        return Ok(Vec::new());
+    }
+    let text = std::fs::read_to_string(path).map_err(|e| io_err(path, e))?;
+    // A line cut by a kill is ignored; every earlier line is whole.
+    Ok(text
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect())
+}
+
+fn save_checkpoint<B: AutodiffBackend>(
+    ckpt: &Path,
+    l: &SacLearner<B>,
+    buffer: &ReplayBuffer,
+    state: &State,
+) -> Result<(), SacRunError> {
+    let tmp = ckpt.with_file_name("checkpoint.tmp");
+    let _ = std::fs::remove_dir_all(&tmp);
+    std::fs::create_dir_all(&tmp).map_err(|e| io_err(&tmp, e))?;
+    let rec = Recorder_::new();
+    let e = |p: &Path, err: burn::record::RecorderError| io_err(p, err);
+    l.actor
+        .clone()
+        .save_file(tmp.join("actor"), &rec)
+        .map_err(|x| e(&tmp, x))?;
+    l.critics
+        .clone()
+        .save_file(tmp.join("critics"), &rec)
+        .map_err(|x| e(&tmp, x))?;
+    l.target
+        .clone()
+        .save_file(tmp.join("target"), &rec)
+        .map_err(|x| e(&tmp, x))?;
+    l.temperature
+        .clone()
+        .save_file(tmp.join("temperature"), &rec)
+        .map_err(|x| e(&tmp, x))?;
+    Recorder::<B>::record(&rec, l.actor_opt.to_record(), tmp.join("actor_opt"))
+        .map_err(|x| e(&tmp, x))?;
+    Recorder::<B>::record(&rec, l.critic_opt.to_record(), tmp.join("critic_opt"))
+        .map_err(|x| e(&tmp, x))?;
+    Recorder::<B>::record(&rec, l.alpha_opt.to_record(), tmp.join("alpha_opt"))
+        .map_err(|x| e(&tmp, x))?;
+    buffer
+        .save(&tmp.join("replay.bin"))
+        .map_err(|x| io_err(&tmp, x))?;
+    let s = serde_json::to_string_pretty(state).map_err(|x| io_err(&tmp, x))?;
+    std::fs::write(tmp.join("state.json"), s).map_err(|x| io_err(&tmp, x))?;
+    let old = ckpt.with_file_name("checkpoint.old");
+    let _ = std::fs::remove_dir_all(&old);
+    if ckpt.exists() {
+        std::fs::rename(ckpt, &old).map_err(|x| io_err(ckpt, x))?;
+    }
+    std::fs::rename(&tmp, ckpt).map_err(|x| io_err(ckpt, x))?;
+    let _ = std::fs::remove_dir_all(&old);
+    Ok(())
+}
+
+fn load_checkpoint<B: AutodiffBackend>(
+    ckpt: &Path,
+    l: &mut SacLearner<B>,
+    buffer: &mut ReplayBuffer,
+    device: &B::Device,
+) -> Result<State, SacRunError> {
+    let rec = Recorder_::new();
+    let e = |err: burn::record::RecorderError| io_err(ckpt, err);
+    l.actor = l
+        .actor
+        .clone()
+        .load_file(ckpt.join("actor"), &rec, device)
+        .map_err(e)?;
+    l.critics = l
+        .critics
+        .clone()
+        .load_file(ckpt.join("critics"), &rec, device)
+        .map_err(e)?;
+    l.target = l
+        .target
+        .clone()
+        .load_file(ckpt.join("target"), &rec, device)
+        .map_err(e)?;
+    l.temperature = l
+        .temperature
+        .clone()
+        .load_file(ckpt.join("temperature"), &rec, device)
+        .map_err(e)?;
+    l.actor_opt = l
+        .actor_opt
+        .clone()
+        .load_record(Recorder::<B>::load(&rec, ckpt.join("actor_opt"), device).map_err(e)?);
+    l.critic_opt = l
+        .critic_opt
+        .clone()
+        .load_record(Recorder::<B>::load(&rec, ckpt.join("critic_opt"), device).map_err(e)?);
+    l.alpha_opt = l
+        .alpha_opt
+        .clone()
+        .load_record(Recorder::<B>::load(&rec, ckpt.join("alpha_opt"), device).map_err(e)?);
+    *buffer = ReplayBuffer::load(&ckpt.join("replay.bin")).map_err(|x| io_err(ckpt, x))?;
+    let p = ckpt.join("state.json");
+    let state: State =
+        serde_json::from_str(&std::fs::read_to_string(&p).map_err(|x| io_err(&p, x))?)
+            .map_err(|x| io_err(&p, x))?;
+    l.rng = state.learner_rng.clone();
+    Ok(state)
+}

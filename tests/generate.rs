@@ -1,0 +1,210 @@
+//! SAC actors (the shared layout), and `data generate` end to end on a tiny budget, including
+//! a kill and a resume.
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use lmbope::dataset::{ReadOptions, read};
+use lmbope::eval::run_episode;
+use lmbope::nn::{NamedTensor, TensorFile};
+use lmbope::policy::{SacActor, SacPolicy};
+use lmbope::task::make;
+
+use crate::util::{lmbope_ok, shared_data};
+
+/// The reference SAC actors load, and acting with them in our hopper gives about the return
+/// their makers measured (gymnasium 1.4 / MuJoCo 4.0 there, 3.17 here).
+#[test]
+fn shared_sac_actors_act_as_measured() {
+    let Some(root) = shared_data() else { return };
+    let mut task = make("hopper").expect("task");
+    for (name, tolerance) in [("sac-expert", 0.15), ("sac-medium", 0.15)] {
+        let actor = SacActor::load(&root.join(format!("hopper/policies/{name}.safetensors")))
+            .expect("actor");
+        assert_eq!((actor.obs_dim(), actor.act_dim()), (11, 3));
+        let measured: f64 = actor.metadata["eval_return"].parse().expect("eval_return");
+        let mut policy = SacPolicy::new(actor, true, 0);
+        let n = 5;
+        let mean = (0..n)
+            .map(|s| {
+                run_episode(&mut task, &mut policy, s, 1000)
+                    .expect("episode")
+                    .episode_return
+            })
+            .sum::<f64>()
+            / n as f64;
+        assert!(
+            (mean - measured).abs() < tolerance * measured,
+            "{name}: {mean:.1} here vs {measured:.1} measured by its maker"
+        );
+    }
+}
+
+#[test]
+fn actor_files_with_the_wrong_layout_are_refused() {
+    let d = tempfile::tempdir().expect("tempdir");
+    let p = d.path().join("bad.safetensors");
+    let t = |name: &str, shape: Vec<usize>| NamedTensor {
+        name: name.into(),
+        data: vec![0.0; shape.iter().product()],
+        shape,
+    };
+    TensorFile {
+        tensors: vec![
+            t("hidden.0.weight", vec![4, 3]),
+            t("hidden.0.bias", vec![4]),
+        ],
+        metadata: Default::default(),
+    }
+    .write(&p)
+    .expect("write");
+    let err = SacActor::load(&p).expect_err("no heads").to_string();
+    assert!(
+        err.contains("bad.safetensors") && err.contains("mean.weight"),
+        "{err}"
+    );
+    TensorFile {
+        tensors: vec![
+            t("hidden.0.weight", vec![4, 3]),
+            t("hidden.0.bias", vec![4]),
+            t("mean.weight", vec![2, 4]),
+            t("mean.bias", vec![2]),
+            t("log_std.weight", vec![2, 5]),
+            t("log_std.bias", vec![2]),
+        ],
+        metadata: Default::default(),
+    }
+    .write(&p)
+    .expect("write");
+    let err = SacActor::load(&p).expect_err("shape").to_string();
+    assert!(
+        err.contains("log_std.weight") && err.contains("expected [2, 4]"),
+        "{err}"
+    );
+    std::fs::write(&p, b"garbage").expect("write");
+    assert!(
+        SacActor::load(&p)
+            .expect_err("garbage")
+            .to_string()
+            .contains("not a safetensors file")
+    );
+}
+
+fn generate_args(out: &str) -> Vec<&str> {
+    vec![
+        "data",
+        "generate",
+        "--task",
+        "hopper",
+        "--out",
+        out,
+        "--steps",
+        "900",
+        "--eval-every",
+        "300",
+        "--size",
+        "400",
+        "--config",
+    ]
+}
+
+fn write_config(dir: &Path) -> String {
+    // A small network and batch keep the test to seconds; every phase still runs.
+    let p = dir.join("tiny.toml");
+    std::fs::write(&p, "[sac]\nhidden = [32, 32]\nbatch_size = 64\nlearning_starts = 300\neval_episodes = 2\n\n[generate]\ncollect_envs = 2\n")
+        .expect("config");
+    p.display().to_string()
+}
+
+fn check_outputs(out: &Path) {
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary"))
+            .expect("json");
+    assert_eq!(summary["actors"].as_array().expect("actors").len(), 4);
+    for q in ["low", "medium", "medium-expert", "expert"] {
+        let a = SacActor::load(&out.join(format!("policies/sac-{q}.safetensors"))).expect("actor");
+        assert_eq!(a.metadata["quality"], q);
+        assert!(a.metadata.contains_key("eval_return"));
+    }
+    for q in [
+        "random",
+        "medium",
+        "medium-replay",
+        "medium-expert",
+        "expert",
+    ] {
+        let ds = read(
+            &out.join(format!("lmbope/hopper-{q}-v0")),
+            ReadOptions::default(),
+        )
+        .expect("dataset");
+        let want = match q {
+            "medium-expert" => 800,
+            "medium-replay" => ds.num_transitions(),
+            _ => 400,
+        };
+        assert_eq!(ds.num_transitions(), want, "{q}");
+        assert_eq!(ds.meta.task.as_deref(), Some("hopper"));
+        assert!(ds.meta.reference_scores.is_some());
+    }
+    let evals = std::fs::read_to_string(out.join("sac/eval.jsonl")).expect("evals");
+    let steps: Vec<u64> = evals
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<serde_json::Value>(l).expect("line")["step"]
+                .as_u64()
+                .expect("step")
+        })
+        .collect();
+    assert_eq!(
+        steps,
+        vec![300, 600, 900],
+        "one evaluation per period, none twice"
+    );
+}
+
+#[test]
+fn generate_makes_five_datasets_and_four_actors() {
+    let d = tempfile::tempdir().expect("tempdir");
+    let out = d.path().join("gen");
+    let cfg = write_config(d.path());
+    let mut args = generate_args(out.to_str().expect("utf-8"));
+    args.push(&cfg);
+    let printed = lmbope_ok(&args);
+    assert!(
+        printed.contains("lmbope/hopper-medium-replay-v0"),
+        "{printed}"
+    );
+    check_outputs(&out);
+    // A second run finds everything made and keeps it.
+    let again = lmbope_ok(&args);
+    assert!(again.contains("summary:"), "{again}");
+}
+
+#[test]
+fn a_killed_generate_resumes() {
+    let d = tempfile::tempdir().expect("tempdir");
+    let out = d.path().join("gen");
+    let cfg = write_config(d.path());
+    let mut args = generate_args(out.to_str().expect("utf-8"));
+    args.push(&cfg);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_lmbope"))
+        .args(&args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("spawn");
+    let state = out.join("sac/checkpoint/state.json");
+    let t = Instant::now();
+    while !state.exists() && t.elapsed() < Duration::from_secs(120) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.kill().expect("kill");
+    let _ = child.wait();
+    assert!(state.exists(), "a checkpoint was written before the kill");
+    assert!(!out.join("summary.json").exists(), "killed before the end");
+    let printed = lmbope_ok(&args);
+    assert!(printed.contains("summary:"), "{printed}");
+    check_outputs(&out);
+}
