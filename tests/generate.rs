@@ -126,6 +126,13 @@ fn check_outputs(out: &Path) {
         let a = SacActor::load(&out.join(format!("policies/sac-{q}.safetensors"))).expect("actor");
         assert_eq!(a.metadata["quality"], q);
         assert!(a.metadata.contains_key("eval_return"));
+        let log = lmbope::dataset::episode_log::read_episode_log(
+            &out.join(format!("episodes/sac-{q}/episode_000.mcap")),
+        )
+        .expect("mcap log");
+        let s = log.summary.expect("summary");
+        assert_eq!(s.steps, log.steps.len());
+        assert!(log.steps[0].qpos.is_some());
     }
     for q in [
         "random",

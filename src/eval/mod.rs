@@ -2,6 +2,10 @@
 
 use serde::{Deserialize, Serialize};
 
+use std::path::Path;
+
+use crate::dataset::DatasetError;
+use crate::dataset::episode_log::{EpisodeLogWriter, EpisodeSummary, StepLog};
 use crate::policy::Policy;
 use crate::task::{Task, TaskError};
 
@@ -28,14 +32,63 @@ pub fn run_episode(
     seed: u64,
     max_steps: usize,
 ) -> Result<EpisodeResult, TaskError> {
+    run_episode_logged(task, policy, seed, max_steps, None).map_err(|e| match e {
+        EvalError::Task(t) => t,
+        EvalError::Log(d) => TaskError::Model(d.to_string()),
+    })
+}
+
+/// Errors of a logged episode.
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    /// The task failed.
+    #[error(transparent)]
+    Task(#[from] TaskError),
+    /// Writing the episode log failed.
+    #[error(transparent)]
+    Log(#[from] DatasetError),
+}
+
+/// [`run_episode`], also writing an MCAP episode log (steps with MuJoCo states, and the
+/// summary) to `log` when given.
+pub fn run_episode_logged(
+    task: &mut dyn Task,
+    policy: &mut dyn Policy,
+    seed: u64,
+    max_steps: usize,
+    log: Option<&Path>,
+) -> Result<EpisodeResult, EvalError> {
     let mut obs = task.reset(seed)?;
     policy.reset(seed);
+    let spec = task.spec().clone();
+    let mut writer = match log {
+        Some(p) => Some(EpisodeLogWriter::create(
+            p,
+            &spec.name,
+            spec.control_dt_secs,
+        )?),
+        None => None,
+    };
     let mut episode_return = 0.0;
     let mut steps = 0;
     let mut terminated = false;
     while steps < max_steps {
         let action = policy.act(&obs);
+        let (qpos, qvel) = task.state();
         let step = task.step(&action)?;
+        if let Some(w) = &mut writer {
+            w.log_step(&StepLog {
+                step: steps,
+                obs: obs.clone(),
+                action: action.clone(),
+                reward: step.reward,
+                terminated: step.terminated,
+                truncated: step.truncated,
+                qpos: Some(qpos),
+                qvel: Some(qvel),
+                planner: None,
+            })?;
+        }
         episode_return += step.reward;
         steps += 1;
         terminated = step.terminated;
@@ -44,10 +97,21 @@ pub fn run_episode(
             break;
         }
     }
+    let normalized_score = spec.normalized_score(episode_return);
+    if let Some(w) = writer {
+        w.finish(&EpisodeSummary {
+            task: spec.name.clone(),
+            seed,
+            steps,
+            episode_return,
+            normalized_score: Some(normalized_score),
+            final_obs: obs,
+        })?;
+    }
     Ok(EpisodeResult {
         seed,
         episode_return,
-        normalized_score: task.spec().normalized_score(episode_return),
+        normalized_score,
         steps,
         terminated,
     })

@@ -80,6 +80,11 @@ pub struct ActorChoice {
     pub normalized_score: f64,
     /// Where it is saved (shared SAC actor layout).
     pub file: String,
+    /// Mean deterministic return measured again after training, on the episodes logged to
+    /// `episode_logs` (other seeds than SAC's evaluations).
+    pub measured_return: f64,
+    /// Folder of MCAP logs of those episodes.
+    pub episode_logs: String,
 }
 
 /// One dataset made.
@@ -186,7 +191,8 @@ pub fn generate<B: burn::tensor::backend::AutodiffBackend>(
         )));
     }
     let spec = crate::task::spec(task)?;
-    let actors = choose_actors(&evals, g, out)?;
+    let mut actors = choose_actors(&evals, g, out)?;
+    measure_actors(task, &mut actors, file.sac.eval_episodes, out)?;
     let expert_return = actors
         .iter()
         .find(|a| a.quality == "expert")
@@ -350,9 +356,43 @@ fn choose_actors(
             eval_return: e.mean_return,
             normalized_score: e.normalized_score,
             file: file.display().to_string(),
+            measured_return: f64::NAN,
+            episode_logs: String::new(),
         });
     }
     Ok(chosen)
+}
+
+/// Runs each chosen actor deterministically for `episodes` episodes, logging them as MCAP.
+fn measure_actors(
+    task: &str,
+    actors: &mut [ActorChoice],
+    episodes: usize,
+    out: &Path,
+) -> Result<(), GenerateError> {
+    let mut env = crate::task::make(task)?;
+    for a in actors.iter_mut() {
+        let actor =
+            SacActor::load(Path::new(&a.file)).map_err(|e| GenerateError::Other(e.to_string()))?;
+        let mut policy = SacPolicy::new(actor, true, 0);
+        let dir = out.join("episodes").join(format!("sac-{}", a.quality));
+        let mut total = 0.0;
+        for i in 0..episodes {
+            let log = dir.join(format!("episode_{i:03}.mcap"));
+            let r = crate::eval::run_episode_logged(
+                &mut env,
+                &mut policy,
+                2_000_000_000 + i as u64,
+                usize::MAX,
+                Some(&log),
+            )
+            .map_err(|e| GenerateError::Other(e.to_string()))?;
+            total += r.episode_return;
+        }
+        a.measured_return = total / episodes.max(1) as f64;
+        a.episode_logs = dir.display().to_string();
+    }
+    Ok(())
 }
 
 /// `size` transitions of episodes of the policies `make_policy(seed)`, collected on parallel

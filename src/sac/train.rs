@@ -10,9 +10,11 @@
 //! - `episodes/chunk_NNNNNNNN.hdf5`: training episodes finished since the previous
 //!   checkpoint, in order; `episodes/partial_NNNNNNNN.hdf5`: the episodes still running at that
 //!   checkpoint, cut there (their last step marked truncated);
-//! - `checkpoint/`: the latest checkpoint (networks and optimisers as burn records at full
-//!   precision, the replay buffer, counters and random-generator states in `state.json`),
-//!   replaced atomically.
+//! - `checkpoint/`: the latest checkpoint, replaced atomically: networks and Adam states as
+//!   burn records at full precision (what a resume loads), the same weights as safetensors
+//!   (`actor.safetensors` in the shared layout, `critics.safetensors`, `target.safetensors`),
+//!   the replay buffer (`replay.bin`, with its fill and write position), and the step counter
+//!   and random-generator states (`state.json`).
 //!
 //! A run that is killed resumes from its last checkpoint: the environments start new episodes,
 //! and the episodes that were running at that checkpoint enter the record cut (as in
