@@ -9,6 +9,7 @@ pub mod dataset;
 pub mod eval;
 pub mod generate;
 pub mod nn;
+pub mod planner;
 pub mod policy;
 pub mod sac;
 pub mod task;

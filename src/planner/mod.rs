@@ -1,0 +1,362 @@
+//! The planner: one MPC algorithm with switches that covers BC, MBOP, MOPP, L-MBOP, MBOP-E and
+//! L-MBOP-E (SPEC.md, "Components"). At each step it rolls N trajectories of horizon H out of
+//! a dynamics model from the current (latent) state, each following one arm (the BC policy or
+//! an extrinsic policy) chosen by Thompson sampling, scores them by predicted rewards plus the
+//! arm's terminal value, updates the arms' return statistics, and executes the first action of
+//! the MPPI average of the rollouts.
+//!
+//! State that lives across steps (the previous plan and the bandit statistics) is the value
+//! [`PlannerState`], held by the caller and reset at each episode start. What a step computed
+//! comes back as a [`StepReport`] for recorders and logs.
+
+pub mod bandit;
+pub mod mppi;
+
+use rand::SeedableRng;
+use rand_pcg::Pcg64Mcg;
+use serde::{Deserialize, Serialize};
+
+use crate::task::{RewardOverride, TerminationRule};
+pub use bandit::{ArmStats, Bandit, normal_cdf};
+pub use mppi::{effective_sample_size, mppi_weights, weighted_plan};
+
+/// A batched dynamics model over model states (latent vectors, or observations for an
+/// observation-space model). Row `i` of a batch is stepped by ensemble head `i % heads()`.
+pub trait DynamicsModel {
+    /// Size of a model state.
+    fn state_dim(&self) -> usize;
+    /// Size of an action.
+    fn act_dim(&self) -> usize;
+    /// Size of a decoded observation.
+    fn obs_dim(&self) -> usize;
+    /// Ensemble heads (1 for a single model).
+    fn heads(&self) -> usize;
+    /// The model state of one observation.
+    fn encode(&self, obs: &[f32]) -> Vec<f32>;
+    /// Observations of `n` model states (identity for an observation-space model).
+    fn decode(&self, states: &[f32], n: usize) -> Vec<f32>;
+    /// One step of `n` rows: next states, rewards, and the ensemble disagreement of each row's
+    /// prediction (0 when there is one head).
+    fn step(&self, states: &[f32], actions: &[f32], n: usize) -> ModelStep;
+}
+
+/// What [`DynamicsModel::step`] returns.
+#[derive(Debug, Clone, Default)]
+pub struct ModelStep {
+    /// n x state_dim.
+    pub next_states: Vec<f32>,
+    /// n rewards.
+    pub rewards: Vec<f32>,
+    /// n disagreement values (for MOPP's pruning).
+    pub disagreement: Vec<f32>,
+}
+
+/// A policy that proposes actions inside rollouts, with the terminal value of its arm.
+pub trait ArmPolicy {
+    /// Actions for `n` rows, given model states, their decoded observations, and each row's
+    /// previous action (MBOP's BC conditions on it).
+    fn propose(
+        &self,
+        states: &[f32],
+        obs: &[f32],
+        prev_actions: &[f32],
+        n: usize,
+        rng: &mut Pcg64Mcg,
+    ) -> Vec<f32>;
+    /// Terminal values `V(z_H)` of `n` rows (0 where the arm has no value function).
+    fn value(&self, states: &[f32], obs: &[f32], n: usize, rng: &mut Pcg64Mcg) -> Vec<f32>;
+}
+
+/// The planner's switches and sizes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PlannerConfig {
+    /// Rollouts per step, N. Default 100.
+    pub rollouts: usize,
+    /// Horizon, H. Default 10.
+    pub horizon: usize,
+    /// MPPI inverse temperature kappa. Default 3.0.
+    pub kappa: f64,
+    /// Mixing with the previous plan, beta. Default 0.5.
+    pub beta: f64,
+    /// Stop accumulating reward after the termination rule fires on a decoded state.
+    /// Default true.
+    pub stop_at_termination: bool,
+    /// MOPP's pruning: keep this fraction of rollouts with the lowest maximum ensemble
+    /// disagreement (None: no pruning). Default None.
+    pub prune_keep_fraction: Option<f64>,
+    /// Prior std of arms with fewer than two returns (see [`Bandit`]). Default 1e6.
+    pub bandit_prior_std: f64,
+    /// Seed of the planner's sampling. Default 0.
+    pub seed: u64,
+}
+
+impl Default for PlannerConfig {
+    fn default() -> Self {
+        Self {
+            rollouts: 100,
+            horizon: 10,
+            kappa: 3.0,
+            beta: 0.5,
+            stop_at_termination: true,
+            prune_keep_fraction: None,
+            bandit_prior_std: 1e6,
+            seed: 0,
+        }
+    }
+}
+
+/// What lives across planning steps; the caller holds it and resets it per episode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlannerState {
+    /// The previous plan T_prev, H x act_dim (zeros at the episode start).
+    pub prev_plan: Vec<f32>,
+    /// The executed action of the previous step (zeros at the start).
+    pub prev_action: Vec<f32>,
+    /// The arms' statistics this episode.
+    pub bandit: Bandit,
+    /// The sampling generator.
+    pub rng: Pcg64Mcg,
+}
+
+impl PlannerState {
+    /// The state at an episode start, with its own seed.
+    pub fn new(cfg: &PlannerConfig, act_dim: usize, arms: usize, episode_seed: u64) -> Self {
+        Self {
+            prev_plan: vec![0.0; cfg.horizon * act_dim],
+            prev_action: vec![0.0; act_dim],
+            bandit: Bandit::new(arms, cfg.bandit_prior_std),
+            rng: Pcg64Mcg::seed_from_u64(cfg.seed ^ episode_seed.wrapping_mul(0x9e37_79b9)),
+        }
+    }
+}
+
+/// What one planning step computed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StepReport {
+    /// The action executed, T'_0.
+    pub action: Vec<f32>,
+    /// p_t: the fraction of rollouts that followed the BC arm.
+    pub p_bc: f64,
+    /// P(x_b >= x_c) for each extrinsic arm (None until both arms have a variance).
+    pub p_bc_ge: Vec<Option<f64>>,
+    /// Each rollout's arm (0 = BC).
+    pub rollout_arms: Vec<usize>,
+    /// Each rollout's return (predicted rewards + terminal value).
+    pub rollout_returns: Vec<f64>,
+    /// Mean rollout return of each arm this step (None for an arm no rollout followed).
+    pub arm_mean_returns: Vec<Option<f64>>,
+    /// Whether each rollout was kept by pruning.
+    pub kept: Vec<bool>,
+    /// Effective sample size of the MPPI weights.
+    pub effective_sample_size: f64,
+    /// The model state of the observation.
+    pub latent: Vec<f32>,
+}
+
+/// The planner over a model and arms (arm 0 is the BC policy).
+pub struct Planner<'a> {
+    /// Settings.
+    pub cfg: PlannerConfig,
+    /// The dynamics model.
+    pub model: &'a dyn DynamicsModel,
+    /// The arms; the first is the BC arm.
+    pub arms: Vec<&'a dyn ArmPolicy>,
+    /// Termination rule applied to decoded states.
+    pub termination: TerminationRule,
+    /// Reward computed from decoded next states instead of the model's (zero-shot).
+    pub reward_override: Option<RewardOverride>,
+}
+
+impl Planner<'_> {
+    /// A fresh [`PlannerState`] for an episode.
+    pub fn start_episode(&self, episode_seed: u64) -> PlannerState {
+        PlannerState::new(
+            &self.cfg,
+            self.model.act_dim(),
+            self.arms.len(),
+            episode_seed,
+        )
+    }
+
+    /// Plans one step from observation `obs`, updating `state`.
+    pub fn plan(&self, obs: &[f32], state: &mut PlannerState) -> StepReport {
+        let (n, h_len, a_dim) = (
+            self.cfg.rollouts.max(1),
+            self.cfg.horizon.max(1),
+            self.model.act_dim(),
+        );
+        let s_dim = self.model.state_dim();
+        let z0 = self.model.encode(obs);
+        let mut z: Vec<f32> = z0.iter().copied().cycle().take(n * s_dim).collect();
+        let arms_of: Vec<usize> = (0..n)
+            .map(|_| state.bandit.choose(&mut state.rng))
+            .collect();
+        let mut actions = vec![0.0f32; n * h_len * a_dim];
+        let mut prev: Vec<f32> = state
+            .prev_action
+            .iter()
+            .copied()
+            .cycle()
+            .take(n * a_dim)
+            .collect();
+        let mut returns = vec![0.0f64; n];
+        let mut done = vec![false; n];
+        let mut max_dis = vec![0.0f32; n];
+        let beta = self.cfg.beta as f32;
+        let needs_decode =
+            self.arms.len() > 1 || self.cfg.stop_at_termination || self.reward_override.is_some();
+        let mut obs_rows = if needs_decode {
+            self.model.decode(&z, n)
+        } else {
+            Vec::new()
+        };
+        for h in 0..h_len {
+            let mut step_actions = vec![0.0f32; n * a_dim];
+            for (k, arm) in self.arms.iter().enumerate() {
+                let rows: Vec<usize> = (0..n).filter(|&i| arms_of[i] == k).collect();
+                if rows.is_empty() {
+                    continue;
+                }
+                let pick = |src: &[f32], d: usize| {
+                    rows.iter()
+                        .flat_map(|&i| src[i * d..(i + 1) * d].iter().copied())
+                        .collect::<Vec<f32>>()
+                };
+                let o_dim = self.model.obs_dim();
+                let proposed = arm.propose(
+                    &pick(&z, s_dim),
+                    &pick(&obs_rows, if needs_decode { o_dim } else { 0 }),
+                    &pick(&prev, a_dim),
+                    rows.len(),
+                    &mut state.rng,
+                );
+                for (j, &i) in rows.iter().enumerate() {
+                    step_actions[i * a_dim..(i + 1) * a_dim]
+                        .copy_from_slice(&proposed[j * a_dim..(j + 1) * a_dim]);
+                }
+            }
+            // A[n,h] = (1 - beta) a_h + beta T_prev[min(h + 1, H - 1)]
+            let shifted = &state.prev_plan
+                [(h + 1).min(h_len - 1) * a_dim..((h + 1).min(h_len - 1) + 1) * a_dim];
+            for i in 0..n {
+                for j in 0..a_dim {
+                    let v = (1.0 - beta) * step_actions[i * a_dim + j] + beta * shifted[j];
+                    step_actions[i * a_dim + j] = v;
+                    actions[(i * h_len + h) * a_dim + j] = v;
+                }
+            }
+            let out = self.model.step(&z, &step_actions, n);
+            let next_obs = if needs_decode {
+                self.model.decode(&out.next_states, n)
+            } else {
+                Vec::new()
+            };
+            let o_dim = self.model.obs_dim();
+            for i in 0..n {
+                if done[i] {
+                    continue;
+                }
+                let mut r = out.rewards[i] as f64;
+                if let Some(o) = self.reward_override {
+                    let row: Vec<f64> = next_obs[i * o_dim..(i + 1) * o_dim]
+                        .iter()
+                        .map(|&x| x as f64)
+                        .collect();
+                    r = o.apply(r, &row);
+                }
+                returns[i] += r;
+                max_dis[i] = max_dis[i].max(out.disagreement.get(i).copied().unwrap_or(0.0));
+                if self.cfg.stop_at_termination {
+                    let row: Vec<f64> = next_obs[i * o_dim..(i + 1) * o_dim]
+                        .iter()
+                        .map(|&x| x as f64)
+                        .collect();
+                    done[i] = self.termination.is_terminal(&row);
+                }
+            }
+            z = out.next_states;
+            obs_rows = next_obs;
+            prev = step_actions;
+        }
+        // Terminal values of the rollouts that did not terminate, from their own arm.
+        for (k, arm) in self.arms.iter().enumerate() {
+            let rows: Vec<usize> = (0..n).filter(|&i| arms_of[i] == k && !done[i]).collect();
+            if rows.is_empty() {
+                continue;
+            }
+            let o_dim = self.model.obs_dim();
+            let zs: Vec<f32> = rows
+                .iter()
+                .flat_map(|&i| z[i * s_dim..(i + 1) * s_dim].iter().copied())
+                .collect();
+            let os: Vec<f32> = if needs_decode {
+                rows.iter()
+                    .flat_map(|&i| obs_rows[i * o_dim..(i + 1) * o_dim].iter().copied())
+                    .collect()
+            } else {
+                self.model.decode(&zs, rows.len())
+            };
+            let v = arm.value(&zs, &os, rows.len(), &mut state.rng);
+            for (j, &i) in rows.iter().enumerate() {
+                returns[i] += v[j] as f64;
+            }
+        }
+        // Bandit update with this step's returns per arm (Eq. 2).
+        let arm_returns: Vec<Vec<f64>> = (0..self.arms.len())
+            .map(|k| {
+                (0..n)
+                    .filter(|&i| arms_of[i] == k)
+                    .map(|i| returns[i])
+                    .collect()
+            })
+            .collect();
+        for (k, r) in arm_returns.iter().enumerate() {
+            state.bandit.arms[k].update(r);
+        }
+        // MOPP: keep the rollouts the ensemble agrees on most.
+        let mut kept = vec![true; n];
+        if let Some(f) = self.cfg.prune_keep_fraction {
+            let keep = ((n as f64 * f.clamp(0.0, 1.0)).ceil() as usize).max(1);
+            let mut order: Vec<usize> = (0..n).collect();
+            order.sort_by(|&a, &b| max_dis[a].total_cmp(&max_dis[b]));
+            kept = vec![false; n];
+            for &i in &order[..keep.min(n)] {
+                kept[i] = true;
+            }
+        }
+        let masked: Vec<f64> = (0..n)
+            .map(|i| {
+                if kept[i] {
+                    returns[i]
+                } else {
+                    f64::NEG_INFINITY
+                }
+            })
+            .collect();
+        let w = mppi_weights(&masked, self.cfg.kappa);
+        let plan = weighted_plan(&w, &actions, h_len * a_dim);
+        let action = plan[..a_dim].to_vec();
+        state.prev_plan = plan;
+        state.prev_action = action.clone();
+        StepReport {
+            action,
+            p_bc: arms_of.iter().filter(|&&k| k == 0).count() as f64 / n as f64,
+            p_bc_ge: (1..self.arms.len())
+                .map(|k| state.bandit.p_first_ge(k))
+                .collect(),
+            rollout_arms: arms_of,
+            rollout_returns: returns,
+            arm_mean_returns: arm_returns
+                .iter()
+                .map(|r| (!r.is_empty()).then(|| r.iter().sum::<f64>() / r.len() as f64))
+                .collect(),
+            kept,
+            effective_sample_size: effective_sample_size(&w),
+            latent: z0,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;
