@@ -2,9 +2,11 @@
 //! backend is burn's `Flex` with autodiff), plain f32 weights for inference, and safetensors
 //! files carrying weights, config and library version.
 
+pub mod infer;
 pub(crate) mod mlp;
 mod tensors;
 
+pub use infer::{DenseLayer, DenseMlp};
 pub use mlp::{Mlp, MlpConfig};
 pub use tensors::{NamedTensor, TensorFile, TensorFileError};
 

@@ -10,6 +10,7 @@
 //! comes back as a [`StepReport`] for recorders and logs.
 
 pub mod bandit;
+pub mod models;
 pub mod mppi;
 
 use rand::SeedableRng;
@@ -22,7 +23,7 @@ pub use mppi::{effective_sample_size, mppi_weights, weighted_plan};
 
 /// A batched dynamics model over model states (latent vectors, or observations for an
 /// observation-space model). Row `i` of a batch is stepped by ensemble head `i % heads()`.
-pub trait DynamicsModel {
+pub trait DynamicsModel: Sync {
     /// Size of a model state.
     fn state_dim(&self) -> usize;
     /// Size of an action.
@@ -52,7 +53,7 @@ pub struct ModelStep {
 }
 
 /// A policy that proposes actions inside rollouts, with the terminal value of its arm.
-pub trait ArmPolicy {
+pub trait ArmPolicy: Sync {
     /// Actions for `n` rows, given model states, their decoded observations, and each row's
     /// previous action (MBOP's BC conditions on it).
     fn propose(

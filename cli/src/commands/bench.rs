@@ -15,6 +15,29 @@ pub enum BenchCommand {
     Env(EnvArgs),
     /// SAC gradient steps per second (batch 256, 2x256 networks) and the whole training loop.
     Sac(SacArgs),
+    /// Planning step time for N in {100, 1000}, H in {5, 10, 15}, K_Q = 10, 2x256 MLPs, on
+    /// the latent model (latent 9) and the observation-space model (obs 11), 1 and 2 threads.
+    Plan(PlanArgs),
+}
+
+/// Arguments of `bench plan`.
+#[derive(Args)]
+pub struct PlanArgs {
+    /// Rollout counts.
+    #[arg(long, value_delimiter = ',', default_values_t = vec![100, 1000])]
+    rollouts: Vec<usize>,
+    /// Horizons.
+    #[arg(long, value_delimiter = ',', default_values_t = vec![5, 10, 15])]
+    horizons: Vec<usize>,
+    /// Thread counts.
+    #[arg(long, value_delimiter = ',', default_values_t = vec![1, 2])]
+    threads: Vec<usize>,
+    /// Planning steps timed per cell (after one warm-up step).
+    #[arg(long, default_value_t = 10)]
+    steps: usize,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
 }
 
 /// Arguments of `bench sac`.
@@ -72,6 +95,7 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
     match cmd {
         BenchCommand::Env(a) => env(a),
         BenchCommand::Sac(a) => sac(a),
+        BenchCommand::Plan(a) => plan(a),
     }
 }
 
@@ -228,6 +252,204 @@ fn sac(args: SacArgs) -> Result<()> {
             cfg.batch_size,
             cfg.hidden,
             act_ms
+        );
+    }
+    Ok(())
+}
+
+/// One cell of `bench plan`.
+#[derive(Serialize)]
+struct PlanFigure {
+    model: &'static str,
+    state_dim: usize,
+    rollouts: usize,
+    horizon: usize,
+    k_q: usize,
+    threads: usize,
+    ms_per_step: f64,
+    hz: f64,
+    mflop_per_step: f64,
+    gflop_per_sec: f64,
+    fraction_of_gemm_peak: f64,
+}
+
+fn plan(args: PlanArgs) -> Result<()> {
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicU64, Ordering};
+
+    use lmbope::dataset::ColumnStats;
+    use lmbope::nn::DenseMlp;
+    use lmbope::planner::models::{GaussianArm, LatentModel, ObservationModel, SacArm};
+    use lmbope::planner::{ArmPolicy, DynamicsModel, Planner, PlannerConfig};
+    use lmbope::task::TerminationRule;
+
+    // Hopper's sizes; random weights (speed does not depend on them).
+    let (obs, act, latent, k_q) = (11usize, 3usize, 9usize, 10usize);
+    let counter = Arc::new(AtomicU64::new(0));
+    let net = |dims: &[usize], seed: u64| {
+        let mut m = DenseMlp::random(dims, seed);
+        m.counter = Some(counter.clone());
+        m
+    };
+    let stats = |d: usize| ColumnStats {
+        mean: vec![0.0; d],
+        std: vec![1.0; d],
+    };
+    let h = 256;
+    let latent_model = LatentModel {
+        obs_stats: stats(obs),
+        reward_stats: stats(1),
+        encoder: net(&[obs, h, h, latent], 1),
+        decoder: net(&[latent, h, h, obs], 2),
+        heads: vec![net(&[latent + act, h, h, latent + 1], 3)],
+        with_disagreement: false,
+        parallel: true,
+    };
+    let obs_model = ObservationModel {
+        obs_stats: stats(obs),
+        delta_stats: stats(obs),
+        reward_stats: stats(1),
+        heads: vec![net(&[obs + act, h, h, obs + 1], 4)],
+        with_disagreement: false,
+        parallel: true,
+    };
+    let bc = |input: usize, uses_prev: bool, reads_obs: bool, seed: u64| GaussianArm {
+        policy: net(
+            &[input + if uses_prev { act } else { 0 }, h, h, 2 * act],
+            seed,
+        ),
+        critic: Some(net(&[input + act, h, h, 1], seed + 100)),
+        k_q,
+        sigma_m: 1.0,
+        value_samples: k_q,
+        uses_prev_action: uses_prev,
+        reads_observations: reads_obs,
+        low: vec![-1.0; act],
+        high: vec![1.0; act],
+        parallel: true,
+    };
+    let sac_arm = |critic_in: usize, seed: u64| {
+        let mut arm = SacArm {
+            trunk: net(&[obs, h, h], seed),
+            heads: net(&[h, 2 * act], seed + 1),
+            log_std_range: (-20.0, 2.0),
+            critic: Some(net(&[critic_in + act, h, h, 1], seed + 2)),
+            value_samples: k_q,
+            parallel: true,
+        };
+        arm.trunk.layers.truncate(2);
+        arm
+    };
+    let (bc_latent, bc_obs) = (bc(latent, false, false, 10), bc(obs, true, true, 20));
+    let (ext_latent, ext_obs) = (sac_arm(latent, 30), sac_arm(obs, 40));
+
+    // The practical peak: a 256x256 layer on 1024 rows (inputs and weights stay in cache), the
+    // best of five rounds, on 1 and on 2 threads.
+    let peak = |threads: usize| -> Result<f64> {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()?;
+        let layer = DenseMlp::random(&[h, h], 99);
+        let rows = 1024;
+        let x = vec![0.5f32; rows * h];
+        let reps = 50;
+        let mut best = 0.0f64;
+        for _ in 0..5 {
+            let t = Instant::now();
+            for _ in 0..reps {
+                std::hint::black_box(pool.install(|| layer.forward_par(&x, rows, true)));
+            }
+            best = best.max(2.0 * (rows * h * h * reps) as f64 / t.elapsed().as_secs_f64() / 1e9);
+        }
+        Ok(best)
+    };
+    let peaks: Vec<(usize, f64)> = args
+        .threads
+        .iter()
+        .map(|&t| Ok((t, peak(t)?)))
+        .collect::<Result<_>>()?;
+
+    let mut figures = Vec::new();
+    let variants: [(&'static str, &dyn DynamicsModel, [&dyn ArmPolicy; 2]); 2] = [
+        (
+            "latent (L-MBOP-E)",
+            &latent_model,
+            [&bc_latent, &ext_latent],
+        ),
+        ("observation (MBOP-E)", &obs_model, [&bc_obs, &ext_obs]),
+    ];
+    for (name, model, arms) in variants {
+        for &n in &args.rollouts {
+            for &hz in &args.horizons {
+                for &(threads, peak_gflops) in &peaks {
+                    let pool = rayon::ThreadPoolBuilder::new()
+                        .num_threads(threads)
+                        .build()?;
+                    let planner = Planner {
+                        cfg: PlannerConfig {
+                            rollouts: n,
+                            horizon: hz,
+                            ..Default::default()
+                        },
+                        model,
+                        arms: arms.to_vec(),
+                        termination: TerminationRule::Hopper,
+                        reward_override: None,
+                    };
+                    let mut state = planner.start_episode(0);
+                    let o = vec![0.1f32; obs];
+                    pool.install(|| planner.plan(&o, &mut state));
+                    counter.store(0, Ordering::Relaxed);
+                    let t = Instant::now();
+                    for _ in 0..args.steps {
+                        std::hint::black_box(pool.install(|| planner.plan(&o, &mut state)));
+                    }
+                    let secs = t.elapsed().as_secs_f64() / args.steps as f64;
+                    let flop = 2.0 * counter.load(Ordering::Relaxed) as f64 / args.steps as f64;
+                    let gflops = flop / secs / 1e9;
+                    let fig = PlanFigure {
+                        model: name,
+                        state_dim: model.state_dim(),
+                        rollouts: n,
+                        horizon: hz,
+                        k_q,
+                        threads,
+                        ms_per_step: secs * 1e3,
+                        hz: 1.0 / secs,
+                        mflop_per_step: flop / 1e6,
+                        gflop_per_sec: gflops,
+                        fraction_of_gemm_peak: gflops / peak_gflops,
+                    };
+                    if !args.json {
+                        println!(
+                            "{:<22} N {:>5} H {:>3} thr {}: {:>8.2} ms/step {:>7.1} Hz {:>8.1} MFLOP {:>6.1} GFLOP/s ({:.0}% of GEMM peak {:.1})",
+                            fig.model,
+                            n,
+                            hz,
+                            threads,
+                            fig.ms_per_step,
+                            fig.hz,
+                            fig.mflop_per_step,
+                            gflops,
+                            100.0 * fig.fraction_of_gemm_peak,
+                            peak_gflops
+                        );
+                    }
+                    figures.push(fig);
+                }
+            }
+        }
+    }
+    if args.json {
+        let peaks: Vec<serde_json::Value> = peaks
+            .iter()
+            .map(|(t, g)| serde_json::json!({"threads": t, "gemm_gflop_per_sec": g}))
+            .collect();
+        println!(
+            "{}",
+            serde_json::to_string_pretty(
+                &serde_json::json!({"gemm_peak": peaks, "cells": figures})
+            )?
         );
     }
     Ok(())

@@ -1,0 +1,220 @@
+//! Batched MLP inference in plain f32 on the `gemm` crate (the GEMM kernels burn-flex uses),
+//! for the planner's hot loop: one `x W + b` GEMM and an in-place ReLU per layer, no autodiff
+//! graph, no allocation per layer beyond two reused buffers. Weights come from trained burn
+//! modules through named tensors (`PREFIX.i.weight` (out, in), `PREFIX.i.bias`).
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use rayon::prelude::*;
+
+use super::NamedTensor;
+
+/// One dense layer, weight stored (in, out) row-major for `x W`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DenseLayer {
+    /// Input size.
+    pub inp: usize,
+    /// Output size.
+    pub out: usize,
+    /// (in, out), row-major.
+    pub weight: Vec<f32>,
+    /// (out).
+    pub bias: Vec<f32>,
+}
+
+/// An MLP with ReLU between layers and a linear output.
+#[derive(Debug, Clone, Default)]
+pub struct DenseMlp {
+    /// The layers in order.
+    pub layers: Vec<DenseLayer>,
+    /// When set, every forward pass adds its multiply-adds here (for FLOP counts).
+    pub counter: Option<Arc<AtomicU64>>,
+}
+
+impl PartialEq for DenseMlp {
+    fn eq(&self, other: &Self) -> bool {
+        self.layers == other.layers
+    }
+}
+
+/// Rows per parallel block: below this a second thread costs more than it saves.
+const MIN_ROWS_PER_THREAD: usize = 64;
+
+impl DenseMlp {
+    /// Random weights (uniform in +-1/sqrt(in), as PyTorch's default), for benchmarks and tests.
+    pub fn random(dims: &[usize], seed: u64) -> Self {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);
+        let layers = dims
+            .windows(2)
+            .map(|w| {
+                let k = 1.0 / (w[0] as f32).sqrt();
+                DenseLayer {
+                    inp: w[0],
+                    out: w[1],
+                    weight: (0..w[0] * w[1]).map(|_| rng.random_range(-k..k)).collect(),
+                    bias: (0..w[1]).map(|_| rng.random_range(-k..k)).collect(),
+                }
+            })
+            .collect();
+        Self {
+            layers,
+            counter: None,
+        }
+    }
+
+    /// From named tensors `PREFIX.i.weight` (out, in) / `PREFIX.i.bias`, i = 0.. while present.
+    pub fn from_named(prefix: &str, tensors: &[NamedTensor]) -> Result<Self, String> {
+        let mut layers = Vec::new();
+        for i in 0.. {
+            let Some(w) = tensors
+                .iter()
+                .find(|t| t.name == format!("{prefix}.{i}.weight"))
+            else {
+                break;
+            };
+            let b = tensors
+                .iter()
+                .find(|t| t.name == format!("{prefix}.{i}.bias"))
+                .ok_or_else(|| format!("no tensor {prefix}.{i}.bias"))?;
+            let [out, inp] = w.shape[..] else {
+                return Err(format!("{}: expected 2 dims", w.name));
+            };
+            if b.shape != [out] {
+                return Err(format!("{}: shape {:?}, expected [{out}]", b.name, b.shape));
+            }
+            let mut weight = vec![0.0; inp * out];
+            for o in 0..out {
+                for j in 0..inp {
+                    weight[j * out + o] = w.data[o * inp + j];
+                }
+            }
+            layers.push(DenseLayer {
+                inp,
+                out,
+                weight,
+                bias: b.data.clone(),
+            });
+        }
+        if layers.is_empty() {
+            return Err(format!("no tensor {prefix}.0.weight"));
+        }
+        Ok(Self {
+            layers,
+            counter: None,
+        })
+    }
+
+    /// Input size.
+    pub fn input(&self) -> usize {
+        self.layers[0].inp
+    }
+
+    /// Output size.
+    pub fn output(&self) -> usize {
+        self.layers.last().map_or(0, |l| l.out)
+    }
+
+    /// Multiply-adds of one row's forward pass.
+    pub fn macs_per_row(&self) -> usize {
+        self.layers.iter().map(|l| l.inp * l.out).sum()
+    }
+
+    /// Forward pass of `n` rows on the calling thread.
+    pub fn forward(&self, x: &[f32], n: usize) -> Vec<f32> {
+        if let Some(c) = &self.counter {
+            c.fetch_add((n * self.macs_per_row()) as u64, Ordering::Relaxed);
+        }
+        let mut cur = x.to_vec();
+        let mut next = Vec::new();
+        let last = self.layers.len() - 1;
+        for (i, l) in self.layers.iter().enumerate() {
+            next.clear();
+            for _ in 0..n {
+                next.extend_from_slice(&l.bias);
+            }
+            // SAFETY: `cur` is n x inp, `l.weight` inp x out and `next` n x out, all row-major
+            // with the strides given; the three buffers do not overlap.
+            unsafe {
+                gemm::gemm(
+                    n,
+                    l.out,
+                    l.inp,
+                    next.as_mut_ptr(),
+                    1,
+                    l.out as isize,
+                    true,
+                    cur.as_ptr(),
+                    1,
+                    l.inp as isize,
+                    l.weight.as_ptr(),
+                    1,
+                    l.out as isize,
+                    1.0,
+                    1.0,
+                    false,
+                    false,
+                    false,
+                    gemm::Parallelism::None,
+                );
+            }
+            if i < last {
+                next.iter_mut().for_each(|v| *v = v.max(0.0));
+            }
+            std::mem::swap(&mut cur, &mut next);
+        }
+        cur
+    }
+
+    /// Forward pass with the rows split over the current rayon pool when `parallel` and there
+    /// are enough rows.
+    pub fn forward_par(&self, x: &[f32], n: usize, parallel: bool) -> Vec<f32> {
+        let threads = rayon::current_num_threads();
+        if !parallel || threads < 2 || n < 2 * MIN_ROWS_PER_THREAD {
+            return self.forward(x, n);
+        }
+        let rows = n.div_ceil(threads);
+        let inp = self.input();
+        let parts: Vec<Vec<f32>> = x
+            .par_chunks(rows * inp)
+            .map(|c| self.forward(c, c.len() / inp))
+            .collect();
+        parts.concat()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::{CpuBackend, MlpConfig, tensor2, to_vec};
+
+    #[test]
+    fn gemm_forward_matches_burns_forward() {
+        let dev = Default::default();
+        let mlp = MlpConfig {
+            input: 11,
+            hidden: vec![256, 256],
+            output: 7,
+        }
+        .init::<CpuBackend>(&dev);
+        let infer = DenseMlp::from_named("net", &mlp.export("net")).expect("weights");
+        let n = 37;
+        let x: Vec<f32> = (0..n * 11)
+            .map(|i| ((i * 7919) % 113) as f32 / 50.0 - 1.0)
+            .collect();
+        let want = to_vec(mlp.forward(tensor2::<CpuBackend>(x.clone(), n, 11, &dev)));
+        let got = infer.forward(&x, n);
+        assert_eq!(got.len(), want.len());
+        for (a, b) in got.iter().zip(&want) {
+            assert!((a - b).abs() < 1e-4 * (1.0 + b.abs()), "{a} vs {b}");
+        }
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .expect("pool");
+        let x2: Vec<f32> = x.iter().cycle().take(300 * 11).copied().collect();
+        let par = pool.install(|| infer.forward_par(&x2, 300, true));
+        assert_eq!(par, infer.forward(&x2, 300));
+    }
+}
