@@ -54,7 +54,7 @@ parity: build $(REF_PY)
 
 ## minari-check: a dataset we write loads in Python's minari with identical arrays (throwaway venv)
 minari-check: build
-	@d=$$(mktemp -d) && $(PYTHON) -m venv $$d/venv && $$d/venv/bin/pip install -q "minari[hdf5]==0.5.4" && \
+	@d=$$(mktemp -d) && $(PYTHON) -m venv $$d/venv && $$d/venv/bin/pip install -q "minari[hdf5]==0.5.4" pillow && \
 	  $$d/venv/bin/python scripts/minari_roundtrip.py --bin target/debug/lmbope \
 	    --source $${SOURCE:-../shared/data/hopper/medium.hdf5}; rc=$$?; rm -rf $$d; exit $$rc
 

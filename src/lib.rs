@@ -8,6 +8,7 @@
 pub mod dataset;
 pub mod eval;
 pub mod generate;
+pub mod model;
 pub mod nn;
 pub mod planner;
 pub mod policy;

@@ -2,6 +2,8 @@
 
 use serde::{Deserialize, Serialize};
 
+pub mod model_quality;
+
 use std::path::Path;
 
 use crate::dataset::DatasetError;

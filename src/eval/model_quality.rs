@@ -1,0 +1,138 @@
+//! Model quality on held-out episodes, the paper's "reduced model uncertainty" made
+//! measurable: the H-step compounding error of predicted (decoded) states against the real
+//! trajectory, the reward error, and the ensemble disagreement, for any [`DynamicsModel`]
+//! (latent or observation-space) on the same transitions.
+
+use serde::{Deserialize, Serialize};
+
+use crate::dataset::Dataset;
+use crate::planner::DynamicsModel;
+
+/// Errors per step of the open-loop prediction.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CompoundingError {
+    /// Segments evaluated (start states).
+    pub segments: usize,
+    /// Mean squared error of decoded predicted observations after h = 1..H steps,
+    /// averaged over observation dimensions (raw, unstandardised units).
+    pub state_mse: Vec<f64>,
+    /// Mean absolute reward error at h = 1..H.
+    pub reward_mae: Vec<f64>,
+    /// Mean ensemble disagreement of the predictions at h = 1..H (0 with one head).
+    pub disagreement: Vec<f64>,
+}
+
+/// Predicts `horizon` steps open-loop from every `stride`-th step of each episode (where the
+/// episode has `horizon` steps left), applying the dataset's actions, and compares with what
+/// happened.
+pub fn compounding_error(
+    model: &dyn DynamicsModel,
+    ds: &Dataset,
+    horizon: usize,
+    stride: usize,
+) -> CompoundingError {
+    let (d, a) = (ds.obs_dim(), ds.act_dim());
+    let mut starts: Vec<(usize, usize)> = Vec::new();
+    for (i, e) in ds.episodes().enumerate() {
+        let mut t = 0;
+        while t + horizon <= e.len() {
+            starts.push((i, t));
+            t += stride.max(1);
+        }
+    }
+    let n = starts.len();
+    let s_dim = model.state_dim();
+    let mut z: Vec<f32> = Vec::with_capacity(n * s_dim);
+    for &(i, t) in &starts {
+        z.extend(model.encode(&ds.episode(i).observations[t * d..(t + 1) * d]));
+    }
+    let (mut mse, mut mae, mut dis) = (vec![0.0; horizon], vec![0.0; horizon], vec![0.0; horizon]);
+    for h in 0..horizon {
+        let actions: Vec<f32> = starts
+            .iter()
+            .flat_map(|&(i, t)| ds.episode(i).actions[(t + h) * a..(t + h + 1) * a].to_vec())
+            .collect();
+        let out = model.step(&z, &actions, n);
+        let pred = model.decode(&out.next_states, n);
+        for (k, &(i, t)) in starts.iter().enumerate() {
+            let e = ds.episode(i);
+            let real = &e.observations[(t + h + 1) * d..(t + h + 2) * d];
+            mse[h] += pred[k * d..(k + 1) * d]
+                .iter()
+                .zip(real)
+                .map(|(p, r)| ((p - r) as f64).powi(2))
+                .sum::<f64>()
+                / d as f64;
+            mae[h] += (out.rewards[k] - e.rewards[t + h]).abs() as f64;
+            dis[h] += out.disagreement.get(k).copied().unwrap_or(0.0) as f64;
+        }
+        z = out.next_states;
+    }
+    let m = n.max(1) as f64;
+    CompoundingError {
+        segments: n,
+        state_mse: mse.into_iter().map(|x| x / m).collect(),
+        reward_mae: mae.into_iter().map(|x| x / m).collect(),
+        disagreement: dis.into_iter().map(|x| x / m).collect(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dataset::tests::synthetic;
+    use crate::planner::ModelStep;
+
+    /// The synthetic dataset's observations count up by one per step: a model that adds one
+    /// is exact, one that stands still is off by h after h steps.
+    struct Counter(f32);
+
+    impl DynamicsModel for Counter {
+        fn state_dim(&self) -> usize {
+            2
+        }
+        fn act_dim(&self) -> usize {
+            1
+        }
+        fn obs_dim(&self) -> usize {
+            2
+        }
+        fn heads(&self) -> usize {
+            1
+        }
+        fn encode(&self, obs: &[f32]) -> Vec<f32> {
+            obs.to_vec()
+        }
+        fn decode(&self, s: &[f32], _n: usize) -> Vec<f32> {
+            s.to_vec()
+        }
+        fn step(&self, s: &[f32], _a: &[f32], n: usize) -> ModelStep {
+            let next = s
+                .chunks(2)
+                .flat_map(|r| [r[0] + self.0, r[1] - self.0])
+                .collect();
+            ModelStep {
+                next_states: next,
+                rewards: vec![1.0; n],
+                disagreement: vec![0.0; n],
+            }
+        }
+    }
+
+    #[test]
+    fn exact_models_have_no_error_and_errors_compound() {
+        let ds = synthetic(&[12, 9]);
+        let exact = compounding_error(&Counter(1.0), &ds, 4, 2);
+        assert!(exact.segments > 0);
+        assert!(
+            exact.state_mse.iter().all(|&e| e < 1e-9),
+            "{:?}",
+            exact.state_mse
+        );
+        assert!(exact.reward_mae.iter().all(|&e| e < 1e-9));
+        let still = compounding_error(&Counter(0.0), &ds, 4, 2);
+        for (h, e) in still.state_mse.iter().enumerate() {
+            assert!((e - ((h + 1) as f64).powi(2)).abs() < 1e-6, "h={h}: {e}");
+        }
+    }
+}

@@ -1,0 +1,373 @@
+//! The latent model of L-MBOP-E, trained jointly with
+//! `L = |e(s') - f_m(e(s), a)_z|^2 + l1 (r - f_m(e(s), a)_r)^2 + l2 |s - d(e(s))|^2`
+//! on standardised observations and rewards (statistics travel with the model). `e`'s output
+//! and `f_m`'s predicted latent are projected onto the unit hypersphere. The target `e(s')` is
+//! detached by default (`stop_gradient_target`), which keeps the encoder from shrinking the
+//! latent dynamics to a constant; set it false to let gradients flow through both sides.
+//! Row `i` of a batch trains head `i % K`. Validation loss on held-out episodes picks the best
+//! epoch and stops training early.
+
+use burn::module::{AutodiffModule, Module};
+use burn::optim::{AdamConfig, GradientsParams, Optimizer};
+use burn::prelude::{Backend, Tensor};
+use burn::tensor::backend::AutodiffBackend;
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_pcg::Pcg64Mcg;
+use serde::{Deserialize, Serialize};
+
+use crate::dataset::{ColumnStats, Dataset, Transitions};
+use crate::nn::{DenseMlp, Mlp, MlpConfig, tensor2, to_vec};
+use crate::planner::models::LatentModel;
+
+/// Settings of the latent model and its training.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LatentConfig {
+    /// Latent size. Default 9 (the paper's Fig. 2b).
+    pub latent_dim: usize,
+    /// Hidden sizes of encoder, decoder and each dynamics head. Default [256, 256].
+    pub hidden: Vec<usize>,
+    /// Dynamics heads K (sharing encoder and decoder). Default 1.
+    pub heads: usize,
+    /// Weight l1 of the reward term. Default 1.0.
+    pub reward_weight: f64,
+    /// Weight l2 of the reconstruction term. Default 1.0.
+    pub recon_weight: f64,
+    /// Detach the target e(s'). Default true.
+    pub stop_gradient_target: bool,
+    /// Adam learning rate. Default 1e-3.
+    pub learning_rate: f64,
+    /// Mini-batch size. Default 256.
+    pub batch_size: usize,
+    /// Passes over the training transitions at most. Default 40.
+    pub max_epochs: usize,
+    /// Stop after this many epochs without a better validation loss. Default 5.
+    pub patience: usize,
+    /// Fraction of episodes held out for validation. Default 0.1.
+    pub validation_fraction: f64,
+    /// Seed of initialisation, split and batches. Default 0.
+    pub seed: u64,
+}
+
+impl Default for LatentConfig {
+    fn default() -> Self {
+        Self {
+            latent_dim: 9,
+            hidden: vec![256, 256],
+            heads: 1,
+            reward_weight: 1.0,
+            recon_weight: 1.0,
+            stop_gradient_target: true,
+            learning_rate: 1e-3,
+            batch_size: 256,
+            max_epochs: 40,
+            patience: 5,
+            validation_fraction: 0.1,
+            seed: 0,
+        }
+    }
+}
+
+/// The latent model's networks.
+#[derive(Module, Debug)]
+pub struct LatentNet<B: Backend> {
+    /// e.
+    pub encoder: Mlp<B>,
+    /// d.
+    pub decoder: Mlp<B>,
+    /// f_m heads: (z, a) -> (z', r).
+    pub heads: Vec<Mlp<B>>,
+}
+
+fn sphere<B: Backend>(z: Tensor<B, 2>) -> Tensor<B, 2> {
+    let norm = z
+        .clone()
+        .powf_scalar(2.0)
+        .sum_dim(1)
+        .sqrt()
+        .add_scalar(1e-8);
+    z / norm
+}
+
+/// Loss terms of one evaluation.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct LatentLoss {
+    /// Latent prediction term.
+    pub latent: f64,
+    /// Reward term (unweighted).
+    pub reward: f64,
+    /// Reconstruction term (unweighted).
+    pub recon: f64,
+    /// The weighted total.
+    pub total: f64,
+}
+
+impl<B: Backend> LatentNet<B> {
+    /// Fresh networks.
+    pub fn new(cfg: &LatentConfig, obs_dim: usize, act_dim: usize, device: &B::Device) -> Self {
+        let mlp = |i, o| {
+            MlpConfig {
+                input: i,
+                hidden: cfg.hidden.clone(),
+                output: o,
+            }
+            .init(device)
+        };
+        Self {
+            encoder: mlp(obs_dim, cfg.latent_dim),
+            decoder: mlp(cfg.latent_dim, obs_dim),
+            heads: (0..cfg.heads.max(1))
+                .map(|_| mlp(cfg.latent_dim + act_dim, cfg.latent_dim + 1))
+                .collect(),
+        }
+    }
+
+    /// The joint loss on a batch of standardised (s, a, r, s'), rows split over the heads.
+    pub fn loss(
+        &self,
+        cfg: &LatentConfig,
+        s: Tensor<B, 2>,
+        a: Tensor<B, 2>,
+        r: Tensor<B, 2>,
+        s2: Tensor<B, 2>,
+    ) -> (Tensor<B, 1>, LatentLoss) {
+        let [n, _] = s.dims();
+        let k = self.heads.len();
+        let z = sphere(self.encoder.forward(s.clone()));
+        let mut target = sphere(self.encoder.forward(s2));
+        if cfg.stop_gradient_target {
+            target = target.detach();
+        }
+        let recon = (self.decoder.forward(z.clone()) - s)
+            .powf_scalar(2.0)
+            .sum_dim(1)
+            .mean();
+        let chunk = n.div_ceil(k);
+        let (mut lat, mut rew) = (Vec::new(), Vec::new());
+        for (h, head) in self.heads.iter().enumerate() {
+            let (lo, hi) = (h * chunk, ((h + 1) * chunk).min(n));
+            if lo >= hi {
+                continue;
+            }
+            let x = Tensor::cat(
+                vec![z.clone().slice([lo..hi]), a.clone().slice([lo..hi])],
+                1,
+            );
+            let out = head.forward(x);
+            let d = cfg.latent_dim;
+            let pz = sphere(out.clone().slice([0..hi - lo, 0..d]));
+            let pr = out.slice([0..hi - lo, d..d + 1]);
+            lat.push(
+                (pz - target.clone().slice([lo..hi]))
+                    .powf_scalar(2.0)
+                    .sum_dim(1),
+            );
+            rew.push((pr - r.clone().slice([lo..hi])).powf_scalar(2.0));
+        }
+        let lat = Tensor::cat(lat, 0).mean();
+        let rew = Tensor::cat(rew, 0).mean();
+        let total = lat.clone()
+            + rew.clone().mul_scalar(cfg.reward_weight)
+            + recon.clone().mul_scalar(cfg.recon_weight);
+        let v = |t: Tensor<B, 1>| to_vec(t)[0] as f64;
+        let parts = LatentLoss {
+            latent: v(lat),
+            reward: v(rew),
+            recon: v(recon),
+            total: v(total.clone()),
+        };
+        (total, parts)
+    }
+}
+
+/// A trained latent model with the statistics it was trained with.
+#[derive(Debug, Clone)]
+pub struct TrainedLatent<B: Backend> {
+    /// The networks.
+    pub net: LatentNet<B>,
+    /// Observation statistics.
+    pub obs_stats: ColumnStats,
+    /// Reward statistics.
+    pub reward_stats: ColumnStats,
+    /// (epoch, train loss, validation loss) per epoch.
+    pub curve: Vec<(usize, LatentLoss, LatentLoss)>,
+}
+
+/// Standardised batch tensors of the transitions `idx`.
+fn batch<B: Backend>(
+    t: &Transitions,
+    idx: &[usize],
+    os: &ColumnStats,
+    rs: &ColumnStats,
+    dev: &B::Device,
+) -> [Tensor<B, 2>; 4] {
+    let (d, a) = (t.obs_dim, t.act_dim);
+    let mut s = Vec::with_capacity(idx.len() * d);
+    let mut s2 = Vec::with_capacity(idx.len() * d);
+    let mut act = Vec::with_capacity(idx.len() * a);
+    let mut r = Vec::with_capacity(idx.len());
+    for &i in idx {
+        let mut row = t.obs[i * d..(i + 1) * d].to_vec();
+        os.standardize(&mut row);
+        s.extend(row);
+        let mut row = t.next_obs[i * d..(i + 1) * d].to_vec();
+        os.standardize(&mut row);
+        s2.extend(row);
+        act.extend_from_slice(&t.actions[i * a..(i + 1) * a]);
+        r.push(((t.rewards[i] as f64 - rs.mean[0]) / rs.std[0]) as f32);
+    }
+    let n = idx.len();
+    [
+        tensor2(s, n, d, dev),
+        tensor2(act, n, a, dev),
+        tensor2(r, n, 1, dev),
+        tensor2(s2, n, d, dev),
+    ]
+}
+
+/// Trains the latent model on `ds` (episodes split into train / validation), keeping the
+/// networks of the best validation epoch. `on_epoch` sees each epoch's losses.
+pub fn train_latent<B: AutodiffBackend>(
+    ds: &Dataset,
+    cfg: &LatentConfig,
+    device: &B::Device,
+    on_epoch: &mut dyn FnMut(usize, &LatentLoss, &LatentLoss),
+) -> TrainedLatent<B::InnerBackend> {
+    B::seed(device, cfg.seed);
+    let stats = ds.stats();
+    let (os, rs) = (stats.observations, stats.rewards);
+    let (train, val) = ds.split(cfg.validation_fraction, cfg.seed);
+    let (tt, vt) = (train.transitions(), val.transitions());
+    let mut net = LatentNet::<B>::new(cfg, ds.obs_dim(), ds.act_dim(), device);
+    let mut opt = AdamConfig::new().init::<B, LatentNet<B>>();
+    let mut rng = Pcg64Mcg::seed_from_u64(cfg.seed ^ 0x1a7e);
+    let mut best: Option<(f64, LatentNet<B::InnerBackend>)> = None;
+    let mut since_best = 0;
+    let mut curve = Vec::new();
+    let val_idx: Vec<usize> = (0..vt.len()).collect();
+    for epoch in 0..cfg.max_epochs {
+        let mut order: Vec<usize> = (0..tt.len()).collect();
+        order.shuffle(&mut rng);
+        let mut sum = LatentLoss::default();
+        let mut batches = 0;
+        for idx in order.chunks(cfg.batch_size.max(1)) {
+            let [s, a, r, s2] = batch::<B>(&tt, idx, &os, &rs, device);
+            let (loss, parts) = net.loss(cfg, s, a, r, s2);
+            let grads = GradientsParams::from_grads(loss.backward(), &net);
+            net = opt.step(cfg.learning_rate, net, grads);
+            sum.latent += parts.latent;
+            sum.reward += parts.reward;
+            sum.recon += parts.recon;
+            sum.total += parts.total;
+            batches += 1;
+        }
+        let b = batches.max(1) as f64;
+        let train_loss = LatentLoss {
+            latent: sum.latent / b,
+            reward: sum.reward / b,
+            recon: sum.recon / b,
+            total: sum.total / b,
+        };
+        let valid = net.valid();
+        let val_loss = if vt.is_empty() {
+            train_loss
+        } else {
+            let mut acc = LatentLoss::default();
+            let mut nb = 0.0;
+            for idx in val_idx.chunks(4096) {
+                let [s, a, r, s2] = batch::<B::InnerBackend>(&vt, idx, &os, &rs, device);
+                let (_, p) = valid.loss(cfg, s, a, r, s2);
+                let w = idx.len() as f64;
+                acc.latent += p.latent * w;
+                acc.reward += p.reward * w;
+                acc.recon += p.recon * w;
+                acc.total += p.total * w;
+                nb += w;
+            }
+            LatentLoss {
+                latent: acc.latent / nb,
+                reward: acc.reward / nb,
+                recon: acc.recon / nb,
+                total: acc.total / nb,
+            }
+        };
+        on_epoch(epoch, &train_loss, &val_loss);
+        curve.push((epoch, train_loss, val_loss));
+        if best.as_ref().is_none_or(|(l, _)| val_loss.total < *l) {
+            best = Some((val_loss.total, valid));
+            since_best = 0;
+        } else {
+            since_best += 1;
+            if since_best >= cfg.patience {
+                break;
+            }
+        }
+    }
+    let net = best.map(|(_, n)| n).unwrap_or_else(|| net.valid());
+    TrainedLatent {
+        net,
+        obs_stats: os,
+        reward_stats: rs,
+        curve,
+    }
+}
+
+impl<B: Backend> TrainedLatent<B> {
+    /// The planner's inference model (GEMM weights).
+    pub fn to_planner_model(&self, parallel: bool) -> Result<LatentModel, String> {
+        Ok(LatentModel {
+            obs_stats: self.obs_stats.clone(),
+            reward_stats: self.reward_stats.clone(),
+            encoder: DenseMlp::from_named("e", &self.net.encoder.export("e"))?,
+            decoder: DenseMlp::from_named("d", &self.net.decoder.export("d"))?,
+            heads: self
+                .net
+                .heads
+                .iter()
+                .enumerate()
+                .map(|(k, h)| DenseMlp::from_named(&format!("f{k}"), &h.export(&format!("f{k}"))))
+                .collect::<Result<_, _>>()?,
+            with_disagreement: self.net.heads.len() > 1,
+            parallel,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dataset::tests::synthetic;
+    use crate::nn::TrainBackend;
+    use crate::planner::DynamicsModel;
+
+    #[test]
+    fn training_lowers_the_validation_loss_and_exports_consistently() {
+        let ds = synthetic(&[30, 25, 40, 35, 30, 20, 45, 30, 25, 30]);
+        let cfg = LatentConfig {
+            latent_dim: 3,
+            hidden: vec![32, 32],
+            heads: 2,
+            max_epochs: 15,
+            patience: 20,
+            batch_size: 32,
+            ..Default::default()
+        };
+        let dev = Default::default();
+        let t = train_latent::<TrainBackend>(&ds, &cfg, &dev, &mut |_, _, _| {});
+        let first = t.curve.first().expect("epochs").2.total;
+        let best = t
+            .curve
+            .iter()
+            .map(|c| c.2.total)
+            .fold(f64::INFINITY, f64::min);
+        assert!(best < 0.5 * first, "validation loss {first} -> {best}");
+        let m = t.to_planner_model(false).expect("export");
+        let z = m.encode(&[1.0, -1.0]);
+        assert!((z.iter().map(|v| v * v).sum::<f32>() - 1.0).abs() < 1e-4);
+        assert_eq!(m.heads(), 2);
+        let out = m.step(&z, &[0.5], 1);
+        assert_eq!((out.next_states.len(), out.rewards.len()), (3, 1));
+        assert!(out.rewards[0].is_finite());
+    }
+}
