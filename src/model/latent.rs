@@ -151,7 +151,7 @@ impl<B: Backend> LatentNet<B> {
                 continue;
             }
             let x = Tensor::cat(
-                vec![z.clone().slice([lo..hi]), a.clone().slice([lo..hi])],
+                vec![z.clone().narrow(0, lo, hi - lo), a.clone().narrow(0, lo, hi - lo)],
                 1,
             );
             let out = head.forward(x);
@@ -159,11 +159,11 @@ impl<B: Backend> LatentNet<B> {
             let pz = sphere(out.clone().slice([0..hi - lo, 0..d]));
             let pr = out.slice([0..hi - lo, d..d + 1]);
             lat.push(
-                (pz - target.clone().slice([lo..hi]))
+                (pz - target.clone().narrow(0, lo, hi - lo))
                     .powf_scalar(2.0)
                     .sum_dim(1),
             );
-            rew.push((pr - r.clone().slice([lo..hi])).powf_scalar(2.0));
+            rew.push((pr - r.clone().narrow(0, lo, hi - lo)).powf_scalar(2.0));
         }
         let lat = Tensor::cat(lat, 0).mean();
         let rew = Tensor::cat(rew, 0).mean();
