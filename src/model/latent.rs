@@ -151,7 +151,10 @@ impl<B: Backend> LatentNet<B> {
                 continue;
             }
             let x = Tensor::cat(
-                vec![z.clone().narrow(0, lo, hi - lo), a.clone().narrow(0, lo, hi - lo)],
+                vec![
+                    z.clone().narrow(0, lo, hi - lo),
+                    a.clone().narrow(0, lo, hi - lo),
+                ],
                 1,
             );
             let out = head.forward(x);
@@ -235,6 +238,7 @@ pub fn train_latent<B: AutodiffBackend>(
     on_epoch: &mut dyn FnMut(usize, &LatentLoss, &LatentLoss),
 ) -> TrainedLatent<B::InnerBackend> {
     B::seed(device, cfg.seed);
+    crate::nn::flush_denormals_on_this_thread();
     let stats = ds.stats();
     let (os, rs) = (stats.observations, stats.rewards);
     let (train, val) = ds.split(cfg.validation_fraction, cfg.seed);

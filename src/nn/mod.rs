@@ -35,3 +35,21 @@ pub fn to_vec<B: Backend, const D: usize>(t: Tensor<B, D>) -> Vec<f32> {
         .into_vec::<f32>()
         .unwrap_or_default()
 }
+
+/// Sets flush-to-zero and denormals-are-zero on the calling thread (x86-64 SSE control
+/// register). Long training runs leave Adam moments of parameters with zero gradient (dead
+/// ReLU units) decaying into subnormal floats, whose arithmetic is many times slower; flushing
+/// them to zero changes results only below 1e-38. Other CPUs: no-op.
+pub fn flush_denormals_on_this_thread() {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let mut csr: u32 = 0;
+        // SAFETY: reads and writes the SSE control/status register of this thread only; the
+        // bits set (FTZ 15, DAZ 6) do not unmask any floating-point exception.
+        unsafe {
+            std::arch::asm!("stmxcsr [{}]", in(reg) &mut csr, options(nostack));
+            csr |= 0x8040;
+            std::arch::asm!("ldmxcsr [{}]", in(reg) &csr, options(nostack));
+        }
+    }
+}

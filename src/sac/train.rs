@@ -137,6 +137,7 @@ pub fn train_sac<B: AutodiffBackend>(
     on_event: &mut dyn FnMut(TrainEvent),
 ) -> Result<SacRun, SacRunError> {
     cfg.validate().map_err(SacRunError::Config)?;
+    crate::nn::flush_denormals_on_this_thread();
     for sub in ["actors", "episodes"] {
         std::fs::create_dir_all(dir.join(sub)).map_err(|e| io_err(dir, e))?;
     }

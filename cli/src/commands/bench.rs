@@ -201,6 +201,7 @@ fn sac(args: SacArgs) -> Result<()> {
     use lmbope::nn::TrainBackend;
     use lmbope::sac::{ReplayBuffer, SacConfig, SacLearner};
     use rand::SeedableRng;
+    lmbope::nn::flush_denormals_on_this_thread();
     let mut task = make(&args.task)?;
     let spec = task.spec().clone();
     let cfg = SacConfig::default();
@@ -343,16 +344,17 @@ fn plan(args: PlanArgs) -> Result<()> {
     let (bc_latent, bc_obs) = (bc(latent, false, false, 10), bc(obs, true, true, 20));
     let (ext_latent, ext_obs) = (sac_arm(latent, 30), sac_arm(obs, 40));
 
-    // The practical peak: a 256x256 layer on 1024 rows (inputs and weights stay in cache), the
-    // best of five rounds, on 1 and on 2 threads.
+    // The practical peak: a 256x256 layer on 256 rows per thread (inputs, weights and outputs
+    // stay in cache), the best of five rounds. The machine's clock is not visible from inside
+    // its VM, so no theoretical peak is claimed.
     let peak = |threads: usize| -> Result<f64> {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .build()?;
         let layer = DenseMlp::random(&[h, h], 99);
-        let rows = 1024;
+        let rows = 256 * threads;
         let x = vec![0.5f32; rows * h];
-        let reps = 50;
+        let reps = 400 / threads;
         let mut best = 0.0f64;
         for _ in 0..5 {
             let t = Instant::now();

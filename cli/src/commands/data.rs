@@ -252,8 +252,13 @@ fn generate(a: GenerateArgs) -> Result<()> {
     bar.finish_and_clear();
     for act in &summary.actors {
         println!(
-            "actor {:<14} step {:>8}  return {:>9.1}  score {:>6.1}  {}",
-            act.quality, act.train_steps, act.eval_return, act.normalized_score, act.file
+            "actor {:<14} step {:>8}  return {:>9.1} (re-measured {:>9.1})  score {:>6.1}  {}",
+            act.quality,
+            act.train_steps,
+            act.eval_return,
+            act.measured_return,
+            act.normalized_score,
+            act.file
         );
     }
     for d in &summary.datasets {
