@@ -33,6 +33,18 @@ fn unstandardize(stats: &ColumnStats, x: &mut [f32]) {
     }
 }
 
+/// Row-wise concatenation `[x_i, y_i]` of two row-major arrays of `n` rows.
+fn concat_rows(x: &[f32], xd: usize, y: &[f32], yd: usize, n: usize) -> Vec<f32> {
+    (0..n)
+        .flat_map(|i| {
+            x[i * xd..(i + 1) * xd]
+                .iter()
+                .chain(&y[i * yd..(i + 1) * yd])
+                .copied()
+        })
+        .collect()
+}
+
 /// Rows `i` with `i % k == head`, gathered, stepped by `nets[head]`, and scattered back.
 fn per_head(nets: &[DenseMlp], input: &[f32], in_dim: usize, n: usize, parallel: bool) -> Vec<f32> {
     let k = nets.len().max(1);
@@ -126,14 +138,7 @@ impl DynamicsModel for LatentModel {
     }
     fn step(&self, states: &[f32], actions: &[f32], n: usize) -> ModelStep {
         let (zd, ad) = (self.state_dim(), self.act_dim());
-        let input: Vec<f32> = (0..n)
-            .flat_map(|i| {
-                states[i * zd..(i + 1) * zd]
-                    .iter()
-                    .chain(&actions[i * ad..(i + 1) * ad])
-                    .copied()
-            })
-            .collect();
+        let input = concat_rows(states, zd, actions, ad, n);
         let out = per_head(&self.heads, &input, zd + ad, n, self.parallel);
         let mut next = Vec::with_capacity(n * zd);
         let mut rewards = Vec::with_capacity(n);
@@ -197,14 +202,7 @@ impl DynamicsModel for ObservationModel {
     fn step(&self, states: &[f32], actions: &[f32], n: usize) -> ModelStep {
         let (sd, ad) = (self.state_dim(), self.act_dim());
         let s_std = standardize(&self.obs_stats, states);
-        let input: Vec<f32> = (0..n)
-            .flat_map(|i| {
-                s_std[i * sd..(i + 1) * sd]
-                    .iter()
-                    .chain(&actions[i * ad..(i + 1) * ad])
-                    .copied()
-            })
-            .collect();
+        let input = concat_rows(&s_std, sd, actions, ad, n);
         let out = per_head(&self.heads, &input, sd + ad, n, self.parallel);
         let mut next = Vec::with_capacity(n * sd);
         let mut rewards = Vec::with_capacity(n);

@@ -151,9 +151,8 @@ impl SacActor {
         Ok(actor)
     }
 
-    /// Saves in the layout above, with `obs_dim`, `act_dim`, squashing constants and the
-    /// actor's metadata.
-    pub fn save(&self, path: &Path) -> Result<(), TensorFileError> {
+    /// The weights as named tensors in the layout above.
+    pub fn to_named(&self) -> Vec<NamedTensor> {
         let mut tensors = Vec::new();
         let mut push = |name: &str, d: &Dense| {
             tensors.push(NamedTensor {
@@ -172,6 +171,13 @@ impl SacActor {
         }
         push("mean", &self.mean);
         push("log_std", &self.log_std);
+        tensors
+    }
+
+    /// Saves in the layout above, with `obs_dim`, `act_dim`, squashing constants and the
+    /// actor's metadata.
+    pub fn save(&self, path: &Path) -> Result<(), TensorFileError> {
+        let tensors = self.to_named();
         let mut metadata = self.metadata.clone();
         for (k, v) in [
             ("activation", "relu".to_string()),

@@ -108,24 +108,7 @@ impl<B: Backend> ActorNet<B> {
 
     /// An actor with the weights of `actor` (same sizes).
     pub fn from_sac_actor(self, actor: &SacActor, device: &B::Device) -> Result<Self, String> {
-        let mut tensors: Vec<NamedTensor> = Vec::new();
-        let mut push = |name: &str, d: &Dense| {
-            tensors.push(NamedTensor {
-                name: format!("{name}.weight"),
-                shape: vec![d.out, d.inp],
-                data: d.weight.clone(),
-            });
-            tensors.push(NamedTensor {
-                name: format!("{name}.bias"),
-                shape: vec![d.out],
-                data: d.bias.clone(),
-            });
-        };
-        for (i, h) in actor.hidden.iter().enumerate() {
-            push(&format!("hidden.{i}"), h);
-        }
-        push("mean", &actor.mean);
-        push("log_std", &actor.log_std);
+        let tensors = actor.to_named();
         Ok(Self {
             hidden: self
                 .hidden
