@@ -68,9 +68,16 @@ fn per_head(nets: &[DenseMlp], input: &[f32], in_dim: usize, n: usize, parallel:
 }
 
 /// Spread of the heads' predictions for each row: the mean over output dims of the standard
-/// deviation across heads (0 with one head). Costs a forward pass of every head on every row.
-fn disagreement(nets: &[DenseMlp], input: &[f32], n: usize, parallel: bool) -> Vec<f32> {
-    if nets.len() < 2 {
+/// deviation across heads (0 with one head, or when not `wanted`). Costs a forward pass of
+/// every head on every row.
+fn disagreement(
+    nets: &[DenseMlp],
+    input: &[f32],
+    n: usize,
+    parallel: bool,
+    wanted: bool,
+) -> Vec<f32> {
+    if !wanted || nets.len() < 2 {
         return vec![0.0; n];
     }
     let preds: Vec<Vec<f32>> = nets
@@ -149,11 +156,13 @@ impl DynamicsModel for LatentModel {
             );
         }
         l2_normalize_rows(&mut next, zd);
-        let disagreement = if self.with_disagreement {
-            disagreement(&self.heads, &input, n, self.parallel)
-        } else {
-            vec![0.0; n]
-        };
+        let disagreement = disagreement(
+            &self.heads,
+            &input,
+            n,
+            self.parallel,
+            self.with_disagreement,
+        );
         ModelStep {
             next_states: next,
             rewards,
@@ -215,11 +224,13 @@ impl DynamicsModel for ObservationModel {
                 (row[sd] as f64 * self.reward_stats.std[0] + self.reward_stats.mean[0]) as f32,
             );
         }
-        let disagreement = if self.with_disagreement {
-            disagreement(&self.heads, &input, n, self.parallel)
-        } else {
-            vec![0.0; n]
-        };
+        let disagreement = disagreement(
+            &self.heads,
+            &input,
+            n,
+            self.parallel,
+            self.with_disagreement,
+        );
         ModelStep {
             next_states: next,
             rewards,
