@@ -108,6 +108,7 @@ fn s(p: &Path) -> &str {
 
 #[test]
 fn small_file_reads_into_episodes() {
+    let _hdf5 = crate::util::hdf5_guard();
     let d = tmp();
     let p = d.path().join("small.hdf5");
     write_small(&p, 3, 4, 11, |_| {});
@@ -135,6 +136,7 @@ fn small_file_reads_into_episodes() {
 
 #[test]
 fn unmarked_boundaries_and_cut_data_end_episodes_truncated() {
+    let _hdf5 = crate::util::hdf5_guard();
     let d = tmp();
     let p = d.path().join("unmarked.hdf5");
     // Remove the flag at the end of episode 0: next_observations still shows the boundary.
@@ -152,6 +154,7 @@ fn unmarked_boundaries_and_cut_data_end_episodes_truncated() {
 
 #[test]
 fn without_next_observations_the_last_step_is_dropped() {
+    let _hdf5 = crate::util::hdf5_guard();
     let d = tmp();
     let p = d.path().join("nonext.hdf5");
     write_small(&p, 2, 4, 11, |a| {
@@ -168,6 +171,7 @@ fn without_next_observations_the_last_step_is_dropped() {
 
 #[test]
 fn missing_key_names_file_and_key() {
+    let _hdf5 = crate::util::hdf5_guard();
     let d = tmp();
     let p = d.path().join("nokey.hdf5");
     write_small(&p, 2, 4, 11, |a| a.keys.retain(|k| *k != "actions"));
@@ -184,6 +188,7 @@ fn missing_key_names_file_and_key() {
 
 #[test]
 fn arrays_of_different_lengths_are_refused() {
+    let _hdf5 = crate::util::hdf5_guard();
     let d = tmp();
     let p = d.path().join("lengths.hdf5");
     write_small(&p, 2, 4, 11, |a| a.rew = Array1::zeros(7));
@@ -200,6 +205,7 @@ fn arrays_of_different_lengths_are_refused() {
 
 #[test]
 fn nan_is_refused_with_its_place_unless_dropped() {
+    let _hdf5 = crate::util::hdf5_guard();
     let d = tmp();
     let p = d.path().join("nan.hdf5");
     write_small(&p, 3, 4, 11, |a| a.obs[[5, 2]] = f32::NAN);
@@ -234,6 +240,7 @@ fn nan_is_refused_with_its_place_unless_dropped() {
 
 #[test]
 fn dims_that_do_not_fit_the_task_are_refused() {
+    let _hdf5 = crate::util::hdf5_guard();
     let d = tmp();
     let p = d.path().join("dims.hdf5");
     write_small(&p, 2, 4, 5, |_| {});
@@ -248,6 +255,7 @@ fn dims_that_do_not_fit_the_task_are_refused() {
 
 #[test]
 fn empty_truncated_and_foreign_files_are_refused() {
+    let _hdf5 = crate::util::hdf5_guard();
     let d = tmp();
     let p = d.path().join("empty.hdf5");
     write_small(&p, 0, 4, 11, |_| {});
@@ -298,6 +306,7 @@ fn same_episodes(a: &Dataset, b: &Dataset) {
 
 #[test]
 fn minari_and_d4rl_round_trip() {
+    let _hdf5 = crate::util::hdf5_guard();
     let d = tmp();
     let p = d.path().join("src.hdf5");
     write_small(&p, 5, 6, 11, |_| {});
@@ -333,6 +342,7 @@ fn minari_and_d4rl_round_trip() {
 
 #[test]
 fn convert_command_writes_minari_folder() {
+    let _hdf5 = crate::util::hdf5_guard();
     let d = tmp();
     let p = d.path().join("src.hdf5");
     write_small(&p, 2, 3, 11, |_| {});
@@ -355,6 +365,7 @@ fn convert_command_writes_minari_folder() {
 /// `data info` on every file of the reference data agrees with its manifest.
 #[test]
 fn reference_data_matches_its_manifest() {
+    let _hdf5 = crate::util::hdf5_guard();
     let Some(root) = shared_data() else { return };
     for task in ["hopper", "walker2d"] {
         let manifest: serde_json::Value = serde_json::from_str(

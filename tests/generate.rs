@@ -173,6 +173,7 @@ fn check_outputs(out: &Path) {
 
 #[test]
 fn generate_makes_five_datasets_and_four_actors() {
+    let _hdf5 = crate::util::hdf5_guard();
     let d = tempfile::tempdir().expect("tempdir");
     let out = d.path().join("gen");
     let cfg = write_config(d.path());
@@ -191,6 +192,7 @@ fn generate_makes_five_datasets_and_four_actors() {
 
 #[test]
 fn a_killed_generate_resumes() {
+    let _hdf5 = crate::util::hdf5_guard();
     let d = tempfile::tempdir().expect("tempdir");
     let out = d.path().join("gen");
     let cfg = write_config(d.path());
@@ -214,4 +216,24 @@ fn a_killed_generate_resumes() {
     let printed = lmbope_ok(&args);
     assert!(printed.contains("summary:"), "{printed}");
     check_outputs(&out);
+}
+
+/// Every generate config in experiments/ parses with the documented keys.
+#[test]
+fn experiment_generate_configs_parse() {
+    let dir = crate::util::repo().join("experiments");
+    let mut n = 0;
+    for e in std::fs::read_dir(&dir).expect("experiments/") {
+        let p = e.expect("entry").path();
+        if p.file_name()
+            .is_some_and(|f| f.to_string_lossy().starts_with("generate_"))
+        {
+            let text = std::fs::read_to_string(&p).expect("read");
+            let f: lmbope::generate::GenerateFile =
+                toml::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+            f.sac.validate().expect("valid sac settings");
+            n += 1;
+        }
+    }
+    assert!(n >= 1);
 }

@@ -51,3 +51,11 @@ pub fn shared_data() -> Option<PathBuf> {
     eprintln!("SKIPPED: {msg}");
     None
 }
+
+/// Serialises the tests that open HDF5 files in this process: run side by side on several
+/// threads, HDF5 1.10 sometimes refused to open a test's freshly written file ("unable to lock
+/// file", errno 11) although no other handle of that file was open.
+pub fn hdf5_guard() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|p| p.into_inner())
+}
