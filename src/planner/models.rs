@@ -8,7 +8,7 @@ use rand_pcg::Pcg64Mcg;
 
 use super::{ArmPolicy, DynamicsModel, ModelStep};
 use crate::dataset::ColumnStats;
-use crate::nn::DenseMlp;
+use crate::nn::{DenseMlp, NamedTensor};
 
 /// Projects each row of `x` (rows of `d`) onto the unit hypersphere.
 pub fn l2_normalize_rows(x: &mut [f32], d: usize) {
@@ -24,6 +24,11 @@ fn standardize(stats: &ColumnStats, x: &[f32]) -> Vec<f32> {
         .enumerate()
         .map(|(i, &v)| ((v as f64 - stats.mean[i % d]) / stats.std[i % d]) as f32)
         .collect()
+}
+
+/// A standardised reward back in the dataset's units.
+fn reward_of(stats: &ColumnStats, standardized: f32) -> f32 {
+    (standardized as f64 * stats.std[0] + stats.mean[0]) as f32
 }
 
 fn unstandardize(stats: &ColumnStats, x: &mut [f32]) {
@@ -151,9 +156,7 @@ impl DynamicsModel for LatentModel {
         let mut rewards = Vec::with_capacity(n);
         for row in out.chunks(zd + 1) {
             next.extend_from_slice(&row[..zd]);
-            rewards.push(
-                (row[zd] as f64 * self.reward_stats.std[0] + self.reward_stats.mean[0]) as f32,
-            );
+            rewards.push(reward_of(&self.reward_stats, row[zd]));
         }
         l2_normalize_rows(&mut next, zd);
         let disagreement = disagreement(
@@ -220,9 +223,7 @@ impl DynamicsModel for ObservationModel {
                 let delta = row[j] as f64 * self.delta_stats.std[j] + self.delta_stats.mean[j];
                 next.push((states[i * sd + j] as f64 + delta) as f32);
             }
-            rewards.push(
-                (row[sd] as f64 * self.reward_stats.std[0] + self.reward_stats.mean[0]) as f32,
-            );
+            rewards.push(reward_of(&self.reward_stats, row[sd]));
         }
         let disagreement = disagreement(
             &self.heads,
@@ -408,57 +409,36 @@ pub struct SacArm {
 }
 
 impl SacArm {
-    /// From a loaded actor.
+    /// From a loaded actor; fails when its tensors do not chain.
     pub fn from_actor(
         actor: &crate::policy::SacActor,
         critic: Option<DenseMlp>,
         value_samples: usize,
-    ) -> Self {
-        use crate::nn::DenseLayer;
-        let layer = |d: &crate::policy::Dense| {
-            let mut weight = vec![0.0; d.inp * d.out];
-            for o in 0..d.out {
-                for j in 0..d.inp {
-                    weight[j * d.out + o] = d.weight[o * d.inp + j];
-                }
-            }
-            DenseLayer {
-                inp: d.inp,
-                out: d.out,
-                weight,
-                bias: d.bias.clone(),
-            }
-        };
-        // Both heads as one layer: mean rows then log-std rows.
-        let (m, s) = (layer(&actor.mean), layer(&actor.log_std));
-        let (inp, a) = (m.inp, m.out);
-        let mut weight = vec![0.0; inp * 2 * a];
-        for j in 0..inp {
-            for o in 0..a {
-                weight[j * 2 * a + o] = m.weight[j * a + o];
-                weight[j * 2 * a + a + o] = s.weight[j * a + o];
-            }
-        }
-        let heads = DenseMlp {
-            layers: vec![DenseLayer {
-                inp,
-                out: 2 * a,
-                weight,
-                bias: [m.bias, s.bias].concat(),
-            }],
-            counter: None,
-        };
-        Self {
-            trunk: DenseMlp {
-                layers: actor.hidden.iter().map(layer).collect(),
-                counter: None,
+    ) -> Result<Self, String> {
+        let named = actor.to_named();
+        // Both heads as one layer: in the (out, in) layout stacking them is appending the
+        // log-std rows after the mean rows.
+        let (m, s) = (&actor.mean, &actor.log_std);
+        let stacked = [
+            NamedTensor {
+                name: "heads.0.weight".into(),
+                shape: vec![2 * m.out, m.inp],
+                data: [m.weight.clone(), s.weight.clone()].concat(),
             },
-            heads,
+            NamedTensor {
+                name: "heads.0.bias".into(),
+                shape: vec![2 * m.out],
+                data: [m.bias.clone(), s.bias.clone()].concat(),
+            },
+        ];
+        Ok(Self {
+            trunk: DenseMlp::from_named("hidden", &named)?,
+            heads: DenseMlp::from_named("heads", &stacked)?,
             log_std_range: (actor.log_std_min, actor.log_std_max),
             critic,
             value_samples,
             parallel: false,
-        }
+        })
     }
 
     /// Mean and (unclipped) log-std of each row, `n x 2 act_dim`.
@@ -593,7 +573,7 @@ mod tests {
             log_std_max: 2.0,
             metadata: Default::default(),
         };
-        let arm = SacArm::from_actor(&actor, None, 4);
+        let arm = SacArm::from_actor(&actor, None, 4).expect("arm");
         let obs = [0.2, -0.4, 1.0, 0.0, 0.7];
         let (mu, ls) = actor.distribution(&obs);
         let both = arm.distribution(&obs, 1);
