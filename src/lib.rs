@@ -5,6 +5,7 @@
 //! [`task`] (simulated tasks) -> datasets -> models -> [`policy`] / planner -> [`eval`] ->
 //! experiment runner; the recorder lives outside the core library, in `viz/`.
 
+pub mod algo;
 pub mod dataset;
 pub mod eval;
 pub mod generate;

@@ -25,6 +25,13 @@ enum Command {
     /// Benchmarks that print their figures (JSON with --json).
     #[command(subcommand)]
     Bench(commands::bench::BenchCommand),
+    /// Trains BC, MBOP, MOPP, L-MBOP, MBOP-E or L-MBOP-E on a dataset into a run directory.
+    Train(commands::train::TrainArgs),
+    /// Runs a trained run in its task: episodes, normalised scores, MCAP logs, JSON summary.
+    Eval(commands::eval::EvalArgs),
+    /// Model quality on held-out episodes: H-step compounding error, reward error, ensemble
+    /// disagreement, for the dynamics models of one or more runs.
+    ModelReport(commands::model_report::ModelReportArgs),
     /// The small embedded demo: a short random-policy episode on every task.
     Demo(commands::demo::DemoArgs),
 }
@@ -35,6 +42,9 @@ fn main() {
         Command::Task(c) => commands::task::run(c),
         Command::Data(c) => commands::data::run(c),
         Command::Bench(c) => commands::bench::run(c),
+        Command::Train(a) => commands::train::run(a),
+        Command::Eval(a) => commands::eval::run(a),
+        Command::ModelReport(a) => commands::model_report::run(a),
         Command::Demo(a) => commands::demo::run(a),
     };
     if let Err(e) = result {

@@ -3,6 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 pub mod model_quality;
+pub mod trained;
 
 use std::path::Path;
 
@@ -24,6 +25,8 @@ pub struct EpisodeResult {
     pub steps: usize,
     /// Whether the episode ended by termination (not by the time limit).
     pub terminated: bool,
+    /// Seconds spent choosing actions (planning), over the episode.
+    pub act_secs: f64,
 }
 
 /// Runs one episode of `policy` in `task` from `task.reset(seed)`, for at most `max_steps`
@@ -74,8 +77,11 @@ pub fn run_episode_logged(
     let mut episode_return = 0.0;
     let mut steps = 0;
     let mut terminated = false;
+    let mut act_secs = 0.0;
     while steps < max_steps {
+        let t0 = std::time::Instant::now();
         let action = policy.act(&obs);
+        act_secs += t0.elapsed().as_secs_f64();
         let (qpos, qvel) = task.state();
         let step = task.step(&action)?;
         if let Some(w) = &mut writer {
@@ -88,7 +94,7 @@ pub fn run_episode_logged(
                 truncated: step.truncated,
                 qpos: Some(qpos),
                 qvel: Some(qvel),
-                planner: None,
+                planner: policy.step_report(),
             })?;
         }
         episode_return += step.reward;
@@ -116,5 +122,6 @@ pub fn run_episode_logged(
         normalized_score,
         steps,
         terminated,
+        act_secs,
     })
 }

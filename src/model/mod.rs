@@ -1,5 +1,9 @@
-//! Learned models trained on offline datasets with the burn layer. So far: the latent model
-//! (encoder on the unit hypersphere, decoder, K-head latent dynamics with reward). BC
-//! policies, FQE critics and MBOP's observation-space ensemble follow (issue 4).
+//! Learned models trained on offline datasets with the burn layer: the latent model (encoder
+//! on the unit hypersphere, decoder, K-head latent dynamics with reward), MBOP's
+//! observation-space ensemble, supervised fits (BC policies, MBOP's truncated-return value) and
+//! FQE critics.
 
+pub mod ensemble;
+pub mod fit;
+pub mod fqe;
 pub mod latent;

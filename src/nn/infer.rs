@@ -106,6 +106,57 @@ impl DenseMlp {
         })
     }
 
+    /// The weights as named tensors `PREFIX.i.weight` (out, in) and `PREFIX.i.bias`: the
+    /// layout [`Self::from_named`] reads.
+    pub fn to_named(&self, prefix: &str) -> Vec<NamedTensor> {
+        self.layers
+            .iter()
+            .enumerate()
+            .flat_map(|(i, l)| {
+                let mut w = vec![0.0; l.inp * l.out];
+                for j in 0..l.inp {
+                    for o in 0..l.out {
+                        w[o * l.inp + j] = l.weight[j * l.out + o];
+                    }
+                }
+                [
+                    NamedTensor {
+                        name: format!("{prefix}.{i}.weight"),
+                        shape: vec![l.out, l.inp],
+                        data: w,
+                    },
+                    NamedTensor {
+                        name: format!("{prefix}.{i}.bias"),
+                        shape: vec![l.out],
+                        data: l.bias.clone(),
+                    },
+                ]
+            })
+            .collect()
+    }
+
+    /// Folds the standardisation `x_j <- (x_j - mean_k) / std_k` of the input columns
+    /// `first..first + mean.len()` into the first layer, so that the network reads raw values.
+    pub fn fold_input_standardization(&mut self, first: usize, mean: &[f64], std: &[f64]) {
+        let l = &mut self.layers[0];
+        for (k, (&m, &s)) in mean.iter().zip(std).enumerate() {
+            let j = first + k;
+            for o in 0..l.out {
+                let w = l.weight[j * l.out + o] as f64 / s;
+                l.weight[j * l.out + o] = w as f32;
+                l.bias[o] = (l.bias[o] as f64 - w * m) as f32;
+            }
+        }
+    }
+
+    /// Multiplies the outputs by `scale` (folded into the last layer).
+    pub fn scale_output(&mut self, scale: f32) {
+        if let Some(l) = self.layers.last_mut() {
+            l.weight.iter_mut().for_each(|w| *w *= scale);
+            l.bias.iter_mut().for_each(|b| *b *= scale);
+        }
+    }
+
     /// Input size.
     pub fn input(&self) -> usize {
         self.layers[0].inp
@@ -188,6 +239,29 @@ impl DenseMlp {
 mod tests {
     use super::*;
     use crate::nn::{CpuBackend, MlpConfig, tensor2, to_vec};
+
+    #[test]
+    fn named_round_trip_and_folded_standardisation() {
+        let m = DenseMlp::random(&[3, 8, 2], 7);
+        assert_eq!(
+            DenseMlp::from_named("p", &m.to_named("p")).expect("named"),
+            m
+        );
+        let (mean, std) = ([0.5, -2.0], [2.0, 0.25]);
+        let mut folded = m.clone();
+        folded.fold_input_standardization(1, &mean, &std);
+        folded.scale_output(3.0);
+        let raw = [0.3f32, 1.5, -1.0];
+        let standardized = [
+            0.3,
+            ((1.5 - 0.5) / 2.0) as f32,
+            ((-1.0 + 2.0) / 0.25) as f32,
+        ];
+        let (a, b) = (folded.forward(&raw, 1), m.forward(&standardized, 1));
+        for (u, v) in a.iter().zip(&b) {
+            assert!((u - 3.0 * v).abs() < 1e-4, "{u} vs 3 x {v}");
+        }
+    }
 
     #[test]
     fn gemm_forward_matches_burns_forward() {

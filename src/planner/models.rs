@@ -125,6 +125,17 @@ pub struct LatentModel {
     pub parallel: bool,
 }
 
+impl LatentModel {
+    /// The latent states of `n` observations (rows), on the hypersphere.
+    pub fn encode_batch(&self, obs: &[f32], n: usize) -> Vec<f32> {
+        let mut z = self
+            .encoder
+            .forward_par(&standardize(&self.obs_stats, obs), n, self.parallel);
+        l2_normalize_rows(&mut z, self.state_dim());
+        z
+    }
+}
+
 impl DynamicsModel for LatentModel {
     fn state_dim(&self) -> usize {
         self.encoder.output()
@@ -448,7 +459,9 @@ impl SacArm {
         self.heads.forward_par(&h, n, self.parallel)
     }
 
-    fn sample(&self, obs: &[f32], n: usize, k: usize, rng: &mut Pcg64Mcg) -> Vec<f32> {
+    /// `k` actions per row of `n` observations from the actor's own distribution
+    /// (`n k x act_dim`, rows grouped by observation).
+    pub fn sample(&self, obs: &[f32], n: usize, k: usize, rng: &mut Pcg64Mcg) -> Vec<f32> {
         let out = self.distribution(obs, n);
         let a = self.heads.output() / 2;
         let mut acts = Vec::with_capacity(n * k * a);

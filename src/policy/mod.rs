@@ -16,6 +16,12 @@ pub trait Policy: Send {
     /// Called at the start of each episode with that episode's seed; stateless policies and
     /// deterministic ones ignore it.
     fn reset(&mut self, _seed: u64) {}
+
+    /// What the policy computed for its last action, for episode logs (planners report p_t,
+    /// arm returns, ...); None for plain policies.
+    fn step_report(&self) -> Option<serde_json::Value> {
+        None
+    }
 }
 
 /// Actions drawn uniformly inside the task's action bounds (D4RL's "random" behaviour).

@@ -1,0 +1,102 @@
+//! `lmbope eval`: runs a trained run's planner (or BC policy) in its task.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use clap::Args;
+use lmbope::algo::agent::LoadedRun;
+use lmbope::eval::trained::{EvalConfig, evaluate_run};
+
+/// Arguments of `eval`.
+#[derive(Args)]
+pub struct EvalArgs {
+    /// The run directory made by `lmbope train`.
+    run: PathBuf,
+    /// Episodes.
+    #[arg(long, default_value_t = 10)]
+    episodes: usize,
+    /// Episodes run at once.
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    /// Seed of the first episode (episode i uses seed + i).
+    #[arg(long, default_value_t = 1000)]
+    seed: u64,
+    /// Zero-shot reward: score with it and plan with it (hopper-jump).
+    #[arg(long)]
+    reward: Option<String>,
+    /// Steps per episode at most.
+    #[arg(long)]
+    max_steps: Option<usize>,
+    /// Rollouts N instead of the run's.
+    #[arg(long)]
+    rollouts: Option<usize>,
+    /// Horizon H instead of the run's.
+    #[arg(long)]
+    horizon: Option<usize>,
+    /// Where the summary (eval.json) and per-episode MCAP logs go (default RUN/eval).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Runs `eval`.
+pub fn run(a: EvalArgs) -> Result<()> {
+    let run = LoadedRun::load(&a.run)?;
+    let out = a.out.clone().unwrap_or_else(|| a.run.join("eval"));
+    let mut planner = run.manifest.config.planner.clone();
+    if let Some(n) = a.rollouts {
+        planner.rollouts = n;
+    }
+    if let Some(h) = a.horizon {
+        planner.horizon = h;
+    }
+    let cfg = EvalConfig {
+        episodes: a.episodes,
+        threads: a.threads,
+        seed: a.seed,
+        reward: a
+            .reward
+            .as_deref()
+            .map(super::train::reward_override)
+            .transpose()?,
+        max_steps: a.max_steps,
+        planner: Some(planner),
+        log_dir: Some(out.join("episodes")),
+    };
+    let quiet = a.json;
+    let s = evaluate_run(&run, &cfg, &|r| {
+        if !quiet {
+            eprintln!(
+                "episode seed {}: return {:.1} (score {:.1}), {} steps, {:.2} ms/step",
+                r.seed,
+                r.episode_return,
+                r.normalized_score,
+                r.steps,
+                1e3 * r.act_secs / r.steps.max(1) as f64
+            );
+        }
+    })?;
+    let json = serde_json::to_string_pretty(&s)?;
+    lmbope::algo::checkpoint::write_atomic(&out.join("eval.json"), json.as_bytes())?;
+    if a.json {
+        println!("{json}");
+    } else {
+        println!(
+            "{} on {}: return {:.1} +- {:.1}, normalised score {:.1} +- {:.1} ({}), {} episodes, \
+             {:.2} ms planning per step, {:.1} s",
+            s.algo,
+            s.task,
+            s.mean_return,
+            s.std_return,
+            s.mean_normalized_score,
+            s.std_normalized_score,
+            s.score_reference,
+            s.episodes.len(),
+            s.planning_ms_per_step,
+            s.wall_secs
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,103 @@
+//! `lmbope model-report`: the dynamics models of runs on held-out episodes.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use lmbope::algo::agent::LoadedRun;
+use lmbope::eval::model_quality::compounding_error;
+
+/// Arguments of `model-report`.
+#[derive(Args)]
+pub struct ModelReportArgs {
+    /// Run directories (a latent and an observation-space run on the same data compare the
+    /// two kinds of model).
+    #[arg(required = true)]
+    runs: Vec<PathBuf>,
+    /// Evaluate on this whole dataset instead of the runs' held-out episodes.
+    #[arg(long)]
+    dataset: Option<PathBuf>,
+    /// Prediction horizon H.
+    #[arg(long, default_value_t = 10)]
+    horizon: usize,
+    /// Start a segment every this many steps.
+    #[arg(long, default_value_t = 10)]
+    stride: usize,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Runs `model-report`.
+pub fn run(a: ModelReportArgs) -> Result<()> {
+    let mut reports = Vec::new();
+    let mut held_key: Option<(String, u64, String)> = None;
+    for dir in &a.runs {
+        let run = LoadedRun::load(dir)?;
+        let m = &run.manifest;
+        let Some(model) = run.model.as_deref() else {
+            bail!("{}: a {} run has no dynamics model", dir.display(), m.algo);
+        };
+        let held = match &a.dataset {
+            Some(p) => super::data::load(std::slice::from_ref(p), false)?,
+            None => {
+                let key = (
+                    m.dataset.clone(),
+                    m.config.seed,
+                    format!("{}", m.config.latent.validation_fraction),
+                );
+                if let Some(k) = &held_key
+                    && *k != key
+                {
+                    bail!(
+                        "{}: trained on other data or with another seed than {}, so their \
+                             held-out episodes differ; pass --dataset to compare on one dataset",
+                        dir.display(),
+                        a.runs[0].display()
+                    );
+                }
+                held_key = Some(key);
+                let paths: Vec<PathBuf> = m.dataset.split(" + ").map(PathBuf::from).collect();
+                let ds = super::data::load(&paths, false)
+                    .with_context(|| format!("{}: reading the run's dataset", dir.display()))?;
+                ds.split(m.config.latent.validation_fraction, m.config.seed)
+                    .1
+            }
+        };
+        let e = compounding_error(model, &held, a.horizon, a.stride);
+        reports.push(serde_json::json!({
+            "run": dir.display().to_string(),
+            "algo": m.algo.name(),
+            "model": if m.algo.latent() { "latent" } else { "observation" },
+            "heads": model.heads(),
+            "held_out_episodes": held.num_episodes(),
+            "report": e,
+        }));
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&reports)?);
+        return Ok(());
+    }
+    for r in &reports {
+        println!(
+            "{} ({} model, {} heads, {} held-out episodes, {} segments)",
+            r["run"].as_str().unwrap_or(""),
+            r["model"].as_str().unwrap_or(""),
+            r["heads"],
+            r["held_out_episodes"],
+            r["report"]["segments"]
+        );
+        println!("   h   state MSE    reward MAE   disagreement");
+        let col = |k: &str, h: usize| r["report"][k][h].as_f64().unwrap_or(f64::NAN);
+        for h in 0..a.horizon {
+            println!(
+                "{:>4}   {:>10.4}   {:>10.4}   {:>10.4}",
+                h + 1,
+                col("state_mse", h),
+                col("reward_mae", h),
+                col("disagreement", h)
+            );
+        }
+    }
+    Ok(())
+}

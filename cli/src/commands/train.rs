@@ -1,0 +1,163 @@
+//! `lmbope train`: trains one of the six algorithms on a dataset into a run directory.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use lmbope::algo::train::{TrainEvent, TrainInput, train_run, validate};
+use lmbope::algo::{ALGOS, Algo, TrainConfig};
+use lmbope::policy::SacActor;
+use lmbope::task::{RewardOverride, spec};
+
+/// Arguments of `train`.
+#[derive(Args)]
+pub struct TrainArgs {
+    /// Dataset: a D4RL `.hdf5` file or a Minari dataset folder; repeat to join several.
+    #[arg(long, required = true)]
+    dataset: Vec<PathBuf>,
+    /// bc, mbop, mopp, l-mbop, mbop-e or l-mbop-e.
+    #[arg(long)]
+    algo: String,
+    /// Extrinsic policy files (SAC actors in the safetensors layout), one bandit arm each.
+    #[arg(long, num_args = 1..)]
+    extrinsic: Vec<PathBuf>,
+    /// TOML file over the algorithm's defaults (sections latent, ensemble, bc, value, fqe,
+    /// planner, arms; every key optional, unknown keys rejected).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// The run directory (resumed when it holds the same run).
+    #[arg(long)]
+    out: PathBuf,
+    /// Task of the dataset when its metadata does not name one.
+    #[arg(long)]
+    task: Option<String>,
+    /// Seed (overrides the config's).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Relabel the critics' rewards from the next observation (New-Q): hopper-jump.
+    #[arg(long)]
+    relabel: Option<String>,
+    /// Drop episodes holding NaN or infinite values instead of refusing the dataset.
+    #[arg(long)]
+    drop_nonfinite: bool,
+    /// No progress bars (logs one line per stage).
+    #[arg(long)]
+    quiet: bool,
+}
+
+/// Parses a reward override name.
+pub fn reward_override(name: &str) -> Result<RewardOverride> {
+    RewardOverride::from_name(name)
+        .with_context(|| format!("unknown reward '{name}'; known: hopper-jump"))
+}
+
+/// Runs `train`.
+pub fn run(a: TrainArgs) -> Result<()> {
+    let algo = Algo::from_name(&a.algo).with_context(|| {
+        format!(
+            "unknown --algo '{}'; expected one of: {}",
+            a.algo,
+            ALGOS.map(|x| x.name()).join(", ")
+        )
+    })?;
+    let mut config = match &a.config {
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            TrainConfig::from_toml(algo, &text, &p.display().to_string())
+                .map_err(anyhow::Error::msg)?
+        }
+        None => TrainConfig::preset(algo),
+    };
+    if let Some(s) = a.seed {
+        config.seed = s;
+    }
+    if let Some(r) = &a.relabel {
+        config.relabel = Some(reward_override(r)?);
+    }
+    config.resolve();
+    let mut extrinsic = Vec::new();
+    for p in &a.extrinsic {
+        if p.extension().is_some_and(|e| e == "onnx") {
+            bail!(
+                "{}: ONNX extrinsic policies are not supported yet; give the actor in the \
+                 safetensors SAC layout (see ../shared/data/README.md)",
+                p.display()
+            );
+        }
+        let actor = SacActor::load(p).context("expected a SAC actor in the safetensors layout")?;
+        extrinsic.push((p.display().to_string(), actor));
+    }
+    let ds = super::data::load(&a.dataset, a.drop_nonfinite)?;
+    let task = match (&a.task, &ds.meta.task) {
+        (Some(t), _) => {
+            ds.check_fits(&spec(t)?)?;
+            t.clone()
+        }
+        (None, Some(t)) => t.clone(),
+        (None, None) => bail!(
+            "{}: the dataset does not say which task it is of; pass --task",
+            a.dataset[0].display()
+        ),
+    };
+    let input = TrainInput {
+        dataset: &ds,
+        dataset_path: a
+            .dataset
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect::<Vec<_>>()
+            .join(" + "),
+        task,
+        algo,
+        config,
+        extrinsic,
+    };
+    validate(&input).map_err(anyhow::Error::msg)?;
+    let start = std::time::Instant::now();
+    let mut bar: Option<ProgressBar> = None;
+    let quiet = a.quiet;
+    train_run(&input, &a.out, &mut |e| match e {
+        TrainEvent::Start { stage, epochs } => {
+            if quiet {
+                eprintln!("{stage}: training");
+                return;
+            }
+            let b = ProgressBar::new(epochs as u64);
+            if let Ok(s) = ProgressStyle::with_template(
+                "{prefix:>10} [{bar:30}] {pos}/{len} {msg} ({elapsed})",
+            ) {
+                b.set_style(s.progress_chars("=> "));
+            }
+            b.set_prefix(stage.to_string());
+            bar = Some(b);
+        }
+        TrainEvent::Epoch { loss, .. } => {
+            if let Some(b) = &bar {
+                b.inc(1);
+                b.set_message(format!(
+                    "train {:.4} val {:.4}",
+                    loss.train, loss.validation
+                ));
+            }
+        }
+        TrainEvent::Done { stage, secs } => {
+            if let Some(b) = bar.take() {
+                b.finish();
+            }
+            match secs {
+                Some(s) => eprintln!("{stage}: done in {s:.1} s"),
+                None => eprintln!("{stage}: already trained, kept"),
+            }
+        }
+    })?;
+    eprintln!(
+        "trained {} on {} in {:.1} s -> {}",
+        algo,
+        input.dataset_path,
+        start.elapsed().as_secs_f64(),
+        a.out.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,210 @@
+//! A trained run loaded for acting: its dynamics model and arms as the planner's inference
+//! types, and the policies that act in a task (the planner with its per-episode state, or the
+//! BC mean for `bc`).
+
+use std::path::{Path, PathBuf};
+
+use super::Algo;
+use super::checkpoint::{
+    Component, RunError, RunManifest, component_path, ensemble_from, latent_from,
+};
+use crate::nn::DenseMlp;
+use crate::planner::models::{GaussianArm, SacArm};
+use crate::planner::{ArmPolicy, DynamicsModel, Planner, PlannerConfig, PlannerState, StepReport};
+use crate::policy::{Policy, SacActor};
+use crate::task::{RewardOverride, TerminationRule};
+
+/// A run directory, loaded.
+pub struct LoadedRun {
+    /// Where it was loaded from.
+    pub dir: PathBuf,
+    /// What it is.
+    pub manifest: RunManifest,
+    /// The dynamics model (None for `bc`).
+    pub model: Option<Box<dyn DynamicsModel>>,
+    /// The arms, BC first (empty for `bc`).
+    pub arms: Vec<Box<dyn ArmPolicy>>,
+    /// The BC network: (mu, log sigma) of the action.
+    pub bc: DenseMlp,
+    /// The extrinsic actors.
+    pub extrinsic: Vec<SacActor>,
+}
+
+impl LoadedRun {
+    /// Loads `dir`, checking every file against its manifest.
+    pub fn load(dir: &Path) -> Result<Self, RunError> {
+        let m = RunManifest::read(dir)?;
+        let read = |name: &str| Component::read(dir, name, &m);
+        let file = |name: &str| component_path(dir, name);
+        let cfg = &m.config;
+        let bc = read("bc")?.net(&file("bc"), "bc")?;
+        let mut extrinsic = Vec::new();
+        for k in 0..m.extrinsic.len() {
+            let p = dir.join(format!("extrinsic_{k}.safetensors"));
+            extrinsic.push(SacActor::load(&p).map_err(|e| RunError::Io {
+                file: p.display().to_string(),
+                detail: e.to_string(),
+            })?);
+        }
+        let spec_bounds = (vec![-1.0f32; m.act_dim], vec![1.0f32; m.act_dim]);
+        let (low, high) = match crate::task::spec(&m.task) {
+            Ok(s) => (
+                s.action_low.iter().map(|&v| v as f32).collect(),
+                s.action_high.iter().map(|&v| v as f32).collect(),
+            ),
+            Err(_) => spec_bounds,
+        };
+        let model: Option<Box<dyn DynamicsModel>> = if m.algo.latent() {
+            let mut l = latent_from(&read("latent")?, &file("latent"))?;
+            l.with_disagreement = cfg.planner.prune_keep_fraction.is_some() && l.heads.len() > 1;
+            Some(Box::new(l))
+        } else if m.algo.observation_model() {
+            let mut o = ensemble_from(&read("dynamics")?, &file("dynamics"))?;
+            o.with_disagreement = cfg.planner.prune_keep_fraction.is_some() && o.heads.len() > 1;
+            Some(Box::new(o))
+        } else {
+            None
+        };
+        let mut arms: Vec<Box<dyn ArmPolicy>> = Vec::new();
+        if m.algo != Algo::Bc {
+            let critic_name = if m.algo.truncated_value() {
+                "value"
+            } else {
+                "q_b"
+            };
+            let critic = read(critic_name)?.net(&file(critic_name), "q")?;
+            arms.push(Box::new(GaussianArm {
+                policy: bc.clone(),
+                critic: Some(critic),
+                k_q: cfg.arms.k_q,
+                sigma_m: cfg.arms.sigma_m as f32,
+                value_samples: cfg.arms.value_samples,
+                uses_prev_action: m.algo.observation_model(),
+                reads_observations: !m.algo.latent(),
+                low: low.clone(),
+                high: high.clone(),
+                parallel: false,
+            }));
+            for (k, actor) in extrinsic.iter().enumerate() {
+                let name = format!("q_c_{k}");
+                let q = read(&name)?.net(&file(&name), "q")?;
+                let arm =
+                    SacArm::from_actor(actor, Some(q), cfg.arms.value_samples).map_err(|d| {
+                        RunError::Mismatch {
+                            file: dir
+                                .join(format!("extrinsic_{k}.safetensors"))
+                                .display()
+                                .to_string(),
+                            detail: d,
+                        }
+                    })?;
+                arms.push(Box::new(arm));
+            }
+        }
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            manifest: m,
+            model,
+            arms,
+            bc,
+            extrinsic,
+        })
+    }
+
+    /// The planner over this run's model and arms (None for `bc`).
+    pub fn planner(
+        &self,
+        cfg: &PlannerConfig,
+        termination: TerminationRule,
+        reward_override: Option<RewardOverride>,
+    ) -> Option<Planner<'_>> {
+        let model = self.model.as_deref()?;
+        Some(Planner {
+            cfg: cfg.clone(),
+            model,
+            arms: self.arms.iter().map(|a| a.as_ref()).collect(),
+            termination,
+            reward_override,
+        })
+    }
+}
+
+/// The BC policy's mean action, clipped to the bounds.
+pub struct BcPolicy {
+    /// (mu, log sigma) of standardised-in-the-weights observations.
+    pub net: DenseMlp,
+    /// Lower bounds.
+    pub low: Vec<f64>,
+    /// Upper bounds.
+    pub high: Vec<f64>,
+}
+
+impl Policy for BcPolicy {
+    fn act(&mut self, obs: &[f64]) -> Vec<f64> {
+        let o: Vec<f32> = obs.iter().map(|&v| v as f32).collect();
+        let out = self.net.forward(&o, 1);
+        (0..self.low.len())
+            .map(|j| (out[j] as f64).clamp(self.low[j], self.high[j]))
+            .collect()
+    }
+}
+
+/// The planner acting in a task: it holds the episode's [`PlannerState`] and the last step's
+/// report.
+pub struct PlanningPolicy<'a> {
+    /// The planner.
+    pub planner: Planner<'a>,
+    /// The state of the current episode.
+    pub state: PlannerState,
+    /// What the last step computed.
+    pub last: Option<StepReport>,
+    /// Lower action bounds (the executed action is clipped).
+    pub low: Vec<f64>,
+    /// Upper bounds.
+    pub high: Vec<f64>,
+}
+
+impl<'a> PlanningPolicy<'a> {
+    /// Wraps `planner` with a fresh episode state.
+    pub fn new(planner: Planner<'a>, low: Vec<f64>, high: Vec<f64>) -> Self {
+        let state = planner.start_episode(0);
+        Self {
+            planner,
+            state,
+            last: None,
+            low,
+            high,
+        }
+    }
+}
+
+impl Policy for PlanningPolicy<'_> {
+    fn act(&mut self, obs: &[f64]) -> Vec<f64> {
+        let o: Vec<f32> = obs.iter().map(|&v| v as f32).collect();
+        let r = self.planner.plan(&o, &mut self.state);
+        let a = r
+            .action
+            .iter()
+            .enumerate()
+            .map(|(j, &v)| (v as f64).clamp(self.low[j], self.high[j]))
+            .collect();
+        self.last = Some(r);
+        a
+    }
+
+    fn reset(&mut self, seed: u64) {
+        self.state = self.planner.start_episode(seed);
+        self.last = None;
+    }
+
+    fn step_report(&self) -> Option<serde_json::Value> {
+        let r = self.last.as_ref()?;
+        Some(serde_json::json!({
+            "p_t": r.p_bc,
+            "p_bc_ge": r.p_bc_ge,
+            "arm_mean_returns": r.arm_mean_returns,
+            "effective_sample_size": r.effective_sample_size,
+            "latent": r.latent,
+        }))
+    }
+}

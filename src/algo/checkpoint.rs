@@ -1,0 +1,339 @@
+//! A run directory: what was trained, with what, and the trained networks.
+//!
+//! ```text
+//! RUN/run.json              RunManifest: format, library version, algo, task, dataset, extrinsic files, config
+//! RUN/config.toml           the resolved TrainConfig (for people; run.json is what is read)
+//! RUN/<component>.safetensors   networks (PyTorch layout) and statistics, metadata: format,
+//!                           library version, algo, task, component
+//! RUN/extrinsic_<k>.safetensors copies of the extrinsic actors
+//! RUN/curves/<stage>.csv    loss curves
+//! ```
+//! A component file is written (temporary name, then rename) when its stage ends, so a killed
+//! `train` resumes at the first missing one. Loading checks the format, library version, algo
+//! and task of every file against the manifest and fails with a message naming the file.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use super::{Algo, TrainConfig};
+use crate::dataset::ColumnStats;
+use crate::nn::{DenseMlp, NamedTensor, TensorFile};
+
+/// Version of the run layout; bumped when files change meaning.
+pub const RUN_FORMAT: u32 = 1;
+
+/// The library version that writes and accepts runs.
+pub const LIBRARY_VERSION: &str = env!("CARGO_PKG_VERSION");
+
+/// What `run.json` holds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunManifest {
+    /// [`RUN_FORMAT`] of the writer.
+    pub format: u32,
+    /// Library version of the writer.
+    pub library_version: String,
+    /// The algorithm.
+    pub algo: Algo,
+    /// The task the dataset is of.
+    pub task: String,
+    /// The dataset path as given.
+    pub dataset: String,
+    /// Transitions in the dataset.
+    pub transitions: usize,
+    /// Observation size.
+    pub obs_dim: usize,
+    /// Action size.
+    pub act_dim: usize,
+    /// The extrinsic policy files as given (copied into the run as `extrinsic_<k>`).
+    pub extrinsic: Vec<String>,
+    /// The resolved configuration.
+    pub config: TrainConfig,
+}
+
+/// Errors of run directories.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// A file could not be read or written.
+    #[error("{file}: {detail}")]
+    Io {
+        /// The file.
+        file: String,
+        /// What failed.
+        detail: String,
+    },
+    /// A file does not belong to this run or this library.
+    #[error("{file}: {detail}")]
+    Mismatch {
+        /// The file.
+        file: String,
+        /// What differs and what was expected.
+        detail: String,
+    },
+}
+
+fn io(file: &Path, e: impl std::fmt::Display) -> RunError {
+    RunError::Io {
+        file: file.display().to_string(),
+        detail: e.to_string(),
+    }
+}
+
+/// Writes `bytes` to `path` through a temporary name.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), RunError> {
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
+    }
+    let tmp = path.with_extension("partial");
+    std::fs::write(&tmp, bytes).map_err(|e| io(&tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| io(path, e))
+}
+
+impl RunManifest {
+    /// `DIR/run.json`.
+    pub fn path(dir: &Path) -> PathBuf {
+        dir.join("run.json")
+    }
+
+    /// Reads and checks `DIR/run.json`.
+    pub fn read(dir: &Path) -> Result<Self, RunError> {
+        let p = Self::path(dir);
+        let text = std::fs::read_to_string(&p).map_err(|e| {
+            io(
+                &p,
+                format!(
+                    "{e} (is {} a run directory made by `lmbope train`?)",
+                    dir.display()
+                ),
+            )
+        })?;
+        // Check the version fields before the rest, so an old layout gets the version message.
+        let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| io(&p, e))?;
+        let format = v.get("format").and_then(|f| f.as_u64());
+        let version = v.get("library_version").and_then(|f| f.as_str());
+        if format != Some(RUN_FORMAT as u64) || version != Some(LIBRARY_VERSION) {
+            return Err(RunError::Mismatch {
+                file: p.display().to_string(),
+                detail: format!(
+                    "made by lmbope {} (run format {}); this is lmbope {LIBRARY_VERSION} (run \
+                     format {RUN_FORMAT}): train the run again with this version",
+                    version.unwrap_or("?"),
+                    format.map_or("?".into(), |f| f.to_string())
+                ),
+            });
+        }
+        serde_json::from_value(v).map_err(|e| io(&p, e))
+    }
+
+    /// Writes `DIR/run.json` and `DIR/config.toml`.
+    pub fn write(&self, dir: &Path) -> Result<(), RunError> {
+        let json = serde_json::to_string_pretty(self).map_err(|e| io(dir, e))?;
+        write_atomic(&Self::path(dir), json.as_bytes())?;
+        let toml = toml::to_string(&self.config).map_err(|e| io(dir, e))?;
+        write_atomic(&dir.join("config.toml"), toml.as_bytes())
+    }
+
+    /// Metadata stamped into each component file.
+    fn metadata(&self, component: &str) -> HashMap<String, String> {
+        HashMap::from([
+            ("format".into(), RUN_FORMAT.to_string()),
+            ("library_version".into(), LIBRARY_VERSION.into()),
+            ("algo".into(), self.algo.name().into()),
+            ("task".into(), self.task.clone()),
+            ("component".into(), component.into()),
+        ])
+    }
+}
+
+/// A component's tensors under construction or as read.
+#[derive(Debug, Clone, Default)]
+pub struct Component {
+    /// The tensors.
+    pub tensors: Vec<NamedTensor>,
+}
+
+impl Component {
+    /// Adds a network under `prefix`.
+    pub fn push_net(&mut self, prefix: &str, net: &DenseMlp) {
+        self.tensors.extend(net.to_named(prefix));
+    }
+
+    /// Adds statistics as `NAME.mean` / `NAME.std`.
+    pub fn push_stats(&mut self, name: &str, s: &ColumnStats) {
+        for (suffix, v) in [("mean", &s.mean), ("std", &s.std)] {
+            self.tensors.push(NamedTensor {
+                name: format!("{name}.{suffix}"),
+                shape: vec![v.len()],
+                data: v.iter().map(|&x| x as f32).collect(),
+            });
+        }
+    }
+
+    /// Adds a scalar.
+    pub fn push_scalar(&mut self, name: &str, v: f32) {
+        self.tensors.push(NamedTensor {
+            name: name.into(),
+            shape: vec![1],
+            data: vec![v],
+        });
+    }
+
+    /// The network under `prefix`.
+    pub fn net(&self, file: &Path, prefix: &str) -> Result<DenseMlp, RunError> {
+        DenseMlp::from_named(prefix, &self.tensors).map_err(|d| RunError::Mismatch {
+            file: file.display().to_string(),
+            detail: d,
+        })
+    }
+
+    /// Statistics `NAME.mean` / `NAME.std`.
+    pub fn stats(&self, file: &Path, name: &str) -> Result<ColumnStats, RunError> {
+        let get = |suffix: &str| {
+            self.tensors
+                .iter()
+                .find(|t| t.name == format!("{name}.{suffix}"))
+                .map(|t| t.data.iter().map(|&x| x as f64).collect::<Vec<f64>>())
+                .ok_or_else(|| RunError::Mismatch {
+                    file: file.display().to_string(),
+                    detail: format!("no tensor '{name}.{suffix}'"),
+                })
+        };
+        Ok(ColumnStats {
+            mean: get("mean")?,
+            std: get("std")?,
+        })
+    }
+
+    /// Writes the component `name` of the run in `dir`.
+    pub fn write(&self, dir: &Path, name: &str, m: &RunManifest) -> Result<(), RunError> {
+        let p = component_path(dir, name);
+        TensorFile {
+            tensors: self.tensors.clone(),
+            metadata: m.metadata(name),
+        }
+        .write(&p)
+        .map_err(|e| io(&p, e))
+    }
+
+    /// Reads component `name` of the run in `dir`, checking that it belongs to the run.
+    pub fn read(dir: &Path, name: &str, m: &RunManifest) -> Result<Self, RunError> {
+        let p = component_path(dir, name);
+        let f = TensorFile::read(&p).map_err(|e| io(&p, e))?;
+        for (k, want) in m.metadata(name) {
+            let got = f.metadata.get(&k).map(String::as_str).unwrap_or("(none)");
+            if got != want {
+                return Err(RunError::Mismatch {
+                    file: p.display().to_string(),
+                    detail: format!(
+                        "metadata '{k}' is '{got}', expected '{want}': the file belongs to \
+                         another run, algorithm or library version"
+                    ),
+                });
+            }
+        }
+        Ok(Self { tensors: f.tensors })
+    }
+}
+
+/// `DIR/NAME.safetensors`.
+pub fn component_path(dir: &Path, name: &str) -> PathBuf {
+    dir.join(format!("{name}.safetensors"))
+}
+
+/// Writes a loss curve as CSV (`step,train,validation`) to `DIR/curves/NAME.csv`.
+pub fn write_curve(
+    dir: &Path,
+    name: &str,
+    curve: &[crate::model::fit::EpochLoss],
+) -> Result<(), RunError> {
+    let mut s = String::from("step,train,validation\n");
+    for e in curve {
+        s.push_str(&format!("{},{},{}\n", e.epoch, e.train, e.validation));
+    }
+    write_atomic(
+        &dir.join("curves").join(format!("{name}.csv")),
+        s.as_bytes(),
+    )
+}
+
+use crate::planner::models::{LatentModel, ObservationModel};
+
+/// The latent model's tensors: `e.*`, `d.*`, `f<k>.*`, `obs_stats.*`, `reward_stats.*`.
+pub fn latent_component(m: &LatentModel) -> Component {
+    let mut c = Component::default();
+    c.push_net("e", &m.encoder);
+    c.push_net("d", &m.decoder);
+    for (k, h) in m.heads.iter().enumerate() {
+        c.push_net(&format!("f{k}"), h);
+    }
+    c.push_stats("obs_stats", &m.obs_stats);
+    c.push_stats("reward_stats", &m.reward_stats);
+    c
+}
+
+/// The latent model of [`latent_component`]'s tensors.
+pub fn latent_from(c: &Component, file: &Path) -> Result<LatentModel, RunError> {
+    let mut heads = Vec::new();
+    while c
+        .tensors
+        .iter()
+        .any(|t| t.name == format!("f{}.0.weight", heads.len()))
+    {
+        heads.push(c.net(file, &format!("f{}", heads.len()))?);
+    }
+    if heads.is_empty() {
+        return Err(RunError::Mismatch {
+            file: file.display().to_string(),
+            detail: "no latent dynamics head 'f0'".into(),
+        });
+    }
+    Ok(LatentModel {
+        obs_stats: c.stats(file, "obs_stats")?,
+        reward_stats: c.stats(file, "reward_stats")?,
+        encoder: c.net(file, "e")?,
+        decoder: c.net(file, "d")?,
+        with_disagreement: heads.len() > 1,
+        heads,
+        parallel: false,
+    })
+}
+
+/// The observation ensemble's tensors: `h<k>.*` and the three statistics.
+pub fn ensemble_component(m: &ObservationModel) -> Component {
+    let mut c = Component::default();
+    for (k, h) in m.heads.iter().enumerate() {
+        c.push_net(&format!("h{k}"), h);
+    }
+    c.push_stats("obs_stats", &m.obs_stats);
+    c.push_stats("delta_stats", &m.delta_stats);
+    c.push_stats("reward_stats", &m.reward_stats);
+    c
+}
+
+/// The observation ensemble of [`ensemble_component`]'s tensors.
+pub fn ensemble_from(c: &Component, file: &Path) -> Result<ObservationModel, RunError> {
+    let mut heads = Vec::new();
+    while c
+        .tensors
+        .iter()
+        .any(|t| t.name == format!("h{}.0.weight", heads.len()))
+    {
+        heads.push(c.net(file, &format!("h{}", heads.len()))?);
+    }
+    if heads.is_empty() {
+        return Err(RunError::Mismatch {
+            file: file.display().to_string(),
+            detail: "no ensemble head 'h0'".into(),
+        });
+    }
+    Ok(ObservationModel {
+        obs_stats: c.stats(file, "obs_stats")?,
+        delta_stats: c.stats(file, "delta_stats")?,
+        reward_stats: c.stats(file, "reward_stats")?,
+        with_disagreement: heads.len() > 1,
+        heads,
+        parallel: false,
+    })
+}

@@ -1,0 +1,279 @@
+//! The six algorithms as presets of one pipeline (SPEC.md, "Variants"): which models a run
+//! trains, which arms its planner gets, and the resolved configuration that a run saves.
+//!
+//! | algo | dynamics model | BC arm reads | BC terminal value | extrinsic arms | other |
+//! |---|---|---|---|---|---|
+//! | `bc` | none (acts with the BC mean) | standardised s | - | - | - |
+//! | `mbop` | observation ensemble | (s, a_prev) | truncated return | - | plain samples |
+//! | `mopp` | observation ensemble | (s, a_prev) | truncated return | - | max-Q over K_Q, boosted sigma_M, pruning |
+//! | `l-mbop` | latent | z | FQE Q_b | - | max-Q over K_Q |
+//! | `mbop-e` | observation ensemble | (s, a_prev) | FQE Q_b on s | SAC actors, FQE Q_c on s | bandit |
+//! | `l-mbop-e` | latent | z | FQE Q_b | SAC actors, FQE Q_c on z | bandit, max-Q over K_Q |
+//!
+//! MBOP-E uses FQE values for both of its arms (not MBOP's truncated return) so that the bandit
+//! compares returns of the same kind.
+
+pub mod agent;
+pub mod checkpoint;
+pub mod train;
+
+use serde::{Deserialize, Serialize};
+
+use crate::model::ensemble::EnsembleConfig;
+use crate::model::fit::FitConfig;
+use crate::model::fqe::FqeConfig;
+use crate::model::latent::LatentConfig;
+use crate::planner::PlannerConfig;
+use crate::task::RewardOverride;
+
+/// One of the six variants.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Algo {
+    /// Behaviour cloning: the BC policy's mean, no planning.
+    Bc,
+    /// MBOP (Argenson & Dulac-Arnold 2021).
+    Mbop,
+    /// MOPP (Zhan et al. 2022): MBOP with variance boosting, max-Q sampling and pruning.
+    Mopp,
+    /// L-MBOP: the latent model with the BC arm only.
+    #[serde(rename = "l-mbop")]
+    LMbop,
+    /// MBOP-E: the observation-space model with the bandit over BC and extrinsic arms.
+    #[serde(rename = "mbop-e")]
+    MbopE,
+    /// L-MBOP-E: the paper's method.
+    #[serde(rename = "l-mbop-e")]
+    LMbopE,
+}
+
+/// Every algorithm, in the paper's order.
+pub const ALGOS: [Algo; 6] = [
+    Algo::Bc,
+    Algo::Mbop,
+    Algo::Mopp,
+    Algo::LMbop,
+    Algo::MbopE,
+    Algo::LMbopE,
+];
+
+impl Algo {
+    /// The command-line name (`l-mbop-e`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Bc => "bc",
+            Self::Mbop => "mbop",
+            Self::Mopp => "mopp",
+            Self::LMbop => "l-mbop",
+            Self::MbopE => "mbop-e",
+            Self::LMbopE => "l-mbop-e",
+        }
+    }
+
+    /// Parses a command-line name.
+    pub fn from_name(name: &str) -> Option<Self> {
+        ALGOS.into_iter().find(|a| a.name() == name)
+    }
+
+    /// Plans in the latent space.
+    pub fn latent(self) -> bool {
+        matches!(self, Self::LMbop | Self::LMbopE)
+    }
+
+    /// Plans with MBOP's observation-space ensemble.
+    pub fn observation_model(self) -> bool {
+        matches!(self, Self::Mbop | Self::Mopp | Self::MbopE)
+    }
+
+    /// Uses extrinsic policies (one bandit arm each); they are required.
+    pub fn extrinsic(self) -> bool {
+        matches!(self, Self::MbopE | Self::LMbopE)
+    }
+
+    /// The BC arm's terminal value is MBOP's truncated-return regression.
+    pub fn truncated_value(self) -> bool {
+        matches!(self, Self::Mbop | Self::Mopp)
+    }
+
+    /// The BC arm's terminal value is FQE's Q_b.
+    pub fn fqe_value(self) -> bool {
+        matches!(self, Self::LMbop | Self::MbopE | Self::LMbopE)
+    }
+}
+
+impl std::fmt::Display for Algo {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// MBOP's truncated-return value: a regression of `sum_{k < horizon} gamma^k r_{t+k}`
+/// (inside the episode) on (s_t, a_t).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TruncatedValueConfig {
+    /// Steps summed. Default 10.
+    pub horizon: usize,
+    /// Discount inside the sum. Default 0.99.
+    pub gamma: f64,
+    /// Fitting.
+    pub fit: FitConfig,
+}
+
+impl Default for TruncatedValueConfig {
+    fn default() -> Self {
+        Self {
+            horizon: 10,
+            gamma: 0.99,
+            fit: FitConfig::default(),
+        }
+    }
+}
+
+/// Settings of the planner's arms.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ArmConfig {
+    /// Candidate actions per BC proposal, K_Q (1: plain samples, no critic call). Default 10.
+    pub k_q: usize,
+    /// Scale of the BC proposals' standard deviation, sigma_M. Default 1.0.
+    pub sigma_m: f64,
+    /// Actions averaged in each terminal value `V(z) = mean_k Q(z, a_k)`. Default 4.
+    pub value_samples: usize,
+}
+
+impl Default for ArmConfig {
+    fn default() -> Self {
+        Self {
+            k_q: 10,
+            sigma_m: 1.0,
+            value_samples: 4,
+        }
+    }
+}
+
+/// Everything a run is trained and planned with; saved resolved in the run directory.
+/// Sections absent from a config file keep the algorithm's preset ([`TrainConfig::preset`]).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Seed of every model's initialisation, split and batches (it overrides `latent.seed`),
+    /// and of the planner. Default 0.
+    pub seed: u64,
+    /// Rewards of the critics' targets recomputed from the next observation (New-Q):
+    /// `hopper-jump` or none. Default none.
+    pub relabel: Option<RewardOverride>,
+    /// The latent model (latent variants).
+    pub latent: LatentConfig,
+    /// The observation-space ensemble (MBOP variants).
+    pub ensemble: EnsembleConfig,
+    /// The BC policy fit (Gaussian likelihood).
+    pub bc: FitConfig,
+    /// MBOP's truncated-return value.
+    pub value: TruncatedValueConfig,
+    /// FQE critics Q_b and Q_c.
+    pub fqe: FqeConfig,
+    /// Planner sizes and switches.
+    pub planner: PlannerConfig,
+    /// Arm settings.
+    pub arms: ArmConfig,
+}
+
+impl TrainConfig {
+    /// The defaults of `algo`: MBOP proposes plain samples (K_Q = 1); MOPP boosts sigma_M to
+    /// 1.5, picks max-Q over K_Q = 10 with its truncated-return critic and prunes the 10% of
+    /// rollouts with the highest ensemble disagreement; latent variants use max-Q over K_Q = 10.
+    pub fn preset(algo: Algo) -> Self {
+        let mut c = Self::default();
+        match algo {
+            Algo::Mbop | Algo::MbopE => c.arms.k_q = 1,
+            Algo::Mopp => {
+                c.arms.sigma_m = 1.5;
+                c.planner.prune_keep_fraction = Some(0.9);
+            }
+            Algo::Bc | Algo::LMbop | Algo::LMbopE => {}
+        }
+        c
+    }
+
+    /// The preset of `algo` with the keys of a TOML document laid over it (tables merge key
+    /// by key). Unknown keys are rejected with the list of valid ones.
+    pub fn from_toml(algo: Algo, text: &str, what: &str) -> Result<Self, String> {
+        let over: toml::Table = text
+            .parse()
+            .map_err(|e| format!("{what}: not valid TOML: {e}"))?;
+        let mut base = toml::Table::try_from(Self::preset(algo))
+            .map_err(|e| format!("preset of {algo}: {e}"))?;
+        merge(&mut base, over);
+        let mut cfg: Self = toml::Value::Table(base)
+            .try_into()
+            .map_err(|e: toml::de::Error| format!("{what}: {}", e.message()))?;
+        cfg.resolve();
+        Ok(cfg)
+    }
+
+    /// Applies the top-level seed where sub-configs carry their own.
+    pub fn resolve(&mut self) {
+        self.latent.seed = self.seed;
+        self.planner.seed = self.seed;
+    }
+}
+
+fn merge(base: &mut toml::Table, over: toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;
+
+#[cfg(test)]
+mod preset_tests {
+    use super::*;
+
+    #[test]
+    fn names_round_trip_and_presets_differ() {
+        for a in ALGOS {
+            assert_eq!(Algo::from_name(a.name()), Some(a));
+            let json = serde_json::to_string(&a).expect("json");
+            assert_eq!(json, format!("\"{}\"", a.name()));
+        }
+        assert_eq!(TrainConfig::preset(Algo::Mbop).arms.k_q, 1);
+        assert!(
+            TrainConfig::preset(Algo::Mopp)
+                .planner
+                .prune_keep_fraction
+                .is_some()
+        );
+    }
+
+    #[test]
+    fn toml_overrides_merge_and_unknown_keys_are_named() {
+        let c = TrainConfig::from_toml(
+            Algo::Mopp,
+            "seed = 4\n[planner]\nhorizon = 5\n[arms]\nk_q = 3\n",
+            "x.toml",
+        )
+        .expect("valid");
+        assert_eq!((c.planner.horizon, c.arms.k_q, c.latent.seed), (5, 3, 4));
+        assert_eq!(
+            c.arms.sigma_m, 1.5,
+            "the preset survives where not overridden"
+        );
+        assert_eq!(c.planner.prune_keep_fraction, Some(0.9));
+        let e = TrainConfig::from_toml(Algo::Bc, "[planner]\nhorizn = 5\n", "x.toml")
+            .expect_err("unknown key");
+        assert!(
+            e.contains("x.toml") && e.contains("horizn") && e.contains("horizon"),
+            "{e}"
+        );
+        let e = TrainConfig::from_toml(Algo::Bc, "sede = 1\n", "y.toml").expect_err("unknown");
+        assert!(e.contains("sede") && e.contains("seed"), "{e}");
+    }
+}

@@ -1,0 +1,229 @@
+//! The contract over all six variants: train on a tiny hopper dataset for a few steps, save,
+//! load, plan an episode; plus checkpoint checks and determinism.
+
+use super::agent::LoadedRun;
+use super::checkpoint::{Component, RunManifest, component_path};
+use super::train::{TrainInput, train_run, validate};
+use super::*;
+use crate::dataset::{Dataset, DatasetMeta, EpisodeData};
+use crate::eval::trained::{EvalConfig, evaluate_run};
+use crate::nn::DenseMlp;
+use crate::policy::{Dense, Policy, SacActor, UniformRandom};
+use crate::task::Task;
+
+/// Random-policy hopper episodes.
+pub(crate) fn hopper_random(episodes: usize, max_steps: usize) -> Dataset {
+    let mut task = crate::task::make("hopper").expect("hopper");
+    let spec = task.spec().clone();
+    let meta = DatasetMeta {
+        task: Some("hopper".into()),
+        ..Default::default()
+    };
+    let mut ds = Dataset::new(spec.obs_dim, spec.act_dim, meta);
+    for e in 0..episodes {
+        let mut pol =
+            UniformRandom::new(spec.action_low.clone(), spec.action_high.clone(), e as u64);
+        let mut obs = task.reset(e as u64).expect("reset");
+        let mut ep = EpisodeData::default();
+        ep.observations.extend(obs.iter().map(|&v| v as f32));
+        for t in 0..max_steps {
+            let a = pol.act(&obs);
+            let s = task.step(&a).expect("step");
+            ep.actions.extend(a.iter().map(|&v| v as f32));
+            ep.rewards.push(s.reward as f32);
+            ep.terminations.push(s.terminated);
+            ep.truncations
+                .push(!s.terminated && (s.truncated || t + 1 == max_steps));
+            ep.observations.extend(s.obs.iter().map(|&v| v as f32));
+            obs = s.obs;
+            if s.terminated || s.truncated {
+                break;
+            }
+        }
+        ds.push_episode(ep, "test episode").expect("episode");
+    }
+    ds
+}
+
+fn random_actor(obs: usize, act: usize) -> SacActor {
+    let dense = |out, inp, seed| {
+        let m = DenseMlp::random(&[inp, out], seed);
+        let named = m.to_named("l");
+        Dense {
+            out,
+            inp,
+            weight: named[0].data.clone(),
+            bias: named[1].data.clone(),
+        }
+    };
+    SacActor {
+        hidden: vec![dense(16, obs, 1)],
+        mean: dense(act, 16, 2),
+        log_std: dense(act, 16, 3),
+        log_std_min: -20.0,
+        log_std_max: 2.0,
+        metadata: Default::default(),
+    }
+}
+
+fn tiny(algo: Algo) -> TrainConfig {
+    let text = r#"
+        [latent]
+        hidden = [16]
+        max_epochs = 2
+        batch_size = 64
+        [ensemble]
+        heads = 2
+        [ensemble.fit]
+        hidden = [16]
+        max_epochs = 2
+        [bc]
+        hidden = [16]
+        max_epochs = 2
+        [value.fit]
+        hidden = [16]
+        max_epochs = 2
+        [fqe]
+        hidden = [16]
+        steps = 20
+        log_every = 10
+        batch_size = 32
+        [planner]
+        rollouts = 8
+        horizon = 3
+    "#;
+    TrainConfig::from_toml(algo, text, "tiny").expect("tiny config")
+}
+
+fn input(ds: &Dataset, algo: Algo) -> TrainInput<'_> {
+    TrainInput {
+        dataset: ds,
+        dataset_path: "memory".into(),
+        task: "hopper".into(),
+        algo,
+        config: tiny(algo),
+        extrinsic: if algo.extrinsic() {
+            vec![("actor".into(), random_actor(ds.obs_dim(), ds.act_dim()))]
+        } else {
+            vec![]
+        },
+    }
+}
+
+fn eval_cfg() -> EvalConfig {
+    EvalConfig {
+        episodes: 2,
+        threads: 2,
+        max_steps: Some(15),
+        ..Default::default()
+    }
+}
+
+#[test]
+fn every_variant_trains_saves_loads_and_plans_deterministically() {
+    let ds = hopper_random(6, 40);
+    let root = tempfile::tempdir().expect("tmp");
+    for algo in ALGOS {
+        let dir = root.path().join(algo.name());
+        let inp = input(&ds, algo);
+        validate(&inp).expect("valid inputs");
+        let mut stages = Vec::new();
+        train_run(&inp, &dir, &mut |e| {
+            if let train::TrainEvent::Done { stage, secs } = e {
+                stages.push((stage.to_string(), secs.is_some()));
+            }
+        })
+        .expect("trains");
+        assert!(stages.iter().all(|(_, ran)| *ran), "{algo}: {stages:?}");
+        let run = LoadedRun::load(&dir).expect("loads");
+        assert_eq!(run.model.is_some(), algo != Algo::Bc, "{algo}");
+        assert_eq!(
+            run.arms.len(),
+            if algo == Algo::Bc {
+                0
+            } else {
+                1 + usize::from(algo.extrinsic())
+            }
+        );
+        let a = evaluate_run(&run, &eval_cfg(), &|_| {}).expect("evaluates");
+        let b = evaluate_run(&run, &eval_cfg(), &|_| {}).expect("evaluates");
+        assert_eq!(a.episodes.len(), 2);
+        assert!(
+            a.episodes
+                .iter()
+                .all(|e| e.steps > 0 && e.episode_return.is_finite())
+        );
+        let ret = |s: &crate::eval::trained::EvalSummary| {
+            s.episodes
+                .iter()
+                .map(|e| e.episode_return)
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(ret(&a), ret(&b), "{algo}: same seed, same episodes");
+        // A rerun finds every stage finished.
+        let mut again = Vec::new();
+        train_run(&inp, &dir, &mut |e| {
+            if let train::TrainEvent::Done { secs, .. } = e {
+                again.push(secs.is_none());
+            }
+        })
+        .expect("resumes");
+        assert!(again.iter().all(|&kept| kept), "{algo}: nothing retrained");
+    }
+    // A checkpoint of another variant is refused, naming the file and the field.
+    let (bc_src, dst) = (root.path().join("l-mbop"), root.path().join("mbop"));
+    std::fs::copy(component_path(&bc_src, "bc"), component_path(&dst, "bc")).expect("copy");
+    let e = LoadedRun::load(&dst).err().expect("refused").to_string();
+    assert!(
+        e.contains("bc.safetensors") && e.contains("algo") && e.contains("l-mbop"),
+        "{e}"
+    );
+    // Another library version is refused.
+    let p = RunManifest::path(&bc_src);
+    let text = std::fs::read_to_string(&p).expect("read");
+    std::fs::write(&p, text.replace(checkpoint::LIBRARY_VERSION, "0.0.0-old")).expect("write");
+    let e = LoadedRun::load(&bc_src).err().expect("refused").to_string();
+    assert!(e.contains("run.json") && e.contains("0.0.0-old"), "{e}");
+    // Another config in the same directory is refused before training.
+    let ds2 = hopper_random(3, 20);
+    let e = train_run(&input(&ds2, Algo::Bc), &root.path().join("bc"), &mut |_| {})
+        .expect_err("refused")
+        .to_string();
+    assert!(e.contains("another run"), "{e}");
+}
+
+#[test]
+fn checkpoint_components_round_trip() {
+    let ds = hopper_random(4, 30);
+    let root = tempfile::tempdir().expect("tmp");
+    let inp = input(&ds, Algo::LMbop);
+    let m = train_run(&inp, root.path(), &mut |_| {}).expect("trains");
+    let c = Component::read(root.path(), "latent", &m).expect("reads");
+    let file = component_path(root.path(), "latent");
+    let lat = checkpoint::latent_from(&c, &file).expect("latent");
+    let mut again = checkpoint::latent_component(&lat).tensors;
+    let mut read = c.tensors.clone();
+    again.sort_by(|a, b| a.name.cmp(&b.name));
+    read.sort_by(|a, b| a.name.cmp(&b.name));
+    assert_eq!(again.len(), read.len());
+    for (x, y) in again.iter().zip(&read) {
+        assert_eq!((&x.name, &x.shape), (&y.name, &y.shape));
+        for (u, v) in x.data.iter().zip(&y.data) {
+            assert!((u - v).abs() <= 1e-6 * u.abs().max(1.0), "{}", x.name);
+        }
+    }
+}
+
+#[test]
+fn inputs_that_do_not_fit_are_refused_before_training() {
+    let ds = hopper_random(2, 10);
+    let mut inp = input(&ds, Algo::LMbopE);
+    inp.extrinsic = vec![("walker.safetensors".into(), random_actor(17, 6))];
+    let e = validate(&inp).expect_err("dims");
+    assert!(e.contains("walker.safetensors") && e.contains("17"), "{e}");
+    inp.extrinsic.clear();
+    assert!(validate(&inp).expect_err("needs one").contains("extrinsic"));
+    let mut bc = input(&ds, Algo::Bc);
+    bc.extrinsic = vec![("a".into(), random_actor(11, 3))];
+    assert!(validate(&bc).is_err());
+}

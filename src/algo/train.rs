@@ -1,0 +1,500 @@
+//! The training pipeline of a run: the stages its algorithm needs, in order, each saved when it
+//! ends (see [`super::checkpoint`]). Stages: `latent` (latent model) or `dynamics`
+//! (observation ensemble), then `bc`, then `value` (MBOP's truncated return) or `q_b`, then
+//! `q_c_<k>` for each extrinsic policy. A rerun with the same inputs skips finished stages.
+
+use std::path::Path;
+use std::time::Instant;
+
+use super::checkpoint::{
+    Component, RunError, RunManifest, component_path, ensemble_component, ensemble_from,
+    latent_component, latent_from, write_curve,
+};
+use super::{Algo, TrainConfig};
+use crate::dataset::{ColumnStats, Dataset, Transitions};
+use crate::model::ensemble::train_ensemble;
+use crate::model::fit::{EpochLoss, FitData, FitLoss, fit_mlp};
+use crate::model::fqe::{FqeData, fit_fqe};
+use crate::model::latent::train_latent;
+use crate::nn::{DenseMlp, TrainBackend};
+use crate::planner::models::{LatentModel, SacArm};
+use crate::policy::SacActor;
+
+/// What a run trains on.
+pub struct TrainInput<'a> {
+    /// The dataset.
+    pub dataset: &'a Dataset,
+    /// Its path as given (recorded in the manifest).
+    pub dataset_path: String,
+    /// The task it is of.
+    pub task: String,
+    /// The algorithm.
+    pub algo: Algo,
+    /// The resolved configuration.
+    pub config: TrainConfig,
+    /// Extrinsic actors with the paths they were read from.
+    pub extrinsic: Vec<(String, SacActor)>,
+}
+
+/// Progress of a training run, for progress bars and logs.
+#[derive(Debug, Clone)]
+pub enum TrainEvent<'a> {
+    /// A stage begins; `epochs` is its length in epochs (or logged steps for FQE).
+    Start {
+        /// The stage.
+        stage: &'a str,
+        /// Its length.
+        epochs: usize,
+    },
+    /// One epoch (or FQE log interval) ended.
+    Epoch {
+        /// The stage.
+        stage: &'a str,
+        /// Its losses.
+        loss: EpochLoss,
+    },
+    /// A stage ended (or was found finished: `secs` is None).
+    Done {
+        /// The stage.
+        stage: &'a str,
+        /// Its wall time.
+        secs: Option<f64>,
+    },
+}
+
+/// Checks the inputs against each other before any training: extrinsic policies are given
+/// exactly when the algorithm uses them, and their sizes fit the dataset.
+pub fn validate(input: &TrainInput<'_>) -> Result<(), String> {
+    let (d, a) = (input.dataset.obs_dim(), input.dataset.act_dim());
+    if input.algo.extrinsic() && input.extrinsic.is_empty() {
+        return Err(format!(
+            "{} needs at least one extrinsic policy (--extrinsic FILE)",
+            input.algo
+        ));
+    }
+    if !input.algo.extrinsic() && !input.extrinsic.is_empty() {
+        return Err(format!(
+            "{} uses no extrinsic policy; drop --extrinsic or choose mbop-e / l-mbop-e",
+            input.algo
+        ));
+    }
+    for (path, actor) in &input.extrinsic {
+        if actor.obs_dim() != d || actor.act_dim() != a {
+            return Err(format!(
+                "{path}: the actor maps {} observations to {} actions, but the dataset {} has \
+                 obs_dim {d} and act_dim {a}",
+                actor.obs_dim(),
+                actor.act_dim(),
+                input.dataset_path
+            ));
+        }
+    }
+    if input.dataset.num_transitions() < 2 {
+        return Err(format!(
+            "{}: {} transitions; training needs at least 2",
+            input.dataset_path,
+            input.dataset.num_transitions()
+        ));
+    }
+    Ok(())
+}
+
+/// The manifest a run of `input` has.
+pub fn manifest_of(input: &TrainInput<'_>) -> RunManifest {
+    RunManifest {
+        format: super::checkpoint::RUN_FORMAT,
+        library_version: super::checkpoint::LIBRARY_VERSION.into(),
+        algo: input.algo,
+        task: input.task.clone(),
+        dataset: input.dataset_path.clone(),
+        transitions: input.dataset.num_transitions(),
+        obs_dim: input.dataset.obs_dim(),
+        act_dim: input.dataset.act_dim(),
+        extrinsic: input.extrinsic.iter().map(|(p, _)| p.clone()).collect(),
+        config: input.config.clone(),
+    }
+}
+
+/// Each transition's previous action in its episode (zeros at the start), n x act_dim.
+fn previous_actions(t: &Transitions) -> Vec<f32> {
+    let a = t.act_dim;
+    let mut prev = vec![0.0f32; t.len() * a];
+    for i in 1..t.len() {
+        if t.episode[i] == t.episode[i - 1] {
+            prev[i * a..(i + 1) * a].copy_from_slice(&t.actions[(i - 1) * a..i * a]);
+        }
+    }
+    prev
+}
+
+fn standardized(stats: &ColumnStats, x: &[f32]) -> Vec<f32> {
+    let d = stats.mean.len();
+    let mut out = x.to_vec();
+    for row in out.chunks_mut(d) {
+        stats.standardize(row);
+    }
+    out
+}
+
+fn concat(x: &[f32], xd: usize, y: &[f32], yd: usize) -> Vec<f32> {
+    let n = x.len() / xd.max(1);
+    let mut out = Vec::with_capacity(n * (xd + yd));
+    for i in 0..n {
+        out.extend_from_slice(&x[i * xd..(i + 1) * xd]);
+        out.extend_from_slice(&y[i * yd..(i + 1) * yd]);
+    }
+    out
+}
+
+/// `sum_{k < h} gamma^k r_{t+k}` inside each episode.
+fn truncated_returns(t: &Transitions, h: usize, gamma: f64, rewards: &[f32]) -> Vec<f32> {
+    (0..t.len())
+        .map(|i| {
+            let mut g = 0.0;
+            let mut disc = 1.0;
+            for k in 0..h.max(1) {
+                let j = i + k;
+                if j >= t.len() || t.episode[j] != t.episode[i] {
+                    break;
+                }
+                g += disc * rewards[j] as f64;
+                disc *= gamma;
+            }
+            g as f32
+        })
+        .collect()
+}
+
+/// One stage's work: it reports epochs to the callback and returns the component to save and
+/// its loss curve.
+type StageWork<'a> =
+    dyn FnMut(&mut dyn FnMut(EpochLoss)) -> Result<(Component, Vec<EpochLoss>), RunError> + 'a;
+
+/// Runs a stage unless its component exists, then saves what it made.
+fn run_stage(
+    dir: &Path,
+    manifest: &RunManifest,
+    name: &str,
+    epochs: usize,
+    on_event: &mut dyn FnMut(TrainEvent<'_>),
+    work: &mut StageWork<'_>,
+) -> Result<(), RunError> {
+    if component_path(dir, name).exists() {
+        on_event(TrainEvent::Done {
+            stage: name,
+            secs: None,
+        });
+        return Ok(());
+    }
+    on_event(TrainEvent::Start {
+        stage: name,
+        epochs,
+    });
+    let start = Instant::now();
+    let (c, curve) = work(&mut |loss| on_event(TrainEvent::Epoch { stage: name, loss }))?;
+    write_curve(dir, name, &curve)?;
+    c.write(dir, name, manifest)?;
+    on_event(TrainEvent::Done {
+        stage: name,
+        secs: Some(start.elapsed().as_secs_f64()),
+    });
+    Ok(())
+}
+
+/// Trains (or resumes) the run of `input` in `dir`.
+pub fn train_run(
+    input: &TrainInput<'_>,
+    dir: &Path,
+    on_event: &mut dyn FnMut(TrainEvent<'_>),
+) -> Result<RunManifest, RunError> {
+    let manifest = manifest_of(input);
+    if RunManifest::path(dir).exists() {
+        let old = RunManifest::read(dir)?;
+        if old != manifest {
+            return Err(RunError::Mismatch {
+                file: RunManifest::path(dir).display().to_string(),
+                detail: format!(
+                    "the directory holds another run ({} on {}, a different dataset, extrinsic \
+                     policy or config); choose another --out or delete it",
+                    old.algo, old.dataset
+                ),
+            });
+        }
+    } else {
+        std::fs::create_dir_all(dir).map_err(|e| RunError::Io {
+            file: dir.display().to_string(),
+            detail: e.to_string(),
+        })?;
+        manifest.write(dir)?;
+    }
+    let cfg = &input.config;
+    let ds = input.dataset;
+    let dev = Default::default();
+    let t = ds.transitions();
+    let stats = ds.stats();
+    let (d, a) = (t.obs_dim, t.act_dim);
+    for (k, (_, actor)) in input.extrinsic.iter().enumerate() {
+        let p = dir.join(format!("extrinsic_{k}.safetensors"));
+        if !p.exists() {
+            actor.save(&p).map_err(|e| RunError::Io {
+                file: p.display().to_string(),
+                detail: e.to_string(),
+            })?;
+        }
+    }
+    let stage = |name: &str,
+                 epochs: usize,
+                 on_event: &mut dyn FnMut(TrainEvent<'_>),
+                 work: &mut StageWork<'_>| {
+        run_stage(dir, &manifest, name, epochs, on_event, work)
+    };
+    let err = |name: &str| {
+        let file = component_path(dir, name).display().to_string();
+        move |detail: String| RunError::Mismatch { file, detail }
+    };
+
+    // The model stage.
+    let mut latent: Option<LatentModel> = None;
+    if input.algo.latent() {
+        stage("latent", cfg.latent.max_epochs, on_event, &mut |tick| {
+            let tl = train_latent::<TrainBackend>(ds, &cfg.latent, &dev, &mut |e, tr, va| {
+                tick(EpochLoss {
+                    epoch: e,
+                    train: tr.total,
+                    validation: va.total,
+                })
+            });
+            let m = tl.to_planner_model(false).map_err(err("latent"))?;
+            let curve = tl
+                .curve
+                .iter()
+                .map(|(e, tr, va)| EpochLoss {
+                    epoch: *e,
+                    train: tr.total,
+                    validation: va.total,
+                })
+                .collect();
+            Ok((latent_component(&m), curve))
+        })?;
+        let file = component_path(dir, "latent");
+        latent = Some(latent_from(
+            &Component::read(dir, "latent", &manifest)?,
+            &file,
+        )?);
+    }
+    if input.algo.observation_model() {
+        stage(
+            "dynamics",
+            cfg.ensemble.fit.max_epochs * cfg.ensemble.heads.max(1),
+            on_event,
+            &mut |tick| {
+                let mut curve = Vec::new();
+                let (m, curves) = train_ensemble::<TrainBackend>(
+                    &t,
+                    &stats.observations,
+                    &cfg.ensemble,
+                    cfg.seed,
+                    &dev,
+                    &mut |_, e| tick(*e),
+                )
+                .map_err(err("dynamics"))?;
+                for c in curves {
+                    curve.extend(c);
+                }
+                Ok((ensemble_component(&m), curve))
+            },
+        )?;
+        let file = component_path(dir, "dynamics");
+        ensemble_from(&Component::read(dir, "dynamics", &manifest)?, &file)?;
+    }
+
+    // What the BC policy and the critics read: latent states, or standardised observations
+    // whose standardisation is folded into the exported first layer.
+    let (x, next_x, x_dim) = match &latent {
+        Some(m) => (
+            m.encode_batch(&t.obs, t.len()),
+            m.encode_batch(&t.next_obs, t.len()),
+            crate::planner::DynamicsModel::state_dim(m),
+        ),
+        None => (
+            standardized(&stats.observations, &t.obs),
+            standardized(&stats.observations, &t.next_obs),
+            d,
+        ),
+    };
+    let fold = |net: &mut DenseMlp| {
+        if latent.is_none() {
+            net.fold_input_standardization(0, &stats.observations.mean, &stats.observations.std);
+        }
+    };
+
+    // BC: latent variants on z, BC on s, MBOP variants on (s, a_prev).
+    let uses_prev = input.algo.observation_model();
+    stage("bc", cfg.bc.max_epochs, on_event, &mut |tick| {
+        let (bx, bd) = if uses_prev {
+            (concat(&x, x_dim, &previous_actions(&t), a), x_dim + a)
+        } else {
+            (x.clone(), x_dim)
+        };
+        let data = FitData {
+            x: &bx,
+            y: &t.actions,
+            x_dim: bd,
+            y_dim: a,
+            episode: &t.episode,
+            split_seed: cfg.seed,
+        };
+        let f = fit_mlp::<TrainBackend>(
+            data,
+            FitLoss::GaussianNll,
+            &cfg.bc,
+            cfg.seed ^ 0xbc,
+            &dev,
+            &mut |e| tick(*e),
+        );
+        let mut net = DenseMlp::from_named("bc", &f.net.export("bc")).map_err(err("bc"))?;
+        fold(&mut net);
+        let mut c = Component::default();
+        c.push_net("bc", &net);
+        Ok((c, f.curve))
+    })?;
+
+    let rewards: Vec<f32> = match cfg.relabel {
+        Some(o) => (0..t.len())
+            .map(|i| {
+                let row: Vec<f64> = t.next_obs[i * d..(i + 1) * d]
+                    .iter()
+                    .map(|&v| v as f64)
+                    .collect();
+                o.apply(t.rewards[i] as f64, &row) as f32
+            })
+            .collect(),
+        None => t.rewards.clone(),
+    };
+
+    if input.algo.truncated_value() {
+        let vc = &cfg.value;
+        stage("value", vc.fit.max_epochs, on_event, &mut |tick| {
+            let g = truncated_returns(&t, vc.horizon, vc.gamma, &rewards);
+            let scale = crate::model::fqe::q_scale_of(&rewards, 0.0) * vc.horizon.max(1) as f64;
+            let y: Vec<f32> = g.iter().map(|&v| (v as f64 / scale) as f32).collect();
+            let vx = concat(&x, x_dim, &t.actions, a);
+            let data = FitData {
+                x: &vx,
+                y: &y,
+                x_dim: x_dim + a,
+                y_dim: 1,
+                episode: &t.episode,
+                split_seed: cfg.seed,
+            };
+            let f = fit_mlp::<TrainBackend>(
+                data,
+                FitLoss::Mse,
+                &vc.fit,
+                cfg.seed ^ 0x7a1,
+                &dev,
+                &mut |e| tick(*e),
+            );
+            let mut net = DenseMlp::from_named("q", &f.net.export("q")).map_err(err("value"))?;
+            net.scale_output(scale as f32);
+            fold(&mut net);
+            let mut c = Component::default();
+            c.push_net("q", &net);
+            Ok((c, f.curve))
+        })?;
+    }
+
+    let fqe_epochs = cfg.fqe.steps / cfg.fqe.log_every.max(1);
+    if input.algo.fqe_value() {
+        stage("q_b", fqe_epochs, on_event, &mut |tick| {
+            // SARSA needs a' : rows without one that still bootstrap cannot train.
+            let usable: Vec<bool> = (0..t.len())
+                .map(|i| t.has_next_action[i] || t.terminated[i])
+                .collect();
+            let data = FqeData {
+                x: &x,
+                next_x: &next_x,
+                actions: &t.actions,
+                rewards: &rewards,
+                terminated: &t.terminated,
+                usable: &usable,
+                episode: &t.episode,
+                split_seed: cfg.seed,
+                x_dim,
+                a_dim: a,
+            };
+            let f = fit_fqe::<TrainBackend>(
+                data,
+                &cfg.fqe,
+                cfg.seed ^ 0x9b,
+                &dev,
+                &mut |idx, _| crate::model::fit::gather(&t.next_actions, a, idx),
+                &mut |e| tick(*e),
+            );
+            let mut net = f.to_dense("q").map_err(err("q_b"))?;
+            fold(&mut net);
+            let mut c = Component::default();
+            c.push_net("q", &net);
+            Ok((c, f.curve))
+        })?;
+    }
+    for (k, (_, actor)) in input.extrinsic.iter().enumerate() {
+        let name = format!("q_c_{k}");
+        let arm = SacArm::from_actor(actor, None, 1).map_err(err(&name))?;
+        stage(&name, fqe_epochs, on_event, &mut |tick| {
+            let usable = vec![true; t.len()];
+            let data = FqeData {
+                x: &x,
+                next_x: &next_x,
+                actions: &t.actions,
+                rewards: &rewards,
+                terminated: &t.terminated,
+                usable: &usable,
+                episode: &t.episode,
+                split_seed: cfg.seed,
+                x_dim,
+                a_dim: a,
+            };
+            let f = fit_fqe::<TrainBackend>(
+                data,
+                &cfg.fqe,
+                cfg.seed ^ (0x9c + k as u64),
+                &dev,
+                &mut |idx, rng| {
+                    let s2 = crate::model::fit::gather(&t.next_obs, d, idx);
+                    arm.sample(&s2, idx.len(), 1, rng)
+                },
+                &mut |e| tick(*e),
+            );
+            let mut net = f.to_dense("q").map_err(err(&name))?;
+            fold(&mut net);
+            let mut c = Component::default();
+            c.push_net("q", &net);
+            Ok((c, f.curve))
+        })?;
+    }
+    Ok(manifest)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dataset::tests::synthetic;
+
+    #[test]
+    fn previous_actions_and_truncated_returns_stay_inside_episodes() {
+        let ds = synthetic(&[3, 2]);
+        let t = ds.transitions();
+        let a = t.act_dim;
+        let prev = previous_actions(&t);
+        assert!(prev[..a].iter().all(|&v| v == 0.0));
+        assert_eq!(&prev[a..2 * a], &t.actions[..a]);
+        assert!(
+            prev[3 * a..4 * a].iter().all(|&v| v == 0.0),
+            "episode 2 starts at zero"
+        );
+        let r = vec![1.0f32; t.len()];
+        let g = truncated_returns(&t, 10, 1.0, &r);
+        assert_eq!(g, vec![3.0, 2.0, 1.0, 2.0, 1.0]);
+    }
+}

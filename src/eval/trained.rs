@@ -1,0 +1,182 @@
+//! Evaluation of a trained run: MPC episodes (or BC episodes) in the run's task, several in
+//! parallel, each with its own task copy, planner state and seed, and a JSON summary.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::{EpisodeResult, EvalError, run_episode_logged};
+use crate::algo::agent::{BcPolicy, LoadedRun, PlanningPolicy};
+use crate::planner::PlannerConfig;
+use crate::policy::Policy;
+use crate::task::{RewardOverride, TaskError};
+
+/// How a run is evaluated.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EvalConfig {
+    /// Episodes. Default 10.
+    pub episodes: usize,
+    /// Episodes run at once (threads). Default 2.
+    pub threads: usize,
+    /// Seed of episode `i` is `seed + i`. Default 1000 (apart from training seeds).
+    pub seed: u64,
+    /// Score with this reward and plan with it in the rollouts (zero-shot, New-Reward).
+    /// Default none.
+    pub reward: Option<RewardOverride>,
+    /// At most this many steps per episode (the task's limit applies too). Default none.
+    pub max_steps: Option<usize>,
+    /// Planner settings instead of the run's (N, H, kappa, ...). Default none.
+    pub planner: Option<PlannerConfig>,
+    /// Write an MCAP log per episode here. Default none.
+    pub log_dir: Option<PathBuf>,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        Self {
+            episodes: 10,
+            threads: 2,
+            seed: 1000,
+            reward: None,
+            max_steps: None,
+            planner: None,
+            log_dir: None,
+        }
+    }
+}
+
+/// What an evaluation measured.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalSummary {
+    /// The run directory.
+    pub run: String,
+    /// Its algorithm.
+    pub algo: String,
+    /// The task the episodes ran in.
+    pub task: String,
+    /// Each episode.
+    pub episodes: Vec<EpisodeResult>,
+    /// Mean return.
+    pub mean_return: f64,
+    /// Standard deviation of the returns (population).
+    pub std_return: f64,
+    /// Mean normalised score.
+    pub mean_normalized_score: f64,
+    /// Standard deviation of the normalised scores.
+    pub std_normalized_score: f64,
+    /// Where the scores' reference returns come from.
+    pub score_reference: String,
+    /// Wall time of the evaluation.
+    pub wall_secs: f64,
+    /// Milliseconds of action choice (planning) per step, over all episodes.
+    pub planning_ms_per_step: f64,
+}
+
+/// The task name a run is evaluated in: its own, or the task of a reward override.
+pub fn eval_task(run_task: &str, reward: Option<RewardOverride>) -> Result<String, String> {
+    match reward {
+        None => Ok(run_task.to_string()),
+        Some(RewardOverride::HopperJump) if run_task == "hopper" => Ok("hopper-jump".into()),
+        Some(r) => Err(format!(
+            "reward {r:?} is defined for hopper runs; this run is of '{run_task}'"
+        )),
+    }
+}
+
+fn mean_std(v: &[f64]) -> (f64, f64) {
+    let n = v.len().max(1) as f64;
+    let m = v.iter().sum::<f64>() / n;
+    (
+        m,
+        (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n).sqrt(),
+    )
+}
+
+/// Evaluates `run`; `on_episode` sees each finished episode (from any thread).
+pub fn evaluate_run(
+    run: &LoadedRun,
+    cfg: &EvalConfig,
+    on_episode: &(dyn Fn(&EpisodeResult) + Sync),
+) -> Result<EvalSummary, EvalError> {
+    let task_name = eval_task(&run.manifest.task, cfg.reward).map_err(TaskError::Model)?;
+    let spec = crate::task::spec(&task_name)?;
+    if spec.obs_dim != run.manifest.obs_dim || spec.act_dim != run.manifest.act_dim {
+        return Err(TaskError::Model(format!(
+            "{}: the run has obs_dim {} / act_dim {}, task '{task_name}' has {} / {}",
+            run.dir.display(),
+            run.manifest.obs_dim,
+            run.manifest.act_dim,
+            spec.obs_dim,
+            spec.act_dim
+        ))
+        .into());
+    }
+    let planner_cfg = cfg
+        .planner
+        .clone()
+        .unwrap_or_else(|| run.manifest.config.planner.clone());
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(cfg.threads.max(1))
+        .build()
+        .map_err(|e| TaskError::Model(e.to_string()))?;
+    let start = Instant::now();
+    let max_steps = cfg.max_steps.unwrap_or(spec.max_episode_steps);
+    let results: Vec<Result<EpisodeResult, EvalError>> = pool.install(|| {
+        (0..cfg.episodes)
+            .into_par_iter()
+            .map(|i| {
+                let seed = cfg.seed + i as u64;
+                let mut task = crate::task::make(&task_name)?;
+                let (low, high) = (spec.action_low.clone(), spec.action_high.clone());
+                let mut policy: Box<dyn Policy + '_> =
+                    match run.planner(&planner_cfg, spec.termination, cfg.reward) {
+                        Some(p) => Box::new(PlanningPolicy::new(p, low, high)),
+                        None => Box::new(BcPolicy {
+                            net: run.bc.clone(),
+                            low,
+                            high,
+                        }),
+                    };
+                let log = cfg
+                    .log_dir
+                    .as_ref()
+                    .map(|d| d.join(format!("episode_{i:04}.mcap")));
+                if let Some(d) = &cfg.log_dir {
+                    std::fs::create_dir_all(d).map_err(|e| TaskError::Model(e.to_string()))?;
+                }
+                let r = run_episode_logged(
+                    &mut task,
+                    policy.as_mut(),
+                    seed,
+                    max_steps,
+                    log.as_deref(),
+                )?;
+                on_episode(&r);
+                Ok(r)
+            })
+            .collect()
+    });
+    let episodes = results.into_iter().collect::<Result<Vec<_>, _>>()?;
+    let returns: Vec<f64> = episodes.iter().map(|e| e.episode_return).collect();
+    let scores: Vec<f64> = episodes.iter().map(|e| e.normalized_score).collect();
+    let (mean_return, std_return) = mean_std(&returns);
+    let (mean_normalized_score, std_normalized_score) = mean_std(&scores);
+    let steps: usize = episodes.iter().map(|e| e.steps).sum();
+    let act: f64 = episodes.iter().map(|e| e.act_secs).sum();
+    Ok(EvalSummary {
+        run: run.dir.display().to_string(),
+        algo: run.manifest.algo.name().into(),
+        task: task_name,
+        episodes,
+        mean_return,
+        std_return,
+        mean_normalized_score,
+        std_normalized_score,
+        score_reference: spec.reference_scores.source.clone(),
+        wall_secs: start.elapsed().as_secs_f64(),
+        planning_ms_per_step: 1e3 * act / steps.max(1) as f64,
+    })
+}

@@ -1,0 +1,314 @@
+//! Supervised fitting of one MLP on rows `(x, y)`: mean squared error (dynamics heads,
+//! MBOP's truncated-return value) or the Gaussian negative log-likelihood of the BC policies.
+//! Rows are split into train / validation by episode (no episode on both sides), the epoch of
+//! the lowest validation loss is kept, and training stops after `patience` epochs without a
+//! better one.
+
+use burn::module::AutodiffModule;
+use burn::optim::{AdamConfig, GradientsParams, Optimizer};
+use burn::prelude::{Backend, Tensor};
+use burn::tensor::backend::AutodiffBackend;
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_pcg::Pcg64Mcg;
+use serde::{Deserialize, Serialize};
+
+use crate::nn::{Mlp, MlpConfig, tensor2, to_vec};
+
+/// Settings shared by every supervised fit.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FitConfig {
+    /// Hidden layer sizes. Default [256, 256].
+    pub hidden: Vec<usize>,
+    /// Adam learning rate. Default 1e-3.
+    pub learning_rate: f64,
+    /// Mini-batch size. Default 256.
+    pub batch_size: usize,
+    /// Passes over the training rows at most. Default 30.
+    pub max_epochs: usize,
+    /// Stop after this many epochs without a better validation loss. Default 4.
+    pub patience: usize,
+    /// Fraction of episodes held out for validation. Default 0.1.
+    pub validation_fraction: f64,
+}
+
+impl Default for FitConfig {
+    fn default() -> Self {
+        Self {
+            hidden: vec![256, 256],
+            learning_rate: 1e-3,
+            batch_size: 256,
+            max_epochs: 30,
+            patience: 4,
+            validation_fraction: 0.1,
+        }
+    }
+}
+
+/// What is minimised.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FitLoss {
+    /// Mean over rows of the squared error summed over outputs.
+    Mse,
+    /// The net outputs (mu, log sigma) for each target column; the loss is the Gaussian
+    /// negative log-likelihood (without the constant), log sigma clamped to [-5, 2].
+    GaussianNll,
+}
+
+/// Training rows: `n` inputs of `x_dim` and targets of `y_dim`, with the episode of each row.
+#[derive(Debug, Clone, Copy)]
+pub struct FitData<'a> {
+    /// n x x_dim.
+    pub x: &'a [f32],
+    /// n x y_dim.
+    pub y: &'a [f32],
+    /// Input size.
+    pub x_dim: usize,
+    /// Target size.
+    pub y_dim: usize,
+    /// Episode index of each row (validation holds out whole episodes).
+    pub episode: &'a [usize],
+    /// Seed of the train / validation split (see [`split_rows`]).
+    pub split_seed: u64,
+}
+
+impl FitData<'_> {
+    /// Number of rows.
+    pub fn len(&self) -> usize {
+        self.episode.len()
+    }
+
+    /// True without rows.
+    pub fn is_empty(&self) -> bool {
+        self.episode.is_empty()
+    }
+}
+
+/// One epoch's mean losses.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EpochLoss {
+    /// Epoch (0-based) or, for step-based training, the step.
+    pub epoch: usize,
+    /// Mean training loss.
+    pub train: f64,
+    /// Validation loss.
+    pub validation: f64,
+}
+
+/// A fitted network and its loss curve.
+#[derive(Debug, Clone)]
+pub struct Fitted<B: Backend> {
+    /// The network of the best validation epoch.
+    pub net: Mlp<B>,
+    /// Losses per epoch.
+    pub curve: Vec<EpochLoss>,
+}
+
+/// Row indices of the training and validation episodes, for rows whose episodes are numbered
+/// 0.. in order: the same episodes [`crate::dataset::Dataset::split`] holds out with this
+/// `fraction` and `seed` (so every model of a run, and `model-report`, share one held-out set).
+pub fn split_rows(episode: &[usize], fraction: f64, seed: u64) -> (Vec<usize>, Vec<usize>) {
+    let e = episode.iter().max().map_or(0, |m| m + 1);
+    let mut order: Vec<usize> = (0..e).collect();
+    order.shuffle(&mut Pcg64Mcg::seed_from_u64(seed));
+    let mut n_val = ((e as f64) * fraction.clamp(0.0, 1.0)).round() as usize;
+    n_val = if e >= 2 { n_val.clamp(1, e - 1) } else { 0 };
+    let mut val = vec![false; e];
+    for &i in &order[..n_val] {
+        val[i] = true;
+    }
+    (0..episode.len()).partition(|&i| !val[episode[i]])
+}
+
+/// The loss of a batch.
+pub fn loss_of<B: Backend>(loss: FitLoss, out: Tensor<B, 2>, y: Tensor<B, 2>) -> Tensor<B, 1> {
+    match loss {
+        FitLoss::Mse => (out - y).powf_scalar(2.0).sum_dim(1).mean(),
+        FitLoss::GaussianNll => {
+            let [n, d2] = out.dims();
+            let d = d2 / 2;
+            let mu = out.clone().slice([0..n, 0..d]);
+            let log_std = out.slice([0..n, d..d2]).clamp(-5.0, 2.0);
+            let z = (y - mu) / log_std.clone().exp();
+            (z.powf_scalar(2.0).mul_scalar(0.5) + log_std)
+                .sum_dim(1)
+                .mean()
+        }
+    }
+}
+
+/// Gathers rows `idx` of a row-major array with `d` columns.
+pub fn gather(x: &[f32], d: usize, idx: &[usize]) -> Vec<f32> {
+    let mut out = Vec::with_capacity(idx.len() * d);
+    for &i in idx {
+        out.extend_from_slice(&x[i * d..(i + 1) * d]);
+    }
+    out
+}
+
+/// Fits an MLP from `x_dim` to `y_dim` (or 2 `y_dim` for [`FitLoss::GaussianNll`]).
+pub fn fit_mlp<B: AutodiffBackend>(
+    data: FitData<'_>,
+    loss: FitLoss,
+    cfg: &FitConfig,
+    seed: u64,
+    device: &B::Device,
+    on_epoch: &mut dyn FnMut(&EpochLoss),
+) -> Fitted<B::InnerBackend> {
+    B::seed(device, seed);
+    crate::nn::flush_denormals_on_this_thread();
+    let out_dim = match loss {
+        FitLoss::Mse => data.y_dim,
+        FitLoss::GaussianNll => 2 * data.y_dim,
+    };
+    let mut net: Mlp<B> = MlpConfig {
+        input: data.x_dim,
+        hidden: cfg.hidden.clone(),
+        output: out_dim,
+    }
+    .init(device);
+    let (train, val) = split_rows(data.episode, cfg.validation_fraction, data.split_seed);
+    let mut opt = AdamConfig::new().init::<B, Mlp<B>>();
+    let mut rng = Pcg64Mcg::seed_from_u64(seed ^ 0xf17);
+    let mut best: Option<(f64, Mlp<B::InnerBackend>)> = None;
+    let mut since_best = 0;
+    let mut curve = Vec::new();
+    let mut order = train.clone();
+    for epoch in 0..cfg.max_epochs.max(1) {
+        order.shuffle(&mut rng);
+        let (mut sum, mut batches) = (0.0, 0usize);
+        for idx in order.chunks(cfg.batch_size.max(1)) {
+            let x = tensor2::<B>(
+                gather(data.x, data.x_dim, idx),
+                idx.len(),
+                data.x_dim,
+                device,
+            );
+            let y = tensor2::<B>(
+                gather(data.y, data.y_dim, idx),
+                idx.len(),
+                data.y_dim,
+                device,
+            );
+            let l = loss_of(loss, net.forward(x), y);
+            sum += to_vec(l.clone())[0] as f64;
+            batches += 1;
+            let grads = GradientsParams::from_grads(l.backward(), &net);
+            net = opt.step(cfg.learning_rate, net, grads);
+        }
+        let train_loss = sum / batches.max(1) as f64;
+        let valid = net.valid();
+        let val_loss = if val.is_empty() {
+            train_loss
+        } else {
+            mean_loss(&valid, data, &val, loss, device)
+        };
+        let e = EpochLoss {
+            epoch,
+            train: train_loss,
+            validation: val_loss,
+        };
+        on_epoch(&e);
+        curve.push(e);
+        if best.as_ref().is_none_or(|(b, _)| val_loss < *b) {
+            best = Some((val_loss, valid));
+            since_best = 0;
+        } else {
+            since_best += 1;
+            if since_best >= cfg.patience {
+                break;
+            }
+        }
+    }
+    let net = best.map(|(_, n)| n).unwrap_or_else(|| net.valid());
+    Fitted { net, curve }
+}
+
+/// The mean loss of `net` over rows `idx`, in chunks.
+pub fn mean_loss<B: Backend>(
+    net: &Mlp<B>,
+    data: FitData<'_>,
+    idx: &[usize],
+    loss: FitLoss,
+    device: &B::Device,
+) -> f64 {
+    let (mut acc, mut n) = (0.0, 0.0);
+    for c in idx.chunks(4096) {
+        let x = tensor2::<B>(gather(data.x, data.x_dim, c), c.len(), data.x_dim, device);
+        let y = tensor2::<B>(gather(data.y, data.y_dim, c), c.len(), data.y_dim, device);
+        acc += to_vec(loss_of(loss, net.forward(x), y))[0] as f64 * c.len() as f64;
+        n += c.len() as f64;
+    }
+    acc / n.max(1.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::{DenseMlp, TrainBackend};
+
+    #[test]
+    fn split_keeps_episodes_whole() {
+        let ep: Vec<usize> = (0..100).map(|i| i / 10).collect();
+        let (t, v) = split_rows(&ep, 0.2, 3);
+        assert_eq!((t.len(), v.len()), (80, 20));
+        for &i in &v {
+            assert!(t.iter().all(|&j| ep[j] != ep[i]));
+        }
+        assert_eq!(
+            split_rows(&[0, 0, 0], 0.5, 1).1.len(),
+            0,
+            "one episode: no split"
+        );
+        let ds = crate::dataset::tests::synthetic(&[3, 4, 2, 5, 3, 3, 2, 4, 3, 1]);
+        let t = ds.transitions();
+        let (_, val) = ds.split(0.3, 9);
+        let (_, v) = split_rows(&t.episode, 0.3, 9);
+        assert_eq!(v.len(), val.num_transitions(), "the dataset's own split");
+    }
+
+    #[test]
+    fn gaussian_fit_learns_mean_and_spread() {
+        // y = 2x + noise of std 0.5: the fitted mu follows 2x and sigma comes out near 0.5.
+        let mut rng = Pcg64Mcg::seed_from_u64(0);
+        let n = 4000;
+        let x: Vec<f32> = (0..n).map(|i| (i as f32 / n as f32) * 2.0 - 1.0).collect();
+        let y: Vec<f32> = x
+            .iter()
+            .map(|&v| {
+                let e: f32 =
+                    rand_distr::Distribution::sample(&rand_distr::StandardNormal, &mut rng);
+                2.0 * v + 0.5 * e
+            })
+            .collect();
+        let episode: Vec<usize> = (0..n).map(|i| i % 20).collect();
+        let cfg = FitConfig {
+            hidden: vec![32],
+            max_epochs: 30,
+            patience: 30,
+            ..Default::default()
+        };
+        let data = FitData {
+            x: &x,
+            y: &y,
+            x_dim: 1,
+            y_dim: 1,
+            episode: &episode,
+            split_seed: 0,
+        };
+        let f = fit_mlp::<TrainBackend>(
+            data,
+            FitLoss::GaussianNll,
+            &cfg,
+            1,
+            &Default::default(),
+            &mut |_| {},
+        );
+        let m = DenseMlp::from_named("p", &f.net.export("p")).expect("export");
+        let out = m.forward(&[0.5], 1);
+        assert!((out[0] - 1.0).abs() < 0.15, "mu(0.5) = {}", out[0]);
+        assert!((out[1].exp() - 0.5).abs() < 0.1, "sigma = {}", out[1].exp());
+        assert!(f.curve.last().expect("epochs").validation < f.curve[0].validation);
+    }
+}
