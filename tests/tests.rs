@@ -5,4 +5,5 @@ mod cli_task;
 mod data;
 mod generate;
 mod parity;
+mod train;
 mod util;

@@ -5,44 +5,19 @@ use super::agent::LoadedRun;
 use super::checkpoint::{Component, RunManifest, component_path};
 use super::train::{TrainInput, train_run, validate};
 use super::*;
-use crate::dataset::{Dataset, DatasetMeta, EpisodeData};
+use crate::dataset::Dataset;
 use crate::eval::trained::{EvalConfig, evaluate_run};
 use crate::nn::DenseMlp;
-use crate::policy::{Dense, Policy, SacActor, UniformRandom};
+use crate::policy::{Dense, SacActor, UniformRandom};
 use crate::task::Task;
 
 /// Random-policy hopper episodes.
 pub(crate) fn hopper_random(episodes: usize, max_steps: usize) -> Dataset {
     let mut task = crate::task::make("hopper").expect("hopper");
     let spec = task.spec().clone();
-    let meta = DatasetMeta {
-        task: Some("hopper".into()),
-        ..Default::default()
-    };
-    let mut ds = Dataset::new(spec.obs_dim, spec.act_dim, meta);
-    for e in 0..episodes {
-        let mut pol =
-            UniformRandom::new(spec.action_low.clone(), spec.action_high.clone(), e as u64);
-        let mut obs = task.reset(e as u64).expect("reset");
-        let mut ep = EpisodeData::default();
-        ep.observations.extend(obs.iter().map(|&v| v as f32));
-        for t in 0..max_steps {
-            let a = pol.act(&obs);
-            let s = task.step(&a).expect("step");
-            ep.actions.extend(a.iter().map(|&v| v as f32));
-            ep.rewards.push(s.reward as f32);
-            ep.terminations.push(s.terminated);
-            ep.truncations
-                .push(!s.terminated && (s.truncated || t + 1 == max_steps));
-            ep.observations.extend(s.obs.iter().map(|&v| v as f32));
-            obs = s.obs;
-            if s.terminated || s.truncated {
-                break;
-            }
-        }
-        ds.push_episode(ep, "test episode").expect("episode");
-    }
-    ds
+    let mut pol = UniformRandom::new(spec.action_low.clone(), spec.action_high.clone(), 0);
+    let seeds: Vec<u64> = (0..episodes as u64).collect();
+    crate::eval::record_episodes(&mut task, &mut pol, &seeds, max_steps).expect("episodes")
 }
 
 fn random_actor(obs: usize, act: usize) -> SacActor {

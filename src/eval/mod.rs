@@ -125,3 +125,44 @@ pub fn run_episode_logged(
         act_secs,
     })
 }
+
+/// Episodes of `policy` in `task`, one per seed (at most `max_steps` steps each; an episode
+/// cut by `max_steps` ends truncated), as a dataset. For small datasets in tests and demos;
+/// `lmbope data generate` makes the large ones.
+pub fn record_episodes(
+    task: &mut dyn Task,
+    policy: &mut dyn Policy,
+    seeds: &[u64],
+    max_steps: usize,
+) -> Result<crate::dataset::Dataset, EvalError> {
+    use crate::dataset::{Dataset, DatasetMeta, EpisodeData};
+    let spec = task.spec().clone();
+    let meta = DatasetMeta {
+        task: Some(spec.name.clone()),
+        env_id: Some(spec.reference.clone()),
+        ..Default::default()
+    };
+    let mut ds = Dataset::new(spec.obs_dim, spec.act_dim, meta);
+    for &seed in seeds {
+        let mut obs = task.reset(seed)?;
+        policy.reset(seed);
+        let mut ep = EpisodeData::default();
+        ep.observations.extend(obs.iter().map(|&v| v as f32));
+        for t in 0..max_steps {
+            let a = policy.act(&obs);
+            let s = task.step(&a)?;
+            ep.actions.extend(a.iter().map(|&v| v as f32));
+            ep.rewards.push(s.reward as f32);
+            ep.terminations.push(s.terminated);
+            ep.truncations
+                .push(!s.terminated && (s.truncated || t + 1 == max_steps));
+            ep.observations.extend(s.obs.iter().map(|&v| v as f32));
+            obs = s.obs;
+            if s.terminated || s.truncated {
+                break;
+            }
+        }
+        ds.push_episode(ep, "recorded episode")?;
+    }
+    Ok(ds)
+}

@@ -1,0 +1,239 @@
+//! `train`, `eval` and `model-report` from the command line on a small recorded hopper
+//! dataset, and the bad inputs they must refuse before any long work.
+
+use std::path::Path;
+
+use lmbope::nn::DenseMlp;
+use lmbope::policy::{Dense, SacActor, UniformRandom};
+use lmbope::task::Task;
+
+use crate::util::{hdf5_guard, lmbope_err, lmbope_ok};
+
+const TINY: &str = r#"
+[latent]
+hidden = [16]
+max_epochs = 2
+[ensemble]
+heads = 2
+[ensemble.fit]
+hidden = [16]
+max_epochs = 2
+[bc]
+hidden = [16]
+max_epochs = 2
+[value.fit]
+hidden = [16]
+max_epochs = 2
+[fqe]
+hidden = [16]
+steps = 30
+log_every = 10
+[planner]
+rollouts = 8
+horizon = 3
+"#;
+
+fn actor(obs: usize, act: usize) -> SacActor {
+    let dense = |out, inp, seed| {
+        let named = DenseMlp::random(&[inp, out], seed).to_named("l");
+        Dense {
+            out,
+            inp,
+            weight: named[0].data.clone(),
+            bias: named[1].data.clone(),
+        }
+    };
+    SacActor {
+        hidden: vec![dense(16, obs, 1)],
+        mean: dense(act, 16, 2),
+        log_std: dense(act, 16, 3),
+        log_std_min: -20.0,
+        log_std_max: 2.0,
+        metadata: Default::default(),
+    }
+}
+
+/// A D4RL file of random hopper episodes, a tiny config, and two actors (one of walker2d's
+/// sizes) in `dir`.
+fn setup(dir: &Path) {
+    let mut task = lmbope::task::make("hopper").expect("hopper");
+    let s = task.spec().clone();
+    let mut pol = UniformRandom::new(s.action_low.clone(), s.action_high.clone(), 0);
+    let seeds: Vec<u64> = (0..6).collect();
+    let ds = lmbope::eval::record_episodes(&mut task, &mut pol, &seeds, 40).expect("episodes");
+    {
+        let _g = hdf5_guard();
+        lmbope::dataset::write_d4rl(&ds, &dir.join("data.hdf5")).expect("write");
+    }
+    std::fs::write(dir.join("tiny.toml"), TINY).expect("config");
+    actor(11, 3)
+        .save(&dir.join("actor.safetensors"))
+        .expect("actor");
+    actor(17, 6)
+        .save(&dir.join("walker.safetensors"))
+        .expect("actor");
+}
+
+fn p(dir: &Path, f: &str) -> String {
+    dir.join(f).display().to_string()
+}
+
+#[test]
+fn train_eval_and_model_report_from_the_command_line() {
+    let t = tempfile::tempdir().expect("tmp");
+    let d = t.path();
+    setup(d);
+    let (data, cfg) = (p(d, "data.hdf5"), p(d, "tiny.toml"));
+    for (algo, extra) in [
+        ("l-mbop-e", Some(p(d, "actor.safetensors"))),
+        ("mbop", None),
+    ] {
+        let run = p(d, algo);
+        let mut args = vec![
+            "train",
+            "--dataset",
+            &data,
+            "--task",
+            "hopper",
+            "--algo",
+            algo,
+            "--config",
+            &cfg,
+            "--out",
+            &run,
+            "--quiet",
+        ];
+        if let Some(x) = &extra {
+            args.extend(["--extrinsic", x.as_str()]);
+        }
+        lmbope_ok(&args);
+        assert!(
+            d.join(algo).join("config.toml").exists(),
+            "resolved config saved"
+        );
+        assert!(
+            d.join(algo).join("curves/bc.csv").exists(),
+            "loss curve written"
+        );
+        let out = lmbope_ok(&[
+            "eval",
+            &run,
+            "--episodes",
+            "2",
+            "--max-steps",
+            "12",
+            "--json",
+        ]);
+        let v: serde_json::Value = serde_json::from_str(&out).expect("json summary");
+        assert_eq!(v["episodes"].as_array().map(Vec::len), Some(2));
+        assert_eq!(v["algo"], algo);
+        assert!(v["planning_ms_per_step"].as_f64().is_some_and(|x| x > 0.0));
+        assert!(d.join(algo).join("eval/eval.json").exists());
+        assert!(
+            d.join(algo)
+                .join("eval/episodes/episode_0001.mcap")
+                .exists()
+        );
+    }
+    let report = lmbope_ok(&[
+        "model-report",
+        &p(d, "l-mbop-e"),
+        &p(d, "mbop"),
+        "--dataset",
+        &data,
+        "--horizon",
+        "3",
+        "--stride",
+        "5",
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(&report).expect("json");
+    assert_eq!(v[0]["model"], "latent");
+    assert_eq!(v[1]["model"], "observation");
+    assert_eq!(
+        v[1]["report"]["disagreement"].as_array().map(Vec::len),
+        Some(3)
+    );
+    // Zero-shot reward: evaluated in hopper-jump.
+    let out = lmbope_ok(&[
+        "eval",
+        &p(d, "l-mbop-e"),
+        "--episodes",
+        "1",
+        "--max-steps",
+        "5",
+        "--reward",
+        "hopper-jump",
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(&out).expect("json");
+    assert_eq!(v["task"], "hopper-jump");
+}
+
+#[test]
+fn bad_inputs_are_refused_with_the_file_and_what_was_expected() {
+    let t = tempfile::tempdir().expect("tmp");
+    let d = t.path();
+    setup(d);
+    let (data, run) = (p(d, "data.hdf5"), p(d, "run"));
+    let base = [
+        "train",
+        "--dataset",
+        &data,
+        "--task",
+        "hopper",
+        "--out",
+        &run,
+    ];
+    let with = |extra: &[&str]| {
+        let mut v: Vec<&str> = base.to_vec();
+        v.extend(extra);
+        lmbope_err(&v)
+    };
+    let e = with(&["--algo", "mbop-x"]);
+    assert!(e.contains("mbop-x") && e.contains("l-mbop-e"), "{e}");
+    std::fs::write(d.join("bad.toml"), "[planner]\nhorizn = 3\n").expect("write");
+    let e = with(&["--algo", "mbop", "--config", &p(d, "bad.toml")]);
+    assert!(
+        e.contains("bad.toml") && e.contains("horizn") && e.contains("rollouts"),
+        "{e}"
+    );
+    let e = with(&["--algo", "l-mbop-e"]);
+    assert!(e.contains("extrinsic"), "{e}");
+    let e = with(&[
+        "--algo",
+        "l-mbop-e",
+        "--extrinsic",
+        &p(d, "walker.safetensors"),
+    ]);
+    assert!(
+        e.contains("walker.safetensors") && e.contains("obs_dim 11"),
+        "{e}"
+    );
+    std::fs::write(d.join("junk.safetensors"), b"not a tensor file").expect("write");
+    let e = with(&[
+        "--algo",
+        "l-mbop-e",
+        "--extrinsic",
+        &p(d, "junk.safetensors"),
+    ]);
+    assert!(e.contains("junk.safetensors"), "{e}");
+    let e = lmbope_err(&[
+        "train",
+        "--dataset",
+        &data,
+        "--task",
+        "walker2d",
+        "--out",
+        &run,
+        "--algo",
+        "bc",
+    ]);
+    assert!(e.contains("walker2d") || e.contains("17"), "{e}");
+    assert!(
+        !d.join("run").join("bc.safetensors").exists(),
+        "nothing trained"
+    );
+    let e = lmbope_err(&["eval", &p(d, "nothing-here")]);
+    assert!(e.contains("run.json"), "{e}");
+}
