@@ -82,6 +82,7 @@ fn input(ds: &Dataset, algo: Algo) -> TrainInput<'_> {
         } else {
             vec![]
         },
+        cache: None,
     }
 }
 
@@ -201,4 +202,38 @@ fn inputs_that_do_not_fit_are_refused_before_training() {
     let mut bc = input(&ds, Algo::Bc);
     bc.extrinsic = vec![("a".into(), random_actor(11, 3))];
     assert!(validate(&bc).is_err());
+}
+
+#[test]
+fn runs_share_stages_through_the_cache() {
+    let ds = hopper_random(4, 30);
+    let root = tempfile::tempdir().expect("tmp");
+    let cache = root.path().join("cache");
+    let mut first = input(&ds, Algo::LMbopE);
+    first.cache = Some(cache.clone());
+    train_run(&first, &root.path().join("a"), &mut |_| {}).expect("trains");
+    let mut second = input(&ds, Algo::LMbop);
+    second.cache = Some(cache.clone());
+    let mut cached = Vec::new();
+    train_run(&second, &root.path().join("b"), &mut |e| {
+        if let train::TrainEvent::Cached { stage } = e {
+            cached.push(stage.to_string());
+        }
+    })
+    .expect("trains");
+    assert_eq!(cached, ["latent", "bc", "q_b"]);
+    LoadedRun::load(&root.path().join("b")).expect("a run of its own algorithm");
+    // Another seed shares nothing.
+    let mut third = input(&ds, Algo::LMbop);
+    third.config.seed = 5;
+    third.config.resolve();
+    third.cache = Some(cache);
+    let mut n = 0;
+    train_run(&third, &root.path().join("c"), &mut |e| {
+        if let train::TrainEvent::Cached { .. } = e {
+            n += 1;
+        }
+    })
+    .expect("trains");
+    assert_eq!(n, 0);
 }

@@ -34,6 +34,10 @@ pub struct TrainInput<'a> {
     pub config: TrainConfig,
     /// Extrinsic actors with the paths they were read from.
     pub extrinsic: Vec<(String, SacActor)>,
+    /// A folder of finished stages shared between runs, keyed by a hash of everything a
+    /// stage's result depends on (data, its config section, seed, upstream stages); None: no
+    /// sharing. L-MBOP and L-MBOP-E on the same data share the latent model, BC and Q_b.
+    pub cache: Option<std::path::PathBuf>,
 }
 
 /// Progress of a training run, for progress bars and logs.
@@ -52,6 +56,11 @@ pub enum TrainEvent<'a> {
         stage: &'a str,
         /// Its losses.
         loss: EpochLoss,
+    },
+    /// A stage's result was taken from the cache.
+    Cached {
+        /// The stage.
+        stage: &'a str,
     },
     /// A stage ended (or was found finished: `secs` is None).
     Done {
@@ -170,12 +179,36 @@ fn truncated_returns(t: &Transitions, h: usize, gamma: f64, rewards: &[f32]) -> 
 type StageWork<'a> =
     dyn FnMut(&mut dyn FnMut(EpochLoss)) -> Result<(Component, Vec<EpochLoss>), RunError> + 'a;
 
-/// Runs a stage unless its component exists, then saves what it made.
+/// FNV-1a, 64 bits: a stable hash for cache keys (the same on every platform and version).
+pub fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
+        (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
+    })
+}
+
+/// A config section as JSON, for cache keys.
+fn json<T: serde::Serialize>(v: &T) -> String {
+    serde_json::to_string(v).unwrap_or_default()
+}
+
+/// A cache key of the parts, in hex.
+fn key_of(parts: &[&str]) -> String {
+    format!("{:016x}", fnv1a(parts.join("\u{1f}").as_bytes()))
+}
+
+/// Where a stage's cached result lives.
+struct CacheSlot {
+    dir: std::path::PathBuf,
+    key: String,
+}
+
+/// Runs a stage unless its component exists (or is in the cache), then saves what it made.
 fn run_stage(
     dir: &Path,
     manifest: &RunManifest,
     name: &str,
     epochs: usize,
+    cache: Option<CacheSlot>,
     on_event: &mut dyn FnMut(TrainEvent<'_>),
     work: &mut StageWork<'_>,
 ) -> Result<(), RunError> {
@@ -186,6 +219,28 @@ fn run_stage(
         });
         return Ok(());
     }
+    let io = |p: &Path, e: std::io::Error| RunError::Io {
+        file: p.display().to_string(),
+        detail: e.to_string(),
+    };
+    if let Some(c) = &cache {
+        let file = c.dir.join(format!("{}.safetensors", c.key));
+        if file.exists() {
+            let f = crate::nn::TensorFile::read(&file).map_err(|e| RunError::Io {
+                file: file.display().to_string(),
+                detail: e.to_string(),
+            })?;
+            let curve = c.dir.join(format!("{}.csv", c.key));
+            if curve.exists() {
+                let to = dir.join("curves").join(format!("{name}.csv"));
+                std::fs::create_dir_all(dir.join("curves")).map_err(|e| io(dir, e))?;
+                std::fs::copy(&curve, &to).map_err(|e| io(&to, e))?;
+            }
+            Component { tensors: f.tensors }.write(dir, name, manifest)?;
+            on_event(TrainEvent::Cached { stage: name });
+            return Ok(());
+        }
+    }
     on_event(TrainEvent::Start {
         stage: name,
         epochs,
@@ -194,6 +249,17 @@ fn run_stage(
     let (c, curve) = work(&mut |loss| on_event(TrainEvent::Epoch { stage: name, loss }))?;
     write_curve(dir, name, &curve)?;
     c.write(dir, name, manifest)?;
+    if let Some(slot) = &cache {
+        std::fs::create_dir_all(&slot.dir).map_err(|e| io(&slot.dir, e))?;
+        let stored = slot.dir.join(format!("{}.safetensors", slot.key));
+        let from = component_path(dir, name);
+        let tmp = stored.with_extension("partial");
+        std::fs::copy(&from, &tmp).map_err(|e| io(&tmp, e))?;
+        std::fs::rename(&tmp, &stored).map_err(|e| io(&stored, e))?;
+        let csv = dir.join("curves").join(format!("{name}.csv"));
+        let to = slot.dir.join(format!("{}.csv", slot.key));
+        std::fs::copy(&csv, &to).map_err(|e| io(&to, e))?;
+    }
     on_event(TrainEvent::Done {
         stage: name,
         secs: Some(start.elapsed().as_secs_f64()),
@@ -242,11 +308,95 @@ pub fn train_run(
             })?;
         }
     }
+    // Cache keys: the data's fingerprint, then per stage its config and upstream keys.
+    let data_key = {
+        let mut b = Vec::with_capacity(4 * (t.len() * (a + 1) + t.obs.len()));
+        for v in t.obs.iter().chain(&t.actions).chain(&t.rewards) {
+            b.extend_from_slice(&v.to_le_bytes());
+        }
+        b.extend(t.terminated.iter().map(|&x| x as u8));
+        format!("{:016x}-{}", fnv1a(&b), t.len())
+    };
+    let seed = cfg.seed.to_string();
+    let relabel = format!("{:?}", cfg.relabel);
+    let model_key = if input.algo.latent() {
+        key_of(&[&data_key, "latent", &json(&cfg.latent)])
+    } else if input.algo.observation_model() {
+        key_of(&[&data_key, "dynamics", &json(&cfg.ensemble), &seed])
+    } else {
+        key_of(&[&data_key, "observations"])
+    };
+    let uses_prev = input.algo.observation_model();
+    let keys: std::collections::HashMap<String, String> = {
+        let mut k = std::collections::HashMap::new();
+        k.insert("latent".to_string(), model_key.clone());
+        k.insert("dynamics".to_string(), model_key.clone());
+        k.insert(
+            "bc".to_string(),
+            key_of(&[
+                &data_key,
+                "bc",
+                &json(&cfg.bc),
+                &seed,
+                &model_key,
+                &uses_prev.to_string(),
+            ]),
+        );
+        k.insert(
+            "value".to_string(),
+            key_of(&[
+                &data_key,
+                "value",
+                &json(&cfg.value),
+                &relabel,
+                &seed,
+                &model_key,
+            ]),
+        );
+        k.insert(
+            "q_b".to_string(),
+            key_of(&[
+                &data_key,
+                "q_b",
+                &json(&cfg.fqe),
+                &relabel,
+                &seed,
+                &model_key,
+            ]),
+        );
+        for (i, (_, actor)) in input.extrinsic.iter().enumerate() {
+            let mut b = Vec::new();
+            for t in actor.to_named() {
+                b.extend(t.name.bytes());
+                for v in t.data {
+                    b.extend_from_slice(&v.to_le_bytes());
+                }
+            }
+            let actor_key = format!("{:016x}", fnv1a(&b));
+            k.insert(
+                format!("q_c_{i}"),
+                key_of(&[
+                    &data_key,
+                    "q_c",
+                    &json(&cfg.fqe),
+                    &relabel,
+                    &seed,
+                    &model_key,
+                    &actor_key,
+                ]),
+            );
+        }
+        k
+    };
     let stage = |name: &str,
                  epochs: usize,
                  on_event: &mut dyn FnMut(TrainEvent<'_>),
                  work: &mut StageWork<'_>| {
-        run_stage(dir, &manifest, name, epochs, on_event, work)
+        let slot = input.cache.as_ref().map(|c| CacheSlot {
+            dir: c.clone(),
+            key: format!("{name}-{}", keys.get(name).cloned().unwrap_or_default()),
+        });
+        run_stage(dir, &manifest, name, epochs, slot, on_event, work)
     };
     let err = |name: &str| {
         let file = component_path(dir, name).display().to_string();
@@ -329,7 +479,6 @@ pub fn train_run(
     };
 
     // BC: latent variants on z, BC on s, MBOP variants on (s, a_prev).
-    let uses_prev = input.algo.observation_model();
     stage("bc", cfg.bc.max_epochs, on_event, &mut |tick| {
         let (bx, bd) = if uses_prev {
             (concat(&x, x_dim, &previous_actions(&t), a), x_dim + a)

@@ -41,6 +41,10 @@ pub struct TrainArgs {
     /// Drop episodes holding NaN or infinite values instead of refusing the dataset.
     #[arg(long)]
     drop_nonfinite: bool,
+    /// A folder of finished stages shared between runs: a stage whose inputs and config match
+    /// one trained before is copied instead of trained (L-MBOP after L-MBOP-E, MOPP after MBOP).
+    #[arg(long)]
+    cache: Option<PathBuf>,
     /// No progress bars (logs one line per stage).
     #[arg(long)]
     quiet: bool,
@@ -113,6 +117,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
         algo,
         config,
         extrinsic,
+        cache: a.cache.clone(),
     };
     validate(&input).map_err(anyhow::Error::msg)?;
     let start = std::time::Instant::now();
@@ -142,6 +147,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
                 ));
             }
         }
+        TrainEvent::Cached { stage } => eprintln!("{stage}: taken from the cache"),
         TrainEvent::Done { stage, secs } => {
             if let Some(b) = bar.take() {
                 b.finish();
