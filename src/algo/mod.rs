@@ -254,6 +254,16 @@ mod preset_tests {
     }
 
     #[test]
+    fn the_shipped_defaults_file_is_the_default_config() {
+        let text = include_str!("../../experiments/planner_defaults.toml");
+        for a in ALGOS {
+            TrainConfig::from_toml(a, text, "planner_defaults.toml").expect("parses");
+        }
+        let c = TrainConfig::from_toml(Algo::LMbopE, text, "planner_defaults.toml").expect("ok");
+        assert_eq!(c, TrainConfig::preset(Algo::LMbopE));
+    }
+
+    #[test]
     fn toml_overrides_merge_and_unknown_keys_are_named() {
         let c = TrainConfig::from_toml(
             Algo::Mopp,
