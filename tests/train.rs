@@ -237,3 +237,56 @@ fn bad_inputs_are_refused_with_the_file_and_what_was_expected() {
     let e = lmbope_err(&["eval", &p(d, "nothing-here")]);
     assert!(e.contains("run.json"), "{e}");
 }
+
+#[test]
+fn reference_onnx_actor_acts_as_its_safetensors_twin() {
+    let Some(data) = crate::util::shared_data() else {
+        return;
+    };
+    let pol = data.join("hopper/policies");
+    let onnx = lmbope::policy::MlpPolicy::from_onnx(&pol.join("sac-medium.onnx")).expect("onnx");
+    let sac = SacActor::load(&pol.join("sac-medium.safetensors")).expect("sac");
+    for i in 0..5 {
+        let obs: Vec<f32> = (0..11)
+            .map(|j| ((i * 11 + j) as f32 * 0.37).sin())
+            .collect();
+        let (a, b) = (onnx.actions(&obs, 1), sac.deterministic(&obs));
+        for (u, v) in a.iter().zip(&b) {
+            assert!((u - v).abs() < 1e-5, "{u} vs {v}");
+        }
+    }
+    // As an extrinsic arm, end to end.
+    let t = tempfile::tempdir().expect("tmp");
+    let d = t.path();
+    setup(d);
+    let (run, onnx_path) = (
+        p(d, "run"),
+        pol.join("sac-medium.onnx").display().to_string(),
+    );
+    lmbope_ok(&[
+        "train",
+        "--dataset",
+        &p(d, "data.hdf5"),
+        "--task",
+        "hopper",
+        "--algo",
+        "mbop-e",
+        "--extrinsic",
+        &onnx_path,
+        "--config",
+        &p(d, "tiny.toml"),
+        "--out",
+        &run,
+        "--quiet",
+    ]);
+    let out = lmbope_ok(&[
+        "eval",
+        &run,
+        "--episodes",
+        "1",
+        "--max-steps",
+        "5",
+        "--json",
+    ]);
+    assert!(out.contains("\"algo\": \"mbop-e\""), "{out}");
+}

@@ -4,14 +4,14 @@
 
 use std::path::{Path, PathBuf};
 
-use super::Algo;
 use super::checkpoint::{
     Component, RunError, RunManifest, component_path, ensemble_from, latent_from,
 };
+use super::{Algo, ArmConfig};
 use crate::nn::DenseMlp;
-use crate::planner::models::{GaussianArm, SacArm};
+use crate::planner::models::{DeterministicArm, GaussianArm, SacArm};
 use crate::planner::{ArmPolicy, DynamicsModel, Planner, PlannerConfig, PlannerState, StepReport};
-use crate::policy::{Policy, SacActor};
+use crate::policy::{ExtrinsicPolicy, Policy};
 use crate::task::{RewardOverride, TerminationRule};
 
 /// A run directory, loaded.
@@ -26,24 +26,31 @@ pub struct LoadedRun {
     pub arms: Vec<Box<dyn ArmPolicy>>,
     /// The BC network: (mu, log sigma) of the action.
     pub bc: DenseMlp,
-    /// The extrinsic actors.
-    pub extrinsic: Vec<SacActor>,
+    /// The extrinsic policies.
+    pub extrinsic: Vec<ExtrinsicPolicy>,
 }
 
 impl LoadedRun {
     /// Loads `dir`, checking every file against its manifest.
     pub fn load(dir: &Path) -> Result<Self, RunError> {
+        Self::load_with_arms(dir, None)
+    }
+
+    /// [`Self::load`] with other arm settings (K_Q, sigma_M, value samples) than the run's:
+    /// they act at planning time only, so sweeps need no retraining.
+    pub fn load_with_arms(dir: &Path, arms_cfg: Option<&ArmConfig>) -> Result<Self, RunError> {
         let m = RunManifest::read(dir)?;
         let read = |name: &str| Component::read(dir, name, &m);
         let file = |name: &str| component_path(dir, name);
         let cfg = &m.config;
+        let arm_cfg = arms_cfg.unwrap_or(&cfg.arms);
         let bc = read("bc")?.net(&file("bc"), "bc")?;
         let mut extrinsic = Vec::new();
         for k in 0..m.extrinsic.len() {
             let p = dir.join(format!("extrinsic_{k}.safetensors"));
-            extrinsic.push(SacActor::load(&p).map_err(|e| RunError::Io {
+            extrinsic.push(ExtrinsicPolicy::load(&p).map_err(|detail| RunError::Io {
                 file: p.display().to_string(),
-                detail: e.to_string(),
+                detail,
             })?);
         }
         let spec_bounds = (vec![-1.0f32; m.act_dim], vec![1.0f32; m.act_dim]);
@@ -76,9 +83,9 @@ impl LoadedRun {
             arms.push(Box::new(GaussianArm {
                 policy: bc.clone(),
                 critic: Some(critic),
-                k_q: cfg.arms.k_q,
-                sigma_m: cfg.arms.sigma_m as f32,
-                value_samples: cfg.arms.value_samples,
+                k_q: arm_cfg.k_q,
+                sigma_m: arm_cfg.sigma_m as f32,
+                value_samples: arm_cfg.value_samples,
                 uses_prev_action: m.algo.observation_model(),
                 reads_observations: !m.algo.latent(),
                 low: low.clone(),
@@ -88,17 +95,25 @@ impl LoadedRun {
             for (k, actor) in extrinsic.iter().enumerate() {
                 let name = format!("q_c_{k}");
                 let q = read(&name)?.net(&file(&name), "q")?;
-                let arm =
-                    SacArm::from_actor(actor, Some(q), cfg.arms.value_samples).map_err(|d| {
-                        RunError::Mismatch {
-                            file: dir
-                                .join(format!("extrinsic_{k}.safetensors"))
-                                .display()
-                                .to_string(),
-                            detail: d,
-                        }
-                    })?;
-                arms.push(Box::new(arm));
+                match actor {
+                    ExtrinsicPolicy::Sac(a) => {
+                        let arm =
+                            SacArm::from_actor(a, Some(q), arm_cfg.value_samples).map_err(|d| {
+                                RunError::Mismatch {
+                                    file: dir
+                                        .join(format!("extrinsic_{k}.safetensors"))
+                                        .display()
+                                        .to_string(),
+                                    detail: d,
+                                }
+                            })?;
+                        arms.push(Box::new(arm));
+                    }
+                    ExtrinsicPolicy::Mlp(p) => arms.push(Box::new(DeterministicArm {
+                        policy: p.clone(),
+                        critic: Some(q),
+                    })),
+                }
             }
         }
         Ok(Self {

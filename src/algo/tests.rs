@@ -8,7 +8,7 @@ use super::*;
 use crate::dataset::Dataset;
 use crate::eval::trained::{EvalConfig, evaluate_run};
 use crate::nn::DenseMlp;
-use crate::policy::{Dense, SacActor, UniformRandom};
+use crate::policy::{Dense, ExtrinsicPolicy, SacActor, UniformRandom};
 use crate::task::Task;
 
 /// Random-policy hopper episodes.
@@ -78,7 +78,10 @@ fn input(ds: &Dataset, algo: Algo) -> TrainInput<'_> {
         algo,
         config: tiny(algo),
         extrinsic: if algo.extrinsic() {
-            vec![("actor".into(), random_actor(ds.obs_dim(), ds.act_dim()))]
+            vec![(
+                "actor".into(),
+                ExtrinsicPolicy::Sac(random_actor(ds.obs_dim(), ds.act_dim())),
+            )]
         } else {
             vec![]
         },
@@ -194,13 +197,16 @@ fn checkpoint_components_round_trip() {
 fn inputs_that_do_not_fit_are_refused_before_training() {
     let ds = hopper_random(2, 10);
     let mut inp = input(&ds, Algo::LMbopE);
-    inp.extrinsic = vec![("walker.safetensors".into(), random_actor(17, 6))];
+    inp.extrinsic = vec![(
+        "walker.safetensors".into(),
+        ExtrinsicPolicy::Sac(random_actor(17, 6)),
+    )];
     let e = validate(&inp).expect_err("dims");
     assert!(e.contains("walker.safetensors") && e.contains("17"), "{e}");
     inp.extrinsic.clear();
     assert!(validate(&inp).expect_err("needs one").contains("extrinsic"));
     let mut bc = input(&ds, Algo::Bc);
-    bc.extrinsic = vec![("a".into(), random_actor(11, 3))];
+    bc.extrinsic = vec![("a".into(), ExtrinsicPolicy::Sac(random_actor(11, 3)))];
     assert!(validate(&bc).is_err());
 }
 

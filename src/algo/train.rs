@@ -18,7 +18,7 @@ use crate::model::fqe::{FqeData, fit_fqe};
 use crate::model::latent::train_latent;
 use crate::nn::{DenseMlp, TrainBackend};
 use crate::planner::models::{LatentModel, SacArm};
-use crate::policy::SacActor;
+use crate::policy::ExtrinsicPolicy;
 
 /// What a run trains on.
 pub struct TrainInput<'a> {
@@ -33,7 +33,7 @@ pub struct TrainInput<'a> {
     /// The resolved configuration.
     pub config: TrainConfig,
     /// Extrinsic actors with the paths they were read from.
-    pub extrinsic: Vec<(String, SacActor)>,
+    pub extrinsic: Vec<(String, ExtrinsicPolicy)>,
     /// A folder of finished stages shared between runs, keyed by a hash of everything a
     /// stage's result depends on (data, its config section, seed, upstream stages); None: no
     /// sharing. L-MBOP and L-MBOP-E on the same data share the latent model, BC and Q_b.
@@ -302,9 +302,9 @@ pub fn train_run(
     for (k, (_, actor)) in input.extrinsic.iter().enumerate() {
         let p = dir.join(format!("extrinsic_{k}.safetensors"));
         if !p.exists() {
-            actor.save(&p).map_err(|e| RunError::Io {
+            actor.save(&p).map_err(|detail| RunError::Io {
                 file: p.display().to_string(),
-                detail: e.to_string(),
+                detail,
             })?;
         }
     }
@@ -365,14 +365,7 @@ pub fn train_run(
             ]),
         );
         for (i, (_, actor)) in input.extrinsic.iter().enumerate() {
-            let mut b = Vec::new();
-            for t in actor.to_named() {
-                b.extend(t.name.bytes());
-                for v in t.data {
-                    b.extend_from_slice(&v.to_le_bytes());
-                }
-            }
-            let actor_key = format!("{:016x}", fnv1a(&b));
+            let actor_key = format!("{:016x}", fnv1a(&actor.fingerprint()));
             k.insert(
                 format!("q_c_{i}"),
                 key_of(&[
@@ -589,7 +582,10 @@ pub fn train_run(
     }
     for (k, (_, actor)) in input.extrinsic.iter().enumerate() {
         let name = format!("q_c_{k}");
-        let arm = SacArm::from_actor(actor, None, 1).map_err(err(&name))?;
+        let sac = match actor {
+            ExtrinsicPolicy::Sac(a) => Some(SacArm::from_actor(a, None, 1).map_err(err(&name))?),
+            ExtrinsicPolicy::Mlp(_) => None,
+        };
         stage(&name, fqe_epochs, on_event, &mut |tick| {
             let usable = vec![true; t.len()];
             let data = FqeData {
@@ -611,7 +607,11 @@ pub fn train_run(
                 &dev,
                 &mut |idx, rng| {
                     let s2 = crate::model::fit::gather(&t.next_obs, d, idx);
-                    arm.sample(&s2, idx.len(), 1, rng)
+                    match (&sac, actor) {
+                        (Some(arm), _) => arm.sample(&s2, idx.len(), 1, rng),
+                        (None, ExtrinsicPolicy::Mlp(m)) => m.actions(&s2, idx.len()),
+                        (None, ExtrinsicPolicy::Sac(_)) => unreachable!("SAC actors have an arm"),
+                    }
                 },
                 &mut |e| tick(*e),
             );

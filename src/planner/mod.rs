@@ -76,7 +76,10 @@ pub struct PlannerConfig {
     pub rollouts: usize,
     /// Horizon, H. Default 10.
     pub horizon: usize,
-    /// MPPI inverse temperature kappa. Default 3.0.
+    /// MPPI inverse temperature kappa, on returns in the dataset's reward units. Default 0.1:
+    /// on hopper-medium (L-MBOP-E, 4 episodes) kappa 0.01 / 0.03 / 0.1 / 1 / 3 / 10 scored
+    /// 31.3 / 30.5 / 30.9 / 25.6 / 19.4 / 20.1; large kappa makes MPPI an argmax over noisy
+    /// model returns.
     pub kappa: f64,
     /// Mixing with the previous plan, beta. Default 0.5.
     pub beta: f64,
@@ -97,7 +100,7 @@ impl Default for PlannerConfig {
         Self {
             rollouts: 100,
             horizon: 10,
-            kappa: 3.0,
+            kappa: 0.1,
             beta: 0.5,
             stop_at_termination: true,
             prune_keep_fraction: None,

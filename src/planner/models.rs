@@ -520,6 +520,39 @@ impl ArmPolicy for SacArm {
     }
 }
 
+/// A deterministic extrinsic policy (ONNX MLP) as an arm: it acts on decoded observations;
+/// its terminal value is `Q_c(x, pi(obs))`.
+#[derive(Debug, Clone)]
+pub struct DeterministicArm {
+    /// The policy.
+    pub policy: crate::policy::MlpPolicy,
+    /// Q_c on (model state, action); None: zero terminal value.
+    pub critic: Option<DenseMlp>,
+}
+
+impl ArmPolicy for DeterministicArm {
+    fn propose(
+        &self,
+        _states: &[f32],
+        obs: &[f32],
+        _prev: &[f32],
+        n: usize,
+        _rng: &mut Pcg64Mcg,
+    ) -> Vec<f32> {
+        self.policy.actions(obs, n)
+    }
+
+    fn value(&self, states: &[f32], obs: &[f32], n: usize, _rng: &mut Pcg64Mcg) -> Vec<f32> {
+        let Some(critic) = &self.critic else {
+            return vec![0.0; n];
+        };
+        let acts = self.policy.actions(obs, n);
+        let sd = states.len() / n.max(1);
+        let input = concat_rows(states, sd, &acts, self.policy.act_dim(), n);
+        critic.forward(&input, n)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

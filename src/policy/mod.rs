@@ -1,9 +1,95 @@
 //! Policies: anything that maps an observation to an action. The BC policy, SAC actors and
 //! extrinsic policies of later stages implement [`Policy`] too.
 
+pub mod onnx;
 mod sac_actor;
 
+pub use onnx::MlpPolicy;
 pub use sac_actor::{Dense, SacActor, SacPolicy};
+
+use std::path::Path;
+
+/// An extrinsic policy for the planner's bandit: a SAC actor (sampling from its own
+/// distribution) or a deterministic MLP read from ONNX.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ExtrinsicPolicy {
+    /// A SAC actor in the safetensors layout.
+    Sac(SacActor),
+    /// A deterministic MLP (ONNX).
+    Mlp(MlpPolicy),
+}
+
+impl ExtrinsicPolicy {
+    /// Reads `path`: ONNX when it ends in `.onnx`, else a SAC actor (safetensors); a
+    /// safetensors file that [`Self::save`] wrote for an MLP reads back as one.
+    pub fn load(path: &Path) -> Result<Self, String> {
+        if path.extension().is_some_and(|e| e == "onnx") {
+            return MlpPolicy::from_onnx(path).map(Self::Mlp);
+        }
+        let f = crate::nn::TensorFile::read(path).map_err(|e| e.to_string())?;
+        if f.metadata.get("kind").map(String::as_str) == Some(MLP_KIND) {
+            let net = DenseMlp::from_named("p", &f.tensors)
+                .map_err(|e| format!("{}: {e}", path.display()))?;
+            let tanh_output = f.metadata.get("tanh_output").map(String::as_str) == Some("true");
+            return Ok(Self::Mlp(MlpPolicy { net, tanh_output }));
+        }
+        SacActor::load(path).map(Self::Sac).map_err(|e| {
+            format!("{e} (expected a SAC actor in the safetensors layout or an ONNX MLP)")
+        })
+    }
+
+    /// Writes the policy as safetensors (SAC layout, or `p.<i>.*` with metadata for an MLP).
+    pub fn save(&self, path: &Path) -> Result<(), String> {
+        match self {
+            Self::Sac(a) => a.save(path).map_err(|e| e.to_string()),
+            Self::Mlp(m) => crate::nn::TensorFile {
+                tensors: m.net.to_named("p"),
+                metadata: std::collections::HashMap::from([
+                    ("kind".to_string(), MLP_KIND.to_string()),
+                    ("tanh_output".to_string(), m.tanh_output.to_string()),
+                ]),
+            }
+            .write(path)
+            .map_err(|e| e.to_string()),
+        }
+    }
+
+    /// Observation size.
+    pub fn obs_dim(&self) -> usize {
+        match self {
+            Self::Sac(a) => a.obs_dim(),
+            Self::Mlp(m) => m.obs_dim(),
+        }
+    }
+
+    /// Action size.
+    pub fn act_dim(&self) -> usize {
+        match self {
+            Self::Sac(a) => a.act_dim(),
+            Self::Mlp(m) => m.act_dim(),
+        }
+    }
+
+    /// Every weight as bytes (for cache keys).
+    pub fn fingerprint(&self) -> Vec<u8> {
+        let named = match self {
+            Self::Sac(a) => a.to_named(),
+            Self::Mlp(m) => m.net.to_named("p"),
+        };
+        let mut b = Vec::new();
+        for t in named {
+            b.extend(t.name.bytes());
+            for v in t.data {
+                b.extend_from_slice(&v.to_le_bytes());
+            }
+        }
+        b
+    }
+}
+
+const MLP_KIND: &str = "lmbope-deterministic-mlp";
+
+use crate::nn::DenseMlp;
 
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;

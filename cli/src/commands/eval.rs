@@ -33,6 +33,18 @@ pub struct EvalArgs {
     /// Horizon H instead of the run's.
     #[arg(long)]
     horizon: Option<usize>,
+    /// MPPI inverse temperature kappa instead of the run's.
+    #[arg(long)]
+    kappa: Option<f64>,
+    /// Mixing with the previous plan, beta, instead of the run's.
+    #[arg(long)]
+    beta: Option<f64>,
+    /// BC proposal candidates K_Q instead of the run's.
+    #[arg(long)]
+    k_q: Option<usize>,
+    /// BC proposal std scale sigma_M instead of the run's.
+    #[arg(long)]
+    sigma_m: Option<f64>,
     /// Where the summary (eval.json) and per-episode MCAP logs go (default RUN/eval).
     #[arg(long)]
     out: Option<PathBuf>,
@@ -43,9 +55,23 @@ pub struct EvalArgs {
 
 /// Runs `eval`.
 pub fn run(a: EvalArgs) -> Result<()> {
-    let run = LoadedRun::load(&a.run)?;
+    let manifest = lmbope::algo::checkpoint::RunManifest::read(&a.run)?;
+    let mut arms = manifest.config.arms.clone();
+    if let Some(k) = a.k_q {
+        arms.k_q = k;
+    }
+    if let Some(s) = a.sigma_m {
+        arms.sigma_m = s;
+    }
+    let run = LoadedRun::load_with_arms(&a.run, Some(&arms))?;
     let out = a.out.clone().unwrap_or_else(|| a.run.join("eval"));
     let mut planner = run.manifest.config.planner.clone();
+    if let Some(k) = a.kappa {
+        planner.kappa = k;
+    }
+    if let Some(b) = a.beta {
+        planner.beta = b;
+    }
     if let Some(n) = a.rollouts {
         planner.rollouts = n;
     }

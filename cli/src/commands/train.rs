@@ -7,7 +7,7 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use lmbope::algo::train::{TrainEvent, TrainInput, train_run, validate};
 use lmbope::algo::{ALGOS, Algo, TrainConfig};
-use lmbope::policy::SacActor;
+use lmbope::policy::ExtrinsicPolicy;
 use lmbope::task::{RewardOverride, spec};
 
 /// Arguments of `train`.
@@ -19,7 +19,8 @@ pub struct TrainArgs {
     /// bc, mbop, mopp, l-mbop, mbop-e or l-mbop-e.
     #[arg(long)]
     algo: String,
-    /// Extrinsic policy files (SAC actors in the safetensors layout), one bandit arm each.
+    /// Extrinsic policy files, one bandit arm each: SAC actors in the safetensors layout, or
+    /// deterministic MLPs as ONNX (`.onnx`).
     #[arg(long, num_args = 1..)]
     extrinsic: Vec<PathBuf>,
     /// TOML file over the algorithm's defaults (sections latent, ensemble, bc, value, fqe,
@@ -83,15 +84,8 @@ pub fn run(a: TrainArgs) -> Result<()> {
     config.resolve();
     let mut extrinsic = Vec::new();
     for p in &a.extrinsic {
-        if p.extension().is_some_and(|e| e == "onnx") {
-            bail!(
-                "{}: ONNX extrinsic policies are not supported yet; give the actor in the \
-                 safetensors SAC layout (see ../shared/data/README.md)",
-                p.display()
-            );
-        }
-        let actor = SacActor::load(p).context("expected a SAC actor in the safetensors layout")?;
-        extrinsic.push((p.display().to_string(), actor));
+        let policy = ExtrinsicPolicy::load(p).map_err(anyhow::Error::msg)?;
+        extrinsic.push((p.display().to_string(), policy));
     }
     let ds = super::data::load(&a.dataset, a.drop_nonfinite)?;
     let task = match (&a.task, &ds.meta.task) {
