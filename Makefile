@@ -5,9 +5,12 @@ CARGO ?= cargo
 PYTHON ?= python3
 REF_VENV := .venv-reference
 REF_PY := $(REF_VENV)/bin/python
+# rerun-sdk of the rerun crate's version, to read recordings back in the tests.
+RRD_VENV := .venv-rrd
+RRD_PY := $(RRD_VENV)/bin/python
 FIXTURES := tests/fixtures/parity/hopper.json.gz
 
-.PHONY: all deps build demo test lint fmt parity fixtures reference-venv minari-check bench bench-env clean
+.PHONY: all deps build demo test lint fmt parity fixtures reference-venv rrd-venv minari-check bench bench-env clean
 
 all: build
 
@@ -19,15 +22,22 @@ deps:
 build: deps
 	$(CARGO) build --workspace
 
-## demo: the main job on a small embedded default
+## demo: the main job on a small embedded default: experiments/demo.toml -> runs/demo/report.rrd
 demo: build
-	$(CARGO) run -q -p lmbope-cli -- demo
+	$(CARGO) run -q -p lmbope-cli -- experiment run experiments/demo.toml --out runs/demo
+	$(CARGO) run -q -p lmbope-cli -- experiment report runs/demo
 
 ## test: every test (parity fixtures are recorded first if they are missing)
-test: deps $(FIXTURES)
+test: deps $(FIXTURES) $(RRD_PY)
 	$(CARGO) fmt --all --check
 	$(CARGO) test --workspace --doc
-	$(CARGO) test --workspace --all-targets
+	LMBOPE_RRD_PYTHON=$(abspath $(RRD_PY)) $(CARGO) test --workspace --all-targets
+
+## rrd-venv: rerun-sdk 0.36.3 (the rerun crate's version) for the recording read-back test
+rrd-venv: $(RRD_PY)
+$(RRD_PY):
+	$(PYTHON) -m venv $(RRD_VENV)
+	$(RRD_PY) -m pip install -q rerun-sdk==0.36.3
 
 ## lint: clippy with warnings as errors
 lint: deps

@@ -8,6 +8,7 @@
 pub mod algo;
 pub mod dataset;
 pub mod eval;
+pub mod experiment;
 pub mod generate;
 pub mod model;
 pub mod nn;

@@ -3,6 +3,7 @@
 
 mod cli_task;
 mod data;
+mod experiment;
 mod generate;
 mod parity;
 mod train;

@@ -32,6 +32,9 @@ enum Command {
     /// Model quality on held-out episodes: H-step compounding error, reward error, ensemble
     /// disagreement, for the dynamics models of one or more runs.
     ModelReport(commands::model_report::ModelReportArgs),
+    /// Experiments: grids of cells from a TOML file, reports, Slurm scripts.
+    #[command(subcommand)]
+    Experiment(commands::experiment::ExperimentCommand),
     /// The small embedded demo: a short random-policy episode on every task.
     Demo(commands::demo::DemoArgs),
 }
@@ -45,6 +48,7 @@ fn main() {
         Command::Train(a) => commands::train::run(a),
         Command::Eval(a) => commands::eval::run(a),
         Command::ModelReport(a) => commands::model_report::run(a),
+        Command::Experiment(c) => commands::experiment::run(c),
         Command::Demo(a) => commands::demo::run(a),
     };
     if let Err(e) = result {

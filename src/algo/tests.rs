@@ -6,7 +6,7 @@ use super::checkpoint::{Component, RunManifest, component_path};
 use super::train::{TrainInput, train_run, validate};
 use super::*;
 use crate::dataset::Dataset;
-use crate::eval::trained::{EvalConfig, evaluate_run};
+use crate::eval::trained::{EvalConfig, NoObserver, evaluate_run};
 use crate::nn::DenseMlp;
 use crate::policy::{Dense, ExtrinsicPolicy, SacActor, UniformRandom};
 use crate::task::Task;
@@ -124,8 +124,8 @@ fn every_variant_trains_saves_loads_and_plans_deterministically() {
                 1 + usize::from(algo.extrinsic())
             }
         );
-        let a = evaluate_run(&run, &eval_cfg(), &|_| {}).expect("evaluates");
-        let b = evaluate_run(&run, &eval_cfg(), &|_| {}).expect("evaluates");
+        let a = evaluate_run(&run, &eval_cfg(), &NoObserver).expect("evaluates");
+        let b = evaluate_run(&run, &eval_cfg(), &NoObserver).expect("evaluates");
         assert_eq!(a.episodes.len(), 2);
         assert!(
             a.episodes

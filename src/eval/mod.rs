@@ -3,6 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 pub mod model_quality;
+pub mod pca;
 pub mod trained;
 
 use std::path::Path;
@@ -63,6 +64,34 @@ pub fn run_episode_logged(
     max_steps: usize,
     log: Option<&Path>,
 ) -> Result<EpisodeResult, EvalError> {
+    run_episode_observed(task, policy, seed, max_steps, log, &mut |_, _| {})
+}
+
+/// One executed step, as observers see it.
+#[derive(Debug, Clone, Copy)]
+pub struct StepInfo<'a> {
+    /// Step index in the episode.
+    pub step: usize,
+    /// The observation the action was chosen for.
+    pub obs: &'a [f64],
+    /// The action.
+    pub action: &'a [f64],
+    /// The reward it got.
+    pub reward: f64,
+    /// The return so far, this step included.
+    pub episode_return: f64,
+}
+
+/// [`run_episode_logged`], calling `on_step(policy, step)` after every step (the policy is
+/// passed so that a caller who knows its type can read what it computed).
+pub fn run_episode_observed<P: Policy + ?Sized>(
+    task: &mut dyn Task,
+    policy: &mut P,
+    seed: u64,
+    max_steps: usize,
+    log: Option<&Path>,
+    on_step: &mut dyn FnMut(&P, &StepInfo<'_>),
+) -> Result<EpisodeResult, EvalError> {
     let mut obs = task.reset(seed)?;
     policy.reset(seed);
     let spec = task.spec().clone();
@@ -98,6 +127,16 @@ pub fn run_episode_logged(
             })?;
         }
         episode_return += step.reward;
+        on_step(
+            policy,
+            &StepInfo {
+                step: steps,
+                obs: &obs,
+                action: &action,
+                reward: step.reward,
+                episode_return,
+            },
+        );
         steps += 1;
         terminated = step.terminated;
         obs = step.obs;

@@ -7,10 +7,10 @@ use std::time::Instant;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::{EpisodeResult, EvalError, run_episode_logged};
+use super::{EpisodeResult, EvalError, StepInfo, run_episode_observed};
 use crate::algo::agent::{BcPolicy, LoadedRun, PlanningPolicy};
 use crate::planner::PlannerConfig;
-use crate::policy::Policy;
+use crate::planner::StepReport;
 use crate::task::{RewardOverride, TaskError};
 
 /// How a run is evaluated.
@@ -23,9 +23,12 @@ pub struct EvalConfig {
     pub threads: usize,
     /// Seed of episode `i` is `seed + i`. Default 1000 (apart from training seeds).
     pub seed: u64,
-    /// Score with this reward and plan with it in the rollouts (zero-shot, New-Reward).
-    /// Default none.
+    /// Score with this reward (the episodes run in its task) and, when `reward_in_rollouts`,
+    /// plan with it too (zero-shot, New-Reward). Default none.
     pub reward: Option<RewardOverride>,
+    /// Whether the rollouts use `reward` (false: plan with the model's reward, score with
+    /// `reward`). Default true.
+    pub reward_in_rollouts: bool,
     /// At most this many steps per episode (the task's limit applies too). Default none.
     pub max_steps: Option<usize>,
     /// Planner settings instead of the run's (N, H, kappa, ...). Default none.
@@ -41,6 +44,7 @@ impl Default for EvalConfig {
             threads: 2,
             seed: 1000,
             reward: None,
+            reward_in_rollouts: true,
             max_steps: None,
             planner: None,
             log_dir: None,
@@ -95,11 +99,25 @@ fn mean_std(v: &[f64]) -> (f64, f64) {
     )
 }
 
-/// Evaluates `run`; `on_episode` sees each finished episode (from any thread).
+/// What an evaluation reports while it runs, from its worker threads: recorders and progress
+/// bars implement it. Episode `i` is the i-th of the evaluation (seed `cfg.seed + i`).
+pub trait EvalObserver: Sync {
+    /// After every step; `report` is what the planner computed for it (None for BC).
+    fn on_step(&self, _episode: usize, _step: &StepInfo<'_>, _report: Option<&StepReport>) {}
+    /// After every episode.
+    fn on_episode(&self, _episode: usize, _result: &EpisodeResult) {}
+}
+
+/// An observer that ignores everything.
+pub struct NoObserver;
+
+impl EvalObserver for NoObserver {}
+
+/// Evaluates `run`, telling `observer` what happens.
 pub fn evaluate_run(
     run: &LoadedRun,
     cfg: &EvalConfig,
-    on_episode: &(dyn Fn(&EpisodeResult) + Sync),
+    observer: &dyn EvalObserver,
 ) -> Result<EvalSummary, EvalError> {
     let task_name = eval_task(&run.manifest.task, cfg.reward).map_err(TaskError::Model)?;
     let spec = crate::task::spec(&task_name)?;
@@ -131,15 +149,6 @@ pub fn evaluate_run(
                 let seed = cfg.seed + i as u64;
                 let mut task = crate::task::make(&task_name)?;
                 let (low, high) = (spec.action_low.clone(), spec.action_high.clone());
-                let mut policy: Box<dyn Policy + '_> =
-                    match run.planner(&planner_cfg, spec.termination, cfg.reward) {
-                        Some(p) => Box::new(PlanningPolicy::new(p, low, high)),
-                        None => Box::new(BcPolicy {
-                            net: run.bc.clone(),
-                            low,
-                            high,
-                        }),
-                    };
                 let log = cfg
                     .log_dir
                     .as_ref()
@@ -147,14 +156,38 @@ pub fn evaluate_run(
                 if let Some(d) = &cfg.log_dir {
                     std::fs::create_dir_all(d).map_err(|e| TaskError::Model(e.to_string()))?;
                 }
-                let r = run_episode_logged(
-                    &mut task,
-                    policy.as_mut(),
-                    seed,
-                    max_steps,
-                    log.as_deref(),
-                )?;
-                on_episode(&r);
+                let plan_reward = cfg.reward.filter(|_| cfg.reward_in_rollouts);
+                let r = match run.planner(&planner_cfg, spec.termination, plan_reward) {
+                    Some(p) => {
+                        let mut policy = PlanningPolicy::new(p, low, high);
+                        run_episode_observed(
+                            &mut task,
+                            &mut policy,
+                            seed,
+                            max_steps,
+                            log.as_deref(),
+                            &mut |p: &PlanningPolicy<'_>, s| {
+                                observer.on_step(i, s, p.last.as_ref())
+                            },
+                        )?
+                    }
+                    None => {
+                        let mut policy = BcPolicy {
+                            net: run.bc.clone(),
+                            low,
+                            high,
+                        };
+                        run_episode_observed(
+                            &mut task,
+                            &mut policy,
+                            seed,
+                            max_steps,
+                            log.as_deref(),
+                            &mut |_: &BcPolicy, s| observer.on_step(i, s, None),
+                        )?
+                    }
+                };
+                observer.on_episode(i, &r);
                 Ok(r)
             })
             .collect()

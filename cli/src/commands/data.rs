@@ -73,6 +73,12 @@ pub struct ConvertArgs {
     /// Drop episodes holding NaN or infinite values instead of refusing the input.
     #[arg(long)]
     drop_nonfinite: bool,
+    /// Keep whole episodes, chosen with --seed, up to this many transitions (a small cut).
+    #[arg(long)]
+    size: Option<usize>,
+    /// Seed of --size.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
 }
 
 /// Runs a data subcommand.
@@ -150,6 +156,11 @@ fn info(a: InfoArgs) -> Result<()> {
 fn convert(a: ConvertArgs) -> Result<()> {
     let (out, inputs) = a.paths.split_last().context("an output path")?;
     let mut ds = load(inputs, a.drop_nonfinite)?;
+    if let Some(n) = a.size {
+        let meta = ds.meta.clone();
+        ds = ds.subsample(n, a.seed);
+        ds.meta = meta;
+    }
     let is_file = out.extension().is_some_and(|e| e == "hdf5" || e == "h5");
     if is_file {
         write_d4rl(&ds, out)?;

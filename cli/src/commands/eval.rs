@@ -5,7 +5,28 @@ use std::path::PathBuf;
 use anyhow::Result;
 use clap::Args;
 use lmbope::algo::agent::LoadedRun;
-use lmbope::eval::trained::{EvalConfig, evaluate_run};
+use lmbope::eval::EpisodeResult;
+use lmbope::eval::trained::{EvalConfig, EvalObserver, evaluate_run};
+
+/// Prints a line per finished episode.
+struct PrintEpisodes {
+    quiet: bool,
+}
+
+impl EvalObserver for PrintEpisodes {
+    fn on_episode(&self, _episode: usize, r: &EpisodeResult) {
+        if !self.quiet {
+            eprintln!(
+                "episode seed {}: return {:.1} (score {:.1}), {} steps, {:.2} ms/step",
+                r.seed,
+                r.episode_return,
+                r.normalized_score,
+                r.steps,
+                1e3 * r.act_secs / r.steps.max(1) as f64
+            );
+        }
+    }
+}
 
 /// Arguments of `eval`.
 #[derive(Args)]
@@ -87,23 +108,12 @@ pub fn run(a: EvalArgs) -> Result<()> {
             .as_deref()
             .map(super::train::reward_override)
             .transpose()?,
+        reward_in_rollouts: true,
         max_steps: a.max_steps,
         planner: Some(planner),
         log_dir: Some(out.join("episodes")),
     };
-    let quiet = a.json;
-    let s = evaluate_run(&run, &cfg, &|r| {
-        if !quiet {
-            eprintln!(
-                "episode seed {}: return {:.1} (score {:.1}), {} steps, {:.2} ms/step",
-                r.seed,
-                r.episode_return,
-                r.normalized_score,
-                r.steps,
-                1e3 * r.act_secs / r.steps.max(1) as f64
-            );
-        }
-    })?;
+    let s = evaluate_run(&run, &cfg, &PrintEpisodes { quiet: a.json })?;
     let json = serde_json::to_string_pretty(&s)?;
     lmbope::algo::checkpoint::write_atomic(&out.join("eval.json"), json.as_bytes())?;
     if a.json {

@@ -3,6 +3,7 @@ pub mod bench;
 pub mod data;
 pub mod demo;
 pub mod eval;
+pub mod experiment;
 pub mod model_report;
 pub mod task;
 pub mod train;

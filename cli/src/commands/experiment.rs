@@ -1,0 +1,366 @@
+//! `lmbope experiment run | report | slurm`: grids of cells from a TOML file, with a Rerun
+//! recording per cell and one for the report.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+use anyhow::{Context, Result};
+use clap::{Args, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use lmbope::eval::trained::EvalObserver;
+use lmbope::eval::{EpisodeResult, StepInfo};
+use lmbope::experiment::{
+    Cell, CellSink, ExperimentEvent, ExperimentFile, FigureKind, Shard, report, run_experiment,
+    slurm_script,
+};
+use lmbope::planner::StepReport;
+use lmbope_viz::{Layout, Recorder};
+
+/// Experiment subcommands.
+#[derive(Subcommand)]
+pub enum ExperimentCommand {
+    /// Runs the cells of an experiment file that have no result yet (a killed run resumes).
+    Run(RunArgs),
+    /// Merges finished cells into OUT/report.md, OUT/report.csv and OUT/report.rrd.
+    Report(ReportArgs),
+    /// Prints a Slurm array script that runs the experiment in shards.
+    Slurm(SlurmArgs),
+}
+
+/// Arguments of `experiment run`.
+#[derive(Args)]
+pub struct RunArgs {
+    /// The experiment file (TOML).
+    file: PathBuf,
+    /// Output folder (default runs/NAME).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Run only the cells whose index is I modulo N.
+    #[arg(long)]
+    shard: Option<String>,
+    /// Episodes per cell instead of the file's.
+    #[arg(long)]
+    episodes: Option<usize>,
+    /// Steps per episode at most, instead of the file's.
+    #[arg(long)]
+    max_steps: Option<usize>,
+    /// No Rerun recordings of the cells.
+    #[arg(long)]
+    no_record: bool,
+}
+
+/// Arguments of `experiment report`.
+#[derive(Args)]
+pub struct ReportArgs {
+    /// The output folder of `experiment run`.
+    out: PathBuf,
+    /// The experiment file (default: the copy in OUT).
+    #[arg(long)]
+    file: Option<PathBuf>,
+}
+
+/// Arguments of `experiment slurm`.
+#[derive(Args)]
+pub struct SlurmArgs {
+    /// The experiment file.
+    file: PathBuf,
+    /// Shards (array tasks).
+    #[arg(long, default_value_t = 8)]
+    shards: usize,
+    /// Output folder (default runs/NAME).
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+/// Runs an experiment subcommand.
+pub fn run(cmd: ExperimentCommand) -> Result<()> {
+    match cmd {
+        ExperimentCommand::Run(a) => run_cells(a),
+        ExperimentCommand::Report(a) => make_report(a),
+        ExperimentCommand::Slurm(a) => {
+            let exp = ExperimentFile::read(&a.file).map_err(anyhow::Error::msg)?;
+            let out = a.out.unwrap_or_else(|| default_out(&exp));
+            print!("{}", slurm_script(&a.file, &out, a.shards, &exp));
+            Ok(())
+        }
+    }
+}
+
+fn default_out(exp: &ExperimentFile) -> PathBuf {
+    PathBuf::from("runs").join(&exp.name)
+}
+
+/// Records each cell in `OUT/cells/<id>/recording.rrd`.
+struct RerunSink {
+    app: String,
+    open: Mutex<HashMap<String, Arc<Recorder>>>,
+}
+
+struct CellObserver {
+    rec: Arc<Recorder>,
+    cell: String,
+}
+
+impl EvalObserver for CellObserver {
+    fn on_step(&self, episode: usize, step: &StepInfo<'_>, report: Option<&StepReport>) {
+        self.rec.log_step(&self.cell, episode, step, report);
+    }
+
+    fn on_episode(&self, episode: usize, result: &EpisodeResult) {
+        self.rec.log_episode(&self.cell, episode, result);
+    }
+}
+
+impl CellSink for RerunSink {
+    fn observer<'a>(&'a self, cell: &'a Cell, dir: &Path) -> Box<dyn EvalObserver + 'a> {
+        let layout = Layout {
+            figures: vec![],
+            tables: vec![],
+            cells: vec![cell.id.clone()],
+        };
+        match Recorder::create(&dir.join("recording.rrd"), &self.app, &layout) {
+            Ok(r) => {
+                let rec = Arc::new(r);
+                self.open
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .insert(cell.id.clone(), rec.clone());
+                Box::new(CellObserver {
+                    rec,
+                    cell: cell.id.clone(),
+                })
+            }
+            Err(e) => {
+                eprintln!("lmbope: warning: no recording for {}: {e}", cell.id);
+                Box::new(lmbope::eval::trained::NoObserver)
+            }
+        }
+    }
+
+    fn finished(&self, cell: &Cell, _dir: &Path) {
+        let rec = self
+            .open
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .remove(&cell.id);
+        if let Some(rec) = rec {
+            rec.log_pca(&cell.id);
+            match Arc::try_unwrap(rec) {
+                Ok(r) => {
+                    if let Err(e) = r.finish() {
+                        eprintln!("lmbope: warning: {e}");
+                    }
+                }
+                Err(_) => eprintln!("lmbope: warning: recording of {} still in use", cell.id),
+            }
+        }
+    }
+}
+
+fn run_cells(a: RunArgs) -> Result<()> {
+    let mut exp = ExperimentFile::read(&a.file).map_err(anyhow::Error::msg)?;
+    if let Some(n) = a.episodes {
+        exp.eval.episodes = n;
+    }
+    if let Some(n) = a.max_steps {
+        exp.eval.max_steps = Some(n);
+    }
+    let shard = match &a.shard {
+        Some(s) => Shard::parse(s).map_err(anyhow::Error::msg)?,
+        None => Shard::ALL,
+    };
+    let out = a.out.clone().unwrap_or_else(|| default_out(&exp));
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    // The file travels with its results, so `report OUT` needs nothing else; every shard
+    // writes the same bytes, through a temporary name of its own.
+    let copy = out.join("experiment.toml");
+    let tmp = out.join(format!("experiment.toml.{}.partial", shard.index));
+    let mut text = std::fs::read_to_string(&a.file)?;
+    let base = a.file.parent().unwrap_or(Path::new("."));
+    let abs_base = std::fs::canonicalize(base).unwrap_or_else(|_| base.to_path_buf());
+    text = format!(
+        "# copied from {} (paths relative to {})\n{text}",
+        a.file.display(),
+        abs_base.display()
+    );
+    std::fs::write(&tmp, text)?;
+    std::fs::rename(&tmp, &copy)?;
+    std::fs::write(out.join("experiment.base"), abs_base.display().to_string())?;
+    let sink = RerunSink {
+        app: format!("lmbope-{}", exp.name),
+        open: Mutex::new(HashMap::new()),
+    };
+    let no_sink = lmbope::experiment::NoSink;
+    let sink_ref: &dyn CellSink = if a.no_record { &no_sink } else { &sink };
+    let cells = exp.cells().len();
+    let bar = ProgressBar::new(cells as u64);
+    if let Ok(s) =
+        ProgressStyle::with_template("{prefix:>10} [{bar:30}] {pos}/{len} {msg} ({elapsed})")
+    {
+        bar.set_style(s.progress_chars("=> "));
+    }
+    bar.set_prefix("cells");
+    let mut episodes = 0usize;
+    let results = run_experiment(&exp, base, &out, shard, sink_ref, &mut |e| match e {
+        ExperimentEvent::Cell { cell, .. } => {
+            episodes = 0;
+            bar.set_message(format!("{} (training)", cell.id));
+        }
+        ExperimentEvent::Skipped(cell) => {
+            bar.inc(1);
+            bar.println(format!("{}: finished before, kept", cell.id));
+        }
+        ExperimentEvent::Episode(_) => {
+            episodes += 1;
+        }
+        ExperimentEvent::Finished(r) => {
+            bar.inc(1);
+            bar.println(format!(
+                "{}: score {:.1} ± {:.1} over {} episodes{}",
+                r.cell.id,
+                r.summary.mean_normalized_score,
+                r.summary.std_normalized_score,
+                episodes,
+                r.converged_p_t
+                    .map_or(String::new(), |p| format!(", converged p_t {p:.2}"))
+            ));
+        }
+    })?;
+    bar.finish_and_clear();
+    eprintln!(
+        "{} cells run in this shard -> {} (merge with `lmbope experiment report {}`)",
+        results.len(),
+        out.display(),
+        out.display()
+    );
+    Ok(())
+}
+
+/// (swept value, mean score, spread over seeds).
+type SeriesPoint = (f64, f64, f64);
+
+fn make_report(a: ReportArgs) -> Result<()> {
+    let file = a
+        .file
+        .clone()
+        .unwrap_or_else(|| a.out.join("experiment.toml"));
+    let exp = ExperimentFile::read(&file).map_err(anyhow::Error::msg)?;
+    let (rep, results) = report(&exp, &a.out).map_err(anyhow::Error::msg)?;
+    lmbope::algo::checkpoint::write_atomic(&a.out.join("report.md"), rep.markdown.as_bytes())?;
+    lmbope::algo::checkpoint::write_atomic(&a.out.join("report.csv"), rep.csv.as_bytes())?;
+    let figure = exp.name.clone();
+    let layout = Layout {
+        figures: if exp.figure == FigureKind::Table {
+            vec![]
+        } else {
+            vec![figure.clone()]
+        },
+        tables: vec!["results".into()],
+        cells: vec![],
+    };
+    let rec = Recorder::create(
+        &a.out.join("report.rrd"),
+        &format!("lmbope-{}", exp.name),
+        &layout,
+    )?;
+    rec.log_table("results", &rep.markdown);
+    let palette = [
+        [220, 40, 40],
+        [40, 90, 220],
+        [40, 160, 60],
+        [200, 140, 20],
+        [140, 60, 180],
+        [20, 160, 160],
+    ];
+    match exp.figure {
+        FigureKind::Table => {}
+        FigureKind::ScoreVsParameter => {
+            let values: Vec<String> = exp
+                .sweep
+                .as_ref()
+                .map(|s| {
+                    s.values
+                        .iter()
+                        .map(|v| v.to_string().trim_matches('"').to_string())
+                        .collect()
+                })
+                .unwrap_or_default();
+            let x_of = |v: &Option<String>| -> f64 {
+                let v = v.clone().unwrap_or_default();
+                v.parse::<f64>()
+                    .unwrap_or_else(|_| values.iter().position(|x| *x == v).unwrap_or(0) as f64)
+            };
+            let mut series: Vec<(String, Vec<SeriesPoint>)> = Vec::new();
+            for g in &rep.groups {
+                let name = format!("{}_{}", g.dataset, g.variant);
+                let p = (x_of(&g.sweep_value), g.score_mean, g.score_spread);
+                match series.iter_mut().find(|(n, _)| *n == name) {
+                    Some((_, v)) => v.push(p),
+                    None => series.push((name, vec![p])),
+                }
+            }
+            for (i, (name, mut pts)) in series.into_iter().enumerate() {
+                pts.sort_by(|a, b| a.0.total_cmp(&b.0));
+                rec.log_series(&figure, &name, &pts, palette[i % palette.len()]);
+            }
+        }
+        FigureKind::PtHeatmap => {
+            let rows: Vec<String> = exp.datasets.iter().map(|d| d.name.clone()).collect();
+            let cols: Vec<String> = exp
+                .sweep
+                .as_ref()
+                .map(|s| {
+                    s.values
+                        .iter()
+                        .map(|v| v.to_string().trim_matches('"').to_string())
+                        .collect()
+                })
+                .unwrap_or_default();
+            let values: Vec<Vec<f64>> = rows
+                .iter()
+                .map(|r| {
+                    cols.iter()
+                        .map(|c| {
+                            rep.groups
+                                .iter()
+                                .find(|g| {
+                                    &g.dataset == r
+                                        && g.sweep_value.as_deref() == Some(c.as_str())
+                                        && g.converged_p_t.is_some()
+                                })
+                                .and_then(|g| g.converged_p_t)
+                                .unwrap_or(f64::NAN)
+                        })
+                        .collect()
+                })
+                .collect();
+            rec.log_heatmap(&figure, &rows, &cols, &values);
+        }
+    }
+    for r in &results {
+        rec.log_episode(
+            &r.cell.id,
+            r.cell.seed as usize,
+            &EpisodeResult {
+                seed: r.cell.seed,
+                episode_return: r.summary.mean_return,
+                normalized_score: r.summary.mean_normalized_score,
+                steps: 0,
+                terminated: false,
+                act_secs: 0.0,
+            },
+        );
+    }
+    let path = rec.finish()?;
+    print!("{}", rep.markdown);
+    eprintln!(
+        "{} of {} cells -> {}, {}, {}",
+        rep.finished,
+        rep.cells,
+        a.out.join("report.md").display(),
+        a.out.join("report.csv").display(),
+        path.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,26 @@
+#!/usr/bin/env python3
+"""Prints, as JSON, the entity paths of a Rerun recording (.rrd) with the rows logged to each:
+{"entities": {"/path": rows, ...}, "blueprint": true|false}. Reads the file with the `rerun`
+command of rerun-sdk 0.36.3 (the version of the rerun crate we write with): `rerun rrd print`
+lists every chunk with its entity path and row count. Blueprint entities (/viewport,
+/container/..., /view/...) are reported apart."""
+import json
+import os
+import re
+import subprocess
+import sys
+
+rerun = os.path.join(os.path.dirname(sys.executable), "rerun")
+out = subprocess.run([rerun, "rrd", "print", sys.argv[1]], capture_output=True, text=True, check=True)
+chunk = re.compile(r"Chunk\(\S+\) with (\d+) rows \([^)]*\) - (\S+) - data columns")
+entities, blueprint = {}, False
+for line in out.stdout.splitlines():
+    m = chunk.search(line)
+    if not m:
+        continue
+    rows, path = int(m.group(1)), m.group(2)
+    if path == "/viewport" or path.startswith(("/container/", "/view/")):
+        blueprint = True
+        continue
+    entities[path] = entities.get(path, 0) + rows
+print(json.dumps({"entities": entities, "blueprint": blueprint}))

@@ -1,0 +1,397 @@
+//! The experiment file (TOML). Paths are relative to the file's folder.
+//!
+//! ```toml
+//! name = "fig3c_sigma_m"
+//! figure = "score-vs-parameter"       # or "table", "pt-heatmap"
+//! seeds = [0, 1, 2]
+//! [[datasets]]
+//! name = "hopper-medium"
+//! paths = ["../../shared/data/hopper/medium.hdf5"]
+//! size = 50000                         # optional: whole episodes up to this many transitions
+//! [[extrinsic]]
+//! name = "medium"
+//! path = "../../shared/data/hopper/policies/sac-medium.safetensors"
+//! [[variants]]                         # or `algos = ["mbop", "l-mbop-e"]`
+//! name = "l-mbop-e"
+//! algo = "l-mbop-e"
+//! extrinsic = ["medium"]               # default: every [[extrinsic]]
+//! config = { arms = { k_q = 10 } }     # laid over the defaults below
+//! eval_reward = "hopper-jump"          # optional zero-shot reward
+//! [sweep]
+//! key = "arms.sigma_m"                 # a config key, or "extrinsic" (one policy per value)
+//! values = [0.2, 0.5, 1.0, 2.0]
+//! [defaults]                           # a TrainConfig laid over every preset
+//! planner = { rollouts = 100 }
+//! [eval]
+//! episodes = 10
+//! ```
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use super::Cell;
+use crate::algo::{Algo, TrainConfig};
+use crate::dataset::{Dataset, ReadOptions};
+use crate::task::RewardOverride;
+
+/// What the experiment's figure is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FigureKind {
+    /// A table of scores (datasets x variants): Table I.
+    #[default]
+    Table,
+    /// Score against the swept value, one series per dataset and variant (Fig. 2a/2b/3b/3c).
+    ScoreVsParameter,
+    /// Converged p_t over datasets x swept values (Fig. 3a).
+    PtHeatmap,
+}
+
+/// A dataset of the grid.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DatasetEntry {
+    /// Its name in cell ids and tables.
+    pub name: String,
+    /// Files joined in order.
+    pub paths: Vec<String>,
+    /// Task, when the files do not name it.
+    #[serde(default)]
+    pub task: Option<String>,
+    /// Keep whole episodes up to this many transitions (seeded by the file's `data_seed`).
+    #[serde(default)]
+    pub size: Option<usize>,
+}
+
+/// An extrinsic policy of the grid.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExtrinsicEntry {
+    /// Its name.
+    pub name: String,
+    /// A SAC actor (safetensors) or an ONNX MLP.
+    pub path: String,
+}
+
+/// A named variant: an algorithm with overrides.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Variant {
+    /// Its name.
+    pub name: String,
+    /// Its algorithm.
+    pub algo: Algo,
+    /// Extrinsic policies by name (default: all, for algorithms that use them).
+    #[serde(default)]
+    pub extrinsic: Option<Vec<String>>,
+    /// Config keys laid over the experiment's defaults.
+    #[serde(default)]
+    pub config: toml::Table,
+    /// Zero-shot reward at evaluation (the episodes are scored with it).
+    #[serde(default)]
+    pub eval_reward: Option<RewardOverride>,
+    /// Whether the rollouts plan with `eval_reward` (New-Reward) or with the model's reward.
+    /// Default true.
+    #[serde(default = "yes")]
+    pub plan_with_eval_reward: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+
+/// A swept parameter.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Sweep {
+    /// A dotted config key (`arms.sigma_m`, `latent.latent_dim`), `dataset.size` (transitions)
+    /// or `extrinsic` (values are extrinsic names; each cell gets that one policy).
+    pub key: String,
+    /// The values.
+    pub values: Vec<toml::Value>,
+}
+
+/// Evaluation of every cell.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EvalSection {
+    /// Episodes per cell. Default 10.
+    pub episodes: usize,
+    /// Episodes at once. Default 2.
+    pub threads: usize,
+    /// Seed of the first episode. Default 1000.
+    pub seed: u64,
+    /// Steps per episode at most. Default: the task's limit.
+    pub max_steps: Option<usize>,
+    /// Zero-shot reward of every cell. Default none.
+    pub reward: Option<RewardOverride>,
+}
+
+impl Default for EvalSection {
+    fn default() -> Self {
+        Self {
+            episodes: 10,
+            threads: 2,
+            seed: 1000,
+            max_steps: None,
+            reward: None,
+        }
+    }
+}
+
+fn default_seeds() -> Vec<u64> {
+    vec![0, 1, 2]
+}
+
+/// An experiment file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExperimentFile {
+    /// Name (recording and report titles).
+    pub name: String,
+    /// What it reproduces.
+    #[serde(default)]
+    pub description: String,
+    /// The figure the report draws.
+    #[serde(default)]
+    pub figure: FigureKind,
+    /// Seeds per cell. Default [0, 1, 2].
+    #[serde(default = "default_seeds")]
+    pub seeds: Vec<u64>,
+    /// Seed of dataset sub-sampling. Default 0.
+    #[serde(default)]
+    pub data_seed: u64,
+    /// Datasets.
+    pub datasets: Vec<DatasetEntry>,
+    /// Extrinsic policies.
+    #[serde(default)]
+    pub extrinsic: Vec<ExtrinsicEntry>,
+    /// Shorthand for variants named after their algorithm.
+    #[serde(default)]
+    pub algos: Vec<Algo>,
+    /// Named variants.
+    #[serde(default)]
+    pub variants: Vec<Variant>,
+    /// The swept parameter, if any.
+    #[serde(default)]
+    pub sweep: Option<Sweep>,
+    /// Config keys laid over every algorithm's preset.
+    #[serde(default)]
+    pub defaults: toml::Table,
+    /// Evaluation.
+    #[serde(default)]
+    pub eval: EvalSection,
+}
+
+/// Lays `over` on `base`, tables key by key.
+pub fn merge(base: &mut toml::Table, over: toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+}
+
+fn value_text(v: &toml::Value) -> String {
+    match v {
+        toml::Value::String(s) => s.clone(),
+        other => other.to_string(),
+    }
+}
+
+fn sanitize(s: &str) -> String {
+    s.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || "-_.".contains(c) {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
+}
+
+impl ExperimentFile {
+    /// Parses and checks a file's text (`what` names it in errors).
+    pub fn parse(text: &str, what: &str) -> Result<Self, String> {
+        let exp: Self = toml::from_str(text).map_err(|e| format!("{what}: {e}"))?;
+        if exp.datasets.is_empty() {
+            return Err(format!("{what}: no [[datasets]]"));
+        }
+        if exp.variants().is_empty() {
+            return Err(format!(
+                "{what}: no variants (give `algos = [...]` or [[variants]])"
+            ));
+        }
+        if exp.seeds.is_empty() {
+            return Err(format!("{what}: `seeds` is empty"));
+        }
+        for v in exp.variants() {
+            for n in v.extrinsic.iter().flatten() {
+                if !exp.extrinsic.iter().any(|e| &e.name == n) {
+                    return Err(format!(
+                        "{what}: variant '{}' names extrinsic '{n}', which no [[extrinsic]] defines",
+                        v.name
+                    ));
+                }
+            }
+        }
+        if let Some(s) = exp.sweep.as_ref().filter(|s| s.key == "extrinsic") {
+            for v in &s.values {
+                let n = value_text(v);
+                if !exp.extrinsic.iter().any(|e| e.name == n) {
+                    return Err(format!(
+                        "{what}: sweep value '{n}' is no [[extrinsic]] name"
+                    ));
+                }
+            }
+        }
+        Ok(exp)
+    }
+
+    /// Reads and checks a file.
+    pub fn read(path: &Path) -> Result<Self, String> {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        Self::parse(&text, &path.display().to_string())
+    }
+
+    /// Every variant: `algos` first, then `[[variants]]`.
+    pub fn variants(&self) -> Vec<Variant> {
+        let mut v: Vec<Variant> = self
+            .algos
+            .iter()
+            .map(|&a| Variant {
+                name: a.name().into(),
+                algo: a,
+                extrinsic: None,
+                config: toml::Table::new(),
+                eval_reward: None,
+                plan_with_eval_reward: true,
+            })
+            .collect();
+        v.extend(self.variants.iter().cloned());
+        v
+    }
+
+    /// The variant called `name`.
+    pub fn variant(&self, name: &str) -> Option<Variant> {
+        self.variants().into_iter().find(|v| v.name == name)
+    }
+
+    /// The grid, in a fixed order: dataset, variant, swept value, seed.
+    pub fn cells(&self) -> Vec<Cell> {
+        let values: Vec<Option<String>> = match &self.sweep {
+            Some(s) => s.values.iter().map(|v| Some(value_text(v))).collect(),
+            None => vec![None],
+        };
+        let mut cells = Vec::new();
+        for d in &self.datasets {
+            for v in self.variants() {
+                for val in &values {
+                    for &seed in &self.seeds {
+                        let key = self
+                            .sweep
+                            .as_ref()
+                            .map(|s| s.key.clone())
+                            .unwrap_or_default();
+                        let id = match val {
+                            Some(x) => format!("{}__{}__{key}-{x}__seed{seed}", d.name, v.name),
+                            None => format!("{}__{}__seed{seed}", d.name, v.name),
+                        };
+                        cells.push(Cell {
+                            index: cells.len(),
+                            id: sanitize(&id),
+                            dataset: d.name.clone(),
+                            variant: v.name.clone(),
+                            algo: v.algo,
+                            sweep_value: val.clone(),
+                            seed,
+                        });
+                    }
+                }
+            }
+        }
+        cells
+    }
+
+    /// The training config of a cell: preset, defaults, variant overrides, swept value, seed.
+    pub fn config_of(&self, cell: &Cell) -> Result<TrainConfig, String> {
+        let v = self
+            .variant(&cell.variant)
+            .ok_or_else(|| format!("{}: no variant '{}'", self.name, cell.variant))?;
+        let mut sweep = toml::Table::new();
+        if let (Some(s), Some(val)) = (&self.sweep, &cell.sweep_value)
+            && s.key != "extrinsic"
+            && s.key != "dataset.size"
+        {
+            {
+                let raw = s
+                    .values
+                    .iter()
+                    .find(|x| &value_text(x) == val)
+                    .cloned()
+                    .unwrap_or(toml::Value::String(val.clone()));
+                let parts: Vec<&str> = s.key.split('.').collect();
+                let mut t = toml::Table::new();
+                t.insert(parts[parts.len() - 1].to_string(), raw);
+                for p in parts[..parts.len() - 1].iter().rev() {
+                    let mut outer = toml::Table::new();
+                    outer.insert(p.to_string(), toml::Value::Table(t));
+                    t = outer;
+                }
+                sweep = t;
+            }
+        }
+        let mut seed = toml::Table::new();
+        seed.insert("seed".into(), toml::Value::Integer(cell.seed as i64));
+        let mut cfg = super::base_config(
+            v.algo,
+            &[&self.defaults, &v.config, &sweep, &seed],
+            &format!("{} (cell {})", self.name, cell.id),
+        )?;
+        cfg.resolve();
+        Ok(cfg)
+    }
+
+    /// The extrinsic policies of a cell, by name.
+    pub fn extrinsic_of(&self, cell: &Cell) -> Vec<String> {
+        if !cell.algo.extrinsic() {
+            return Vec::new();
+        }
+        if let (Some(s), Some(val)) = (&self.sweep, &cell.sweep_value)
+            && s.key == "extrinsic"
+        {
+            return vec![val.clone()];
+        }
+        match self.variant(&cell.variant).and_then(|v| v.extrinsic) {
+            Some(names) => names,
+            None => self.extrinsic.iter().map(|e| e.name.clone()).collect(),
+        }
+    }
+
+    /// Reads a dataset entry (cut to `size` when given).
+    pub fn load_dataset(
+        &self,
+        d: &DatasetEntry,
+        base: &Path,
+    ) -> Result<Dataset, crate::dataset::DatasetError> {
+        let paths: Vec<std::path::PathBuf> = d.paths.iter().map(|p| base.join(p)).collect();
+        let ds = crate::dataset::read_all(&paths, ReadOptions::default())?;
+        Ok(match d.size {
+            Some(n) if n < ds.num_transitions() => ds.subsample(n, self.data_seed),
+            _ => ds,
+        })
+    }
+
+    /// The task of a dataset entry.
+    pub fn task_of(&self, d: &DatasetEntry, ds: &Dataset) -> Result<String, String> {
+        d.task
+            .clone()
+            .or_else(|| ds.meta.task.clone())
+            .ok_or_else(|| format!("dataset '{}': its files name no task; set `task`", d.name))
+    }
+}

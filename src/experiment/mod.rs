@@ -1,0 +1,384 @@
+//! Experiments: a grid of cells (dataset x variant x swept value x seed) from one TOML file,
+//! each trained (stages shared through a cache keyed by what they depend on) and evaluated,
+//! with its result in `OUT/cells/<id>/result.json`. Finished cells are skipped, so a killed run
+//! resumes; `--shard I/N` runs the cells whose index is I modulo N, and shards never write the
+//! same file. [`report`] merges whatever cells have finished.
+//!
+//! The runner knows nothing of recordings: a [`CellSink`] gets an observer per cell (the CLI
+//! passes the Rerun recorder of `viz/`).
+
+mod file;
+mod report;
+
+pub use file::{
+    DatasetEntry, EvalSection, ExperimentFile, ExtrinsicEntry, FigureKind, Sweep, Variant,
+};
+pub use report::{Group, Report, report};
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::algo::agent::LoadedRun;
+use crate::algo::train::{TrainInput, train_run};
+use crate::algo::{Algo, TrainConfig};
+use crate::dataset::Dataset;
+use crate::eval::trained::{EvalConfig, EvalObserver, EvalSummary, evaluate_run};
+use crate::eval::{EpisodeResult, StepInfo};
+use crate::planner::StepReport;
+use crate::policy::ExtrinsicPolicy;
+
+/// One cell of the grid.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Cell {
+    /// Position in the grid (shards split on it).
+    pub index: usize,
+    /// Folder name under `OUT/cells/`.
+    pub id: String,
+    /// Dataset name.
+    pub dataset: String,
+    /// Variant name.
+    pub variant: String,
+    /// The variant's algorithm.
+    pub algo: Algo,
+    /// The swept value (as written), if the experiment sweeps.
+    pub sweep_value: Option<String>,
+    /// Seed.
+    pub seed: u64,
+}
+
+/// A finished cell.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CellResult {
+    /// The cell.
+    pub cell: Cell,
+    /// Its evaluation.
+    pub summary: EvalSummary,
+    /// Mean p_t over the last half of each episode's steps ("converged" p_t, Fig. 3a); None
+    /// without a planner.
+    pub converged_p_t: Option<f64>,
+    /// Seconds of training (0 when every stage came from the cache).
+    pub train_secs: f64,
+}
+
+/// Where recordings of cells go.
+pub trait CellSink: Sync {
+    /// The observer of `cell`'s evaluation.
+    fn observer<'a>(&'a self, cell: &'a Cell, dir: &Path) -> Box<dyn EvalObserver + 'a>;
+    /// `cell` finished (its observer is dropped before this call).
+    fn finished(&self, _cell: &Cell, _dir: &Path) {}
+}
+
+/// A sink that records nothing.
+pub struct NoSink;
+
+impl CellSink for NoSink {
+    fn observer<'a>(&'a self, _cell: &'a Cell, _dir: &Path) -> Box<dyn EvalObserver + 'a> {
+        Box::new(crate::eval::trained::NoObserver)
+    }
+}
+
+/// Progress of an experiment.
+#[derive(Debug, Clone)]
+pub enum ExperimentEvent<'a> {
+    /// A cell starts (`done` cells of this shard finished before).
+    Cell {
+        /// The cell.
+        cell: &'a Cell,
+        /// Cells of this shard before it.
+        position: usize,
+        /// Cells in this shard.
+        total: usize,
+    },
+    /// A cell was found finished.
+    Skipped(&'a Cell),
+    /// An episode of the current cell ended.
+    Episode(&'a EpisodeResult),
+    /// A cell ended.
+    Finished(&'a CellResult),
+}
+
+/// Errors of experiments.
+#[derive(Debug, thiserror::Error)]
+pub enum ExperimentError {
+    /// The experiment file is wrong.
+    #[error("{0}")]
+    File(String),
+    /// Training or loading a cell's run failed.
+    #[error(transparent)]
+    Run(#[from] crate::algo::checkpoint::RunError),
+    /// Reading a dataset failed.
+    #[error(transparent)]
+    Dataset(#[from] crate::dataset::DatasetError),
+    /// Evaluation failed.
+    #[error(transparent)]
+    Eval(#[from] crate::eval::EvalError),
+    /// Writing a result failed.
+    #[error("{file}: {detail}")]
+    Io {
+        /// The file.
+        file: String,
+        /// What failed.
+        detail: String,
+    },
+}
+
+/// Collects p_t of the second half of every episode, and forwards everything.
+struct PtCollector<'a> {
+    inner: &'a dyn EvalObserver,
+    on_episode: &'a (dyn Fn(&EpisodeResult) + Sync),
+    per_episode: std::sync::Mutex<HashMap<usize, Vec<f64>>>,
+}
+
+impl EvalObserver for PtCollector<'_> {
+    fn on_step(&self, episode: usize, step: &StepInfo<'_>, report: Option<&StepReport>) {
+        if let Some(r) = report {
+            self.per_episode
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .entry(episode)
+                .or_default()
+                .push(r.p_bc);
+        }
+        self.inner.on_step(episode, step, report);
+    }
+
+    fn on_episode(&self, episode: usize, result: &EpisodeResult) {
+        self.inner.on_episode(episode, result);
+        (self.on_episode)(result);
+    }
+}
+
+impl PtCollector<'_> {
+    fn converged(&self) -> Option<f64> {
+        let m = self.per_episode.lock().unwrap_or_else(|p| p.into_inner());
+        let tails: Vec<f64> = m
+            .values()
+            .filter(|v| !v.is_empty())
+            .map(|v| {
+                let tail = &v[v.len() / 2..];
+                tail.iter().sum::<f64>() / tail.len() as f64
+            })
+            .collect();
+        (!tails.is_empty()).then(|| tails.iter().sum::<f64>() / tails.len() as f64)
+    }
+}
+
+/// `I/N`: this process runs cells `index % N == I`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shard {
+    /// I.
+    pub index: usize,
+    /// N.
+    pub count: usize,
+}
+
+impl Shard {
+    /// Parses `I/N` (0 <= I < N).
+    pub fn parse(s: &str) -> Result<Self, String> {
+        let (i, n) = s
+            .split_once('/')
+            .ok_or_else(|| format!("--shard '{s}': expected I/N, e.g. 0/4"))?;
+        let (index, count) = (
+            i.trim()
+                .parse::<usize>()
+                .map_err(|e| format!("--shard '{s}': {e}"))?,
+            n.trim()
+                .parse::<usize>()
+                .map_err(|e| format!("--shard '{s}': {e}"))?,
+        );
+        if count == 0 || index >= count {
+            return Err(format!("--shard '{s}': expected 0 <= I < N"));
+        }
+        Ok(Self { index, count })
+    }
+
+    /// All cells.
+    pub const ALL: Self = Self { index: 0, count: 1 };
+}
+
+/// The result file of a cell.
+pub fn result_path(out: &Path, cell: &Cell) -> PathBuf {
+    out.join("cells").join(&cell.id).join("result.json")
+}
+
+/// Runs the cells of `shard` that have no result yet.
+pub fn run_experiment(
+    exp: &ExperimentFile,
+    base: &Path,
+    out: &Path,
+    shard: Shard,
+    sink: &dyn CellSink,
+    on_event: &mut dyn FnMut(ExperimentEvent<'_>),
+) -> Result<Vec<CellResult>, ExperimentError> {
+    let cells: Vec<Cell> = exp
+        .cells()
+        .into_iter()
+        .filter(|c| c.index % shard.count == shard.index)
+        .collect();
+    // Check every input before the first long step.
+    let mut datasets: HashMap<String, Dataset> = HashMap::new();
+    for d in &exp.datasets {
+        datasets.insert(d.name.clone(), exp.load_dataset(d, base)?);
+    }
+    let mut extrinsic: HashMap<String, ExtrinsicPolicy> = HashMap::new();
+    for e in &exp.extrinsic {
+        let p = base.join(&e.path);
+        let pol = ExtrinsicPolicy::load(&p).map_err(ExperimentError::File)?;
+        extrinsic.insert(e.name.clone(), pol);
+    }
+    for c in &cells {
+        exp.config_of(c).map_err(ExperimentError::File)?;
+    }
+    let mut results = Vec::new();
+    let total = cells.len();
+    for (position, cell) in cells.iter().enumerate() {
+        let res_path = result_path(out, cell);
+        if res_path.exists() {
+            on_event(ExperimentEvent::Skipped(cell));
+            continue;
+        }
+        on_event(ExperimentEvent::Cell {
+            cell,
+            position,
+            total,
+        });
+        let dir = out.join("cells").join(&cell.id);
+        let cfg = exp.config_of(cell).map_err(ExperimentError::File)?;
+        let entry = exp
+            .datasets
+            .iter()
+            .find(|d| d.name == cell.dataset)
+            .ok_or_else(|| ExperimentError::File(format!("no dataset '{}'", cell.dataset)))?;
+        let ds = &datasets[&cell.dataset];
+        let sized;
+        let ds = match (&exp.sweep, &cell.sweep_value) {
+            (Some(s), Some(v)) if s.key == "dataset.size" => {
+                let n: usize = v.parse().map_err(|_| {
+                    ExperimentError::File(format!(
+                        "{}: sweep value '{v}' of dataset.size is not a number",
+                        exp.name
+                    ))
+                })?;
+                sized = ds.subsample(n, exp.data_seed);
+                &sized
+            }
+            _ => ds,
+        };
+        let ext_names = exp.extrinsic_of(cell);
+        let input = TrainInput {
+            dataset: ds,
+            dataset_path: format!("{}:{}", entry.name, entry.paths.join("+")),
+            task: exp.task_of(entry, ds).map_err(ExperimentError::File)?,
+            algo: cell.algo,
+            config: cfg,
+            extrinsic: ext_names
+                .iter()
+                .map(|n| {
+                    extrinsic
+                        .get(n)
+                        .map(|p| (n.clone(), p.clone()))
+                        .ok_or_else(|| ExperimentError::File(format!("no extrinsic '{n}'")))
+                })
+                .collect::<Result<_, _>>()?,
+            cache: Some(out.join("cache")),
+        };
+        crate::algo::train::validate(&input).map_err(ExperimentError::File)?;
+        let start = std::time::Instant::now();
+        let mut trained = false;
+        train_run(&input, &dir.join("run"), &mut |e| {
+            if let crate::algo::train::TrainEvent::Start { .. } = e {
+                trained = true;
+            }
+        })?;
+        let train_secs = if trained {
+            start.elapsed().as_secs_f64()
+        } else {
+            0.0
+        };
+        let run = LoadedRun::load(&dir.join("run"))?;
+        let variant = exp.variant(&cell.variant);
+        let eval_cfg = EvalConfig {
+            episodes: exp.eval.episodes,
+            threads: exp.eval.threads,
+            seed: exp.eval.seed,
+            reward: variant
+                .as_ref()
+                .and_then(|v| v.eval_reward)
+                .or(exp.eval.reward),
+            reward_in_rollouts: variant.as_ref().is_none_or(|v| v.plan_with_eval_reward),
+            max_steps: exp.eval.max_steps,
+            planner: None,
+            log_dir: None,
+        };
+        let (summary, converged_p_t) = {
+            let obs = sink.observer(cell, &dir);
+            let (tx, rx) = std::sync::mpsc::channel::<EpisodeResult>();
+            let tx = std::sync::Mutex::new(tx);
+            let collector = PtCollector {
+                inner: obs.as_ref(),
+                on_episode: &move |r: &EpisodeResult| {
+                    let _ = tx.lock().unwrap_or_else(|p| p.into_inner()).send(r.clone());
+                },
+                per_episode: Default::default(),
+            };
+            let summary = evaluate_run(&run, &eval_cfg, &collector)?;
+            for r in rx.try_iter() {
+                on_event(ExperimentEvent::Episode(&r));
+            }
+            (summary, collector.converged())
+        };
+        sink.finished(cell, &dir);
+        let result = CellResult {
+            cell: cell.clone(),
+            summary,
+            converged_p_t,
+            train_secs,
+        };
+        let json = serde_json::to_string_pretty(&result).map_err(|e| ExperimentError::Io {
+            file: res_path.display().to_string(),
+            detail: e.to_string(),
+        })?;
+        crate::algo::checkpoint::write_atomic(&res_path, json.as_bytes())?;
+        on_event(ExperimentEvent::Finished(&result));
+        results.push(result);
+    }
+    Ok(results)
+}
+
+/// A Slurm array script that runs the experiment's cells in `shards` shards.
+pub fn slurm_script(file: &Path, out: &Path, shards: usize, exp: &ExperimentFile) -> String {
+    format!(
+        "#!/bin/bash\n\
+         # {name}: {cells} cells in {shards} shards. Submit with: sbatch THIS_FILE\n\
+         # then merge with: lmbope experiment report {out}\n\
+         #SBATCH --job-name=lmbope-{name}\n\
+         #SBATCH --array=0-{last}\n\
+         #SBATCH --cpus-per-task=2\n\
+         #SBATCH --time=24:00:00\n\
+         #SBATCH --output={out}/slurm-%A_%a.log\n\
+         set -euo pipefail\n\
+         lmbope experiment run {file} --out {out} --shard ${{SLURM_ARRAY_TASK_ID}}/{shards}\n",
+        name = exp.name,
+        cells = exp.cells().len(),
+        last = shards.max(1) - 1,
+        out = out.display(),
+        file = file.display(),
+    )
+}
+
+/// The configuration of a variant's training before the sweep and seed: its algorithm's
+/// preset with the experiment's defaults and the variant's overrides laid over it.
+pub fn base_config(algo: Algo, layers: &[&toml::Table], what: &str) -> Result<TrainConfig, String> {
+    let mut text = String::new();
+    let mut merged = toml::Table::new();
+    for l in layers {
+        file::merge(&mut merged, (*l).clone());
+    }
+    text.push_str(&toml::to_string(&merged).map_err(|e| format!("{what}: {e}"))?);
+    TrainConfig::from_toml(algo, &text, what)
+}
+
+#[cfg(test)]
+mod tests;

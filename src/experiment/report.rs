@@ -1,0 +1,177 @@
+//! Merging finished cells: mean and spread over seeds per (dataset, variant, swept value), as
+//! a markdown table, a CSV file and the data of the experiment's figure.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use super::{CellResult, ExperimentFile, result_path};
+
+/// The cells of one (dataset, variant, swept value) over seeds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Group {
+    /// Dataset.
+    pub dataset: String,
+    /// Variant.
+    pub variant: String,
+    /// Swept value.
+    pub sweep_value: Option<String>,
+    /// Seeds that finished.
+    pub seeds: Vec<u64>,
+    /// Mean over seeds of each seed's mean normalised score.
+    pub score_mean: f64,
+    /// Standard deviation over seeds (over episodes when one seed finished).
+    pub score_spread: f64,
+    /// Mean over seeds of the converged p_t, when planned with a bandit.
+    pub converged_p_t: Option<f64>,
+    /// Episodes in all.
+    pub episodes: usize,
+}
+
+/// What `experiment report` produces.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Report {
+    /// The groups, in grid order.
+    pub groups: Vec<Group>,
+    /// Cells finished / in the grid.
+    pub finished: usize,
+    /// Cells in the grid.
+    pub cells: usize,
+    /// Markdown table.
+    pub markdown: String,
+    /// CSV (one row per group).
+    pub csv: String,
+}
+
+fn mean_std(v: &[f64]) -> (f64, f64) {
+    let n = v.len().max(1) as f64;
+    let m = v.iter().sum::<f64>() / n;
+    (
+        m,
+        (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n).sqrt(),
+    )
+}
+
+/// Reads the finished cells of `exp` under `out` and merges them.
+pub fn report(exp: &ExperimentFile, out: &Path) -> Result<(Report, Vec<CellResult>), String> {
+    let cells = exp.cells();
+    let mut results = Vec::new();
+    for c in &cells {
+        let p = result_path(out, c);
+        if p.exists() {
+            let text = std::fs::read_to_string(&p).map_err(|e| format!("{}: {e}", p.display()))?;
+            let r: CellResult =
+                serde_json::from_str(&text).map_err(|e| format!("{}: {e}", p.display()))?;
+            results.push(r);
+        }
+    }
+    let mut groups: Vec<Group> = Vec::new();
+    for c in &cells {
+        let key = (&c.dataset, &c.variant, &c.sweep_value);
+        if groups
+            .iter()
+            .any(|g| (&g.dataset, &g.variant, &g.sweep_value) == key)
+        {
+            continue;
+        }
+        let rs: Vec<&CellResult> = results
+            .iter()
+            .filter(|r| (&r.cell.dataset, &r.cell.variant, &r.cell.sweep_value) == key)
+            .collect();
+        if rs.is_empty() {
+            continue;
+        }
+        let means: Vec<f64> = rs.iter().map(|r| r.summary.mean_normalized_score).collect();
+        let (score_mean, mut score_spread) = mean_std(&means);
+        if rs.len() == 1 {
+            score_spread = rs[0].summary.std_normalized_score;
+        }
+        let pts: Vec<f64> = rs.iter().filter_map(|r| r.converged_p_t).collect();
+        groups.push(Group {
+            dataset: c.dataset.clone(),
+            variant: c.variant.clone(),
+            sweep_value: c.sweep_value.clone(),
+            seeds: rs.iter().map(|r| r.cell.seed).collect(),
+            score_mean,
+            score_spread,
+            converged_p_t: (!pts.is_empty()).then(|| mean_std(&pts).0),
+            episodes: rs.iter().map(|r| r.summary.episodes.len()).sum(),
+        });
+    }
+    let variants: Vec<String> = exp.variants().into_iter().map(|v| v.name).collect();
+    let mut md = format!(
+        "# {}\n\n{}\n\nNormalised score, mean ± spread over seeds (episodes per cell in \
+         brackets); {} of {} cells finished.\n\n",
+        exp.name,
+        exp.description,
+        results.len(),
+        cells.len()
+    );
+    let sweep_key = exp.sweep.as_ref().map(|s| s.key.clone());
+    let row_keys: Vec<(String, Option<String>)> = {
+        let mut k: Vec<(String, Option<String>)> = Vec::new();
+        for c in &cells {
+            let rk = (c.dataset.clone(), c.sweep_value.clone());
+            if !k.contains(&rk) {
+                k.push(rk);
+            }
+        }
+        k
+    };
+    md.push_str("| dataset |");
+    if let Some(k) = &sweep_key {
+        md.push_str(&format!(" {k} |"));
+    }
+    for v in &variants {
+        md.push_str(&format!(" {v} |"));
+    }
+    md.push('\n');
+    md.push_str(&"|---".repeat(1 + usize::from(sweep_key.is_some()) + variants.len()));
+    md.push_str("|\n");
+    for (d, val) in &row_keys {
+        md.push_str(&format!("| {d} |"));
+        if sweep_key.is_some() {
+            md.push_str(&format!(" {} |", val.clone().unwrap_or_default()));
+        }
+        for v in &variants {
+            match groups
+                .iter()
+                .find(|g| &g.dataset == d && &g.variant == v && &g.sweep_value == val)
+            {
+                Some(g) => md.push_str(&format!(
+                    " {:.1} ± {:.1} ({}) |",
+                    g.score_mean, g.score_spread, g.episodes
+                )),
+                None => md.push_str(" - |"),
+            }
+        }
+        md.push('\n');
+    }
+    let mut csv = String::from(
+        "dataset,variant,sweep_key,sweep_value,seeds,episodes,score_mean,score_spread,converged_p_t\n",
+    );
+    for g in &groups {
+        csv.push_str(&format!(
+            "{},{},{},{},{},{},{:.4},{:.4},{}\n",
+            g.dataset,
+            g.variant,
+            sweep_key.clone().unwrap_or_default(),
+            g.sweep_value.clone().unwrap_or_default(),
+            g.seeds.len(),
+            g.episodes,
+            g.score_mean,
+            g.score_spread,
+            g.converged_p_t.map_or(String::new(), |p| format!("{p:.4}"))
+        ));
+    }
+    Ok((
+        Report {
+            groups,
+            finished: results.len(),
+            cells: cells.len(),
+            markdown: md,
+            csv,
+        },
+        results,
+    ))
+}

@@ -1,0 +1,130 @@
+use super::*;
+
+const FILE: &str = r#"
+name = "t"
+figure = "score-vs-parameter"
+seeds = [0, 1]
+algos = ["mbop", "l-mbop-e"]
+[[datasets]]
+name = "d"
+paths = ["x.hdf5"]
+[[extrinsic]]
+name = "low"
+path = "low.safetensors"
+[[extrinsic]]
+name = "high"
+path = "high.safetensors"
+[sweep]
+key = "arms.sigma_m"
+values = [0.5, 2.0]
+[defaults]
+planner = { horizon = 4 }
+"#;
+
+#[test]
+fn the_grid_is_datasets_variants_values_seeds_with_configs_laid_in_order() {
+    let e = ExperimentFile::parse(FILE, "t.toml").expect("parses");
+    let cells = e.cells();
+    assert_eq!(cells.len(), 2 * 2 * 2);
+    assert_eq!(cells[0].id, "d__mbop__arms.sigma_m-0.5__seed0");
+    let ids: std::collections::HashSet<_> = cells.iter().map(|c| &c.id).collect();
+    assert_eq!(ids.len(), cells.len(), "ids are unique");
+    let c = e.config_of(&cells[3]).expect("config");
+    assert_eq!((c.arms.sigma_m, c.seed, c.planner.horizon), (2.0, 1, 4));
+    assert_eq!(c.arms.k_q, 1, "mbop's preset under the defaults");
+    assert_eq!(e.extrinsic_of(&cells[4]), ["low", "high"]);
+    assert!(e.extrinsic_of(&cells[0]).is_empty());
+}
+
+#[test]
+fn bad_files_name_the_problem() {
+    let e = ExperimentFile::parse(&FILE.replace("algos", "algoz"), "t.toml").expect_err("key");
+    assert!(e.contains("t.toml") && e.contains("algoz"), "{e}");
+    let bad = FILE.replace(
+        "values = [0.5, 2.0]",
+        "values = [0.5, 2.0]\n[eval]\nepisodez = 3",
+    );
+    assert!(
+        ExperimentFile::parse(&bad, "t.toml")
+            .expect_err("eval key")
+            .contains("episodez")
+    );
+    let bad = FILE.replace("key = \"arms.sigma_m\"", "key = \"arms.sigma_mm\"");
+    let e = ExperimentFile::parse(&bad, "t.toml").expect("parses");
+    let err = e.config_of(&e.cells()[0]).expect_err("unknown swept key");
+    assert!(err.contains("sigma_mm"), "{err}");
+    assert!(Shard::parse("2/2").is_err() && Shard::parse("a").is_err());
+    assert_eq!(Shard::parse("1/3"), Ok(Shard { index: 1, count: 3 }));
+}
+
+#[test]
+fn extrinsic_sweeps_give_each_cell_one_policy() {
+    let f = FILE.replace(
+        "key = \"arms.sigma_m\"\nvalues = [0.5, 2.0]",
+        "key = \"extrinsic\"\nvalues = [\"low\", \"high\"]",
+    );
+    let e = ExperimentFile::parse(&f, "t.toml").expect("parses");
+    let c = e
+        .cells()
+        .into_iter()
+        .find(|c| c.algo == Algo::LMbopE && c.sweep_value.as_deref() == Some("high"))
+        .expect("cell");
+    assert_eq!(e.extrinsic_of(&c), ["high"]);
+    let bad = f.replace("[\"low\", \"high\"]", "[\"low\", \"nope\"]");
+    assert!(
+        ExperimentFile::parse(&bad, "t.toml")
+            .expect_err("unknown")
+            .contains("nope")
+    );
+}
+
+#[test]
+fn every_shipped_experiment_file_parses_into_valid_cells() {
+    let files = [
+        ("demo.toml", include_str!("../../experiments/demo.toml")),
+        ("table1.toml", include_str!("../../experiments/table1.toml")),
+        (
+            "fig2a_latent_dim.toml",
+            include_str!("../../experiments/fig2a_latent_dim.toml"),
+        ),
+        (
+            "fig2b_dataset_size.toml",
+            include_str!("../../experiments/fig2b_dataset_size.toml"),
+        ),
+        (
+            "fig3a_pt_heatmap.toml",
+            include_str!("../../experiments/fig3a_pt_heatmap.toml"),
+        ),
+        (
+            "fig3b_extrinsic_quality.toml",
+            include_str!("../../experiments/fig3b_extrinsic_quality.toml"),
+        ),
+        (
+            "fig3c_sigma_m.toml",
+            include_str!("../../experiments/fig3c_sigma_m.toml"),
+        ),
+        (
+            "fig4_pca.toml",
+            include_str!("../../experiments/fig4_pca.toml"),
+        ),
+        (
+            "fig4c_hopper_jump.toml",
+            include_str!("../../experiments/fig4c_hopper_jump.toml"),
+        ),
+        (
+            "nh_ablation.toml",
+            include_str!("../../experiments/nh_ablation.toml"),
+        ),
+    ];
+    for (name, text) in files {
+        let e = ExperimentFile::parse(text, name).expect("parses");
+        let cells = e.cells();
+        assert!(!cells.is_empty(), "{name}");
+        for c in &cells {
+            e.config_of(c).unwrap_or_else(|err| panic!("{name}: {err}"));
+            if c.algo.extrinsic() {
+                assert!(!e.extrinsic_of(c).is_empty(), "{name}: {}", c.id);
+            }
+        }
+    }
+}

@@ -1,0 +1,189 @@
+//! `experiment run / report / slurm` on the shipped demo data at a tiny size: cells, resume,
+//! shards, and the recordings read back with rerun-sdk.
+
+use std::path::Path;
+
+use crate::util::{lmbope_ok, repo};
+
+/// The demo experiment at a tiny size, written beside the shipped demo data.
+fn tiny_experiment(dir: &Path) -> std::path::PathBuf {
+    let data = repo().join("experiments/demo_data");
+    let text = format!(
+        r#"
+name = "tiny"
+figure = "score-vs-parameter"
+seeds = [0, 1]
+algos = ["mbop", "l-mbop-e"]
+[[datasets]]
+name = "hmr"
+paths = ["{data}/hopper-medium-replay-15k.hdf5"]
+size = 3000
+[[extrinsic]]
+name = "sac-medium"
+path = "{data}/sac-medium.safetensors"
+[sweep]
+key = "arms.sigma_m"
+values = [0.5, 1.0]
+[defaults]
+latent = {{ hidden = [16], max_epochs = 2 }}
+ensemble = {{ heads = 2, fit = {{ hidden = [16], max_epochs = 2 }} }}
+bc = {{ hidden = [16], max_epochs = 2 }}
+value = {{ fit = {{ hidden = [16], max_epochs = 2 }} }}
+fqe = {{ hidden = [16], steps = 30, log_every = 10 }}
+planner = {{ rollouts = 8, horizon = 3 }}
+[eval]
+episodes = 2
+max_steps = 15
+"#,
+        data = data.display()
+    );
+    let p = dir.join("tiny.toml");
+    std::fs::write(&p, text).expect("write");
+    p
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().expect("utf-8 path")
+}
+
+fn results(out: &Path) -> Vec<(String, String)> {
+    let mut v: Vec<(String, String)> = std::fs::read_dir(out.join("cells"))
+        .expect("cells")
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            let r = e.path().join("result.json");
+            let text = std::fs::read_to_string(&r).ok()?;
+            let j: serde_json::Value = serde_json::from_str(&text).ok()?;
+            Some((
+                e.file_name().to_string_lossy().to_string(),
+                format!(
+                    "{:?}",
+                    j["summary"]["episodes"].as_array().map(|a| a
+                        .iter()
+                        .map(|e| e["episode_return"].as_f64())
+                        .collect::<Vec<_>>())
+                ),
+            ))
+        })
+        .collect();
+    v.sort();
+    v
+}
+
+/// Entity paths and their row counts of a recording, read with rerun-sdk.
+fn entities(rrd: &Path) -> Option<serde_json::Value> {
+    let py = match std::env::var("LMBOPE_RRD_PYTHON") {
+        Ok(p) => p,
+        Err(_) => {
+            assert!(
+                std::env::var_os("CI").is_none(),
+                "LMBOPE_RRD_PYTHON (rerun-sdk 0.36.3) is required under CI: run `make test`"
+            );
+            eprintln!(
+                "SKIPPED: reading {} back needs LMBOPE_RRD_PYTHON (make rrd-venv)",
+                rrd.display()
+            );
+            return None;
+        }
+    };
+    let out = std::process::Command::new(py)
+        .arg(repo().join("scripts/rrd_entities.py"))
+        .arg(rrd)
+        .output()
+        .expect("python runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    Some(serde_json::from_slice(&out.stdout).expect("json"))
+}
+
+#[test]
+fn experiment_runs_resumes_shards_and_records() {
+    let t = tempfile::tempdir().expect("tmp");
+    let d = t.path();
+    let file = tiny_experiment(d);
+    let full = d.join("full");
+    lmbope_ok(&["experiment", "run", s(&file), "--out", s(&full)]);
+    let first = results(&full);
+    assert_eq!(first.len(), 8, "2 variants x 2 values x 2 seeds: {first:?}");
+    // Resume: a finished cell is kept, a missing one is run again with the same outcome.
+    let gone = full.join("cells").join(&first[0].0).join("result.json");
+    std::fs::remove_file(&gone).expect("remove");
+    lmbope_ok(&["experiment", "run", s(&file), "--out", s(&full)]);
+    assert_eq!(results(&full), first, "resumed run = first run");
+    // Two shards into one folder, then the report, give the same table.
+    let sharded = d.join("sharded");
+    for shard in ["0/2", "1/2"] {
+        lmbope_ok(&[
+            "experiment",
+            "run",
+            s(&file),
+            "--out",
+            s(&sharded),
+            "--shard",
+            shard,
+        ]);
+    }
+    assert_eq!(results(&sharded), first);
+    let a = lmbope_ok(&["experiment", "report", s(&full)]);
+    let b = lmbope_ok(&["experiment", "report", s(&sharded)]);
+    assert_eq!(a, b);
+    assert!(a.contains("| hmr | 0.5 |") && a.contains("l-mbop-e"), "{a}");
+    assert!(full.join("report.csv").exists() && full.join("report.md").exists());
+    let script = lmbope_ok(&[
+        "experiment",
+        "slurm",
+        s(&file),
+        "--shards",
+        "4",
+        "--out",
+        s(&full),
+    ]);
+    assert!(script.contains("--array=0-3") && script.contains("--shard ${SLURM_ARRAY_TASK_ID}/4"));
+    // Recordings: every documented entity of a planning cell holds data; the report has its
+    // figure and table.
+    let cell = first
+        .iter()
+        .find(|(id, _)| id.contains("l-mbop-e"))
+        .expect("cell")
+        .0
+        .clone();
+    let rrd = full.join("cells").join(&cell).join("recording.rrd");
+    assert!(rrd.exists(), "recording renamed from .partial");
+    if let Some(e) = entities(&rrd) {
+        assert_eq!(e["blueprint"], true, "the layout travels in the file");
+        let e = &e["entities"];
+        for suffix in [
+            "episode_0/p_t",
+            "episode_0/p_bc_ge/extrinsic_0",
+            "episode_0/arm_return/bc",
+            "episode_0/arm_return/extrinsic_0",
+            "episode_0/ess",
+            "episode_0/reward",
+            "episode_0/return",
+            "scores/return",
+            "scores/normalized_score",
+            "pca/latent",
+            "pca/observation",
+        ] {
+            let path = format!("/cells/{cell}/{suffix}");
+            assert!(
+                e[&path].as_u64().is_some_and(|n| n > 0),
+                "{path} missing or empty in {e}"
+            );
+        }
+    }
+    if let Some(e) = entities(&full.join("report.rrd")) {
+        assert_eq!(e["blueprint"], true);
+        let e = &e["entities"];
+        assert!(e["/tables/results"].as_u64().is_some_and(|n| n > 0), "{e}");
+        assert!(
+            e["/figures/tiny/hmr_l-mbop-e/mean"]
+                .as_u64()
+                .is_some_and(|n| n > 0),
+            "{e}"
+        );
+    }
+}

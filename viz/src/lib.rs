@@ -1,0 +1,366 @@
+//! Rerun recordings (`.rrd` files) of what lmbope computes: the planner's per-step reports,
+//! episode scores, PCA maps of visited states, and each experiment's figure and table. Files
+//! only: no viewer, no network. The recording streams while it is written, to `NAME.partial`,
+//! and is renamed to `NAME` by [`Recorder::finish`]; a killed run leaves a readable `.partial`.
+//!
+//! Entity paths (timelines in brackets):
+//!
+//! | path | archetype | what |
+//! |---|---|---|
+//! | `cells/<cell>/episode_<i>/p_t` | Scalars [step] | fraction of rollouts that followed BC |
+//! | `cells/<cell>/episode_<i>/p_bc_ge/<arm>` | Scalars [step] | P(x_b >= x_c) per extrinsic arm |
+//! | `cells/<cell>/episode_<i>/arm_return/<arm>` | Scalars [step] | mean rollout return per arm (`bc`, `extrinsic_<k>`) |
+//! | `cells/<cell>/episode_<i>/ess` | Scalars [step] | effective sample size of the MPPI weights |
+//! | `cells/<cell>/episode_<i>/reward`, `.../return` | Scalars [step] | reward, running episode return |
+//! | `cells/<cell>/scores/return`, `.../normalized_score` | Scalars [episode] | per episode |
+//! | `cells/<cell>/pca/latent`, `cells/<cell>/pca/observation` | Points2D (static) | visited states, red where the extrinsic arm's rollouts had the higher mean return |
+//! | `figures/<figure>/<series>` | LineStrips2D + Points2D (static) | score against the swept value, spread over seeds as vertical bars |
+//! | `figures/<figure>/heatmap` | Boxes2D (static) | one labelled cell per (row, column) |
+//! | `tables/<name>` | TextDocument (static, markdown) | result tables (Table I) |
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+use lmbope::eval::pca::Pca;
+use lmbope::eval::trained::EvalObserver;
+use lmbope::eval::{EpisodeResult, StepInfo};
+use lmbope::planner::StepReport;
+use rerun::RecordingStream;
+
+/// Errors of recordings.
+#[derive(Debug, thiserror::Error)]
+pub enum VizError {
+    /// The SDK refused.
+    #[error("{file}: {detail}")]
+    Rerun {
+        /// The recording file.
+        file: String,
+        /// What failed.
+        detail: String,
+    },
+}
+
+/// Red where the extrinsic arm's rollouts had the higher mean return at a state, blue where
+/// the BC arm's did (or only BC was followed).
+fn state_color(extrinsic_better: bool) -> rerun::Color {
+    if extrinsic_better {
+        rerun::Color::from_rgb(220, 40, 40)
+    } else {
+        rerun::Color::from_rgb(40, 90, 220)
+    }
+}
+
+/// What the layout of a recording shows first.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Layout {
+    /// Figure views (entity subtrees under `figures/`), shown first.
+    pub figures: Vec<String>,
+    /// Tables (under `tables/`).
+    pub tables: Vec<String>,
+    /// Cells whose planner time series and PCA maps get views.
+    pub cells: Vec<String>,
+}
+
+/// States of one cell kept for its PCA maps.
+#[derive(Default)]
+struct Visited {
+    latent: Vec<f32>,
+    latent_dim: usize,
+    obs: Vec<f32>,
+    obs_dim: usize,
+    extrinsic_better: Vec<bool>,
+}
+
+/// A recording being written.
+pub struct Recorder {
+    rec: RecordingStream,
+    path: PathBuf,
+    partial: PathBuf,
+    visited: Mutex<HashMap<String, Visited>>,
+}
+
+fn blueprint(layout: &Layout) -> rerun::blueprint::Blueprint {
+    use rerun::blueprint::{
+        Blueprint, ContainerLike, Grid, Spatial2DView, Tabs, TextDocumentView, TimeSeriesView,
+    };
+    let mut tabs: Vec<ContainerLike> = Vec::new();
+    let mut first: Vec<ContainerLike> = layout
+        .figures
+        .iter()
+        .map(|f| {
+            ContainerLike::from(
+                Spatial2DView::new(f)
+                    .with_origin(format!("figures/{f}"))
+                    .with_contents(["$origin/**"]),
+            )
+        })
+        .collect();
+    first.extend(
+        layout.tables.iter().map(|t| {
+            ContainerLike::from(TextDocumentView::new(t).with_origin(format!("tables/{t}")))
+        }),
+    );
+    if !first.is_empty() {
+        tabs.push(Grid::new(first).into());
+    }
+    for c in &layout.cells {
+        tabs.push(
+            Grid::new(vec![
+                ContainerLike::from(
+                    TimeSeriesView::new(format!("{c}: p_t"))
+                        .with_origin(format!("cells/{c}"))
+                        .with_contents(["$origin/*/p_t", "$origin/*/p_bc_ge/**"]),
+                ),
+                ContainerLike::from(
+                    TimeSeriesView::new(format!("{c}: arm returns"))
+                        .with_origin(format!("cells/{c}"))
+                        .with_contents(["$origin/*/arm_return/**"]),
+                ),
+                ContainerLike::from(
+                    TimeSeriesView::new(format!("{c}: reward, return, ESS"))
+                        .with_origin(format!("cells/{c}"))
+                        .with_contents(["$origin/*/return", "$origin/*/ess"]),
+                ),
+                ContainerLike::from(
+                    Spatial2DView::new(format!("{c}: PCA latent"))
+                        .with_origin(format!("cells/{c}/pca/latent")),
+                ),
+                ContainerLike::from(
+                    Spatial2DView::new(format!("{c}: PCA observation"))
+                        .with_origin(format!("cells/{c}/pca/observation")),
+                ),
+            ])
+            .into(),
+        );
+    }
+    Blueprint::new(Tabs::new(tabs)).with_auto_views(false)
+}
+
+impl Recorder {
+    /// Starts a recording at `path` (streamed to `path` + `.partial` until [`Self::finish`]).
+    pub fn create(path: &Path, app: &str, layout: &Layout) -> Result<Self, VizError> {
+        let partial = PathBuf::from(format!("{}.partial", path.display()));
+        if let Some(d) = path.parent() {
+            std::fs::create_dir_all(d).map_err(|e| err(path, e))?;
+        }
+        let rec = rerun::RecordingStreamBuilder::new(rerun::ApplicationId::new_or_unknown(app))
+            .with_blueprint(blueprint(layout))
+            .save(&partial)
+            .map_err(|e| err(path, e))?;
+        Ok(Self {
+            rec,
+            path: path.to_path_buf(),
+            partial,
+            visited: Mutex::new(HashMap::new()),
+        })
+    }
+
+    fn log(&self, entity: String, a: &impl rerun::AsComponents) {
+        // A failing log call cannot be reported from inside an evaluation; the SDK logs it,
+        // and `finish` reports the sink's state.
+        let _ = self.rec.log(entity, a);
+    }
+
+    fn scalar(&self, entity: String, v: f64) {
+        if v.is_finite() {
+            self.log(entity, &rerun::Scalars::single(v));
+        }
+    }
+
+    /// An observer of one cell's evaluation, for [`lmbope::eval::trained::evaluate_run`].
+    pub fn cell<'a>(&'a self, cell: &'a str) -> CellObserver<'a> {
+        CellObserver { rec: self, cell }
+    }
+
+    /// One step of episode `episode` of `cell`.
+    pub fn log_step(
+        &self,
+        cell: &str,
+        episode: usize,
+        step: &StepInfo<'_>,
+        report: Option<&StepReport>,
+    ) {
+        let base = format!("cells/{cell}/episode_{episode}");
+        self.rec.set_time_sequence("step", step.step as i64);
+        self.scalar(format!("{base}/reward"), step.reward);
+        self.scalar(format!("{base}/return"), step.episode_return);
+        let Some(r) = report else {
+            return;
+        };
+        self.scalar(format!("{base}/p_t"), r.p_bc);
+        self.scalar(format!("{base}/ess"), r.effective_sample_size);
+        for (k, p) in r.p_bc_ge.iter().enumerate() {
+            if let Some(p) = p {
+                self.scalar(format!("{base}/p_bc_ge/extrinsic_{k}"), *p);
+            }
+        }
+        for (k, m) in r.arm_mean_returns.iter().enumerate() {
+            if let Some(m) = m {
+                self.scalar(format!("{base}/arm_return/{}", arm_name(k)), *m);
+            }
+        }
+        let better = r
+            .arm_mean_returns
+            .iter()
+            .skip(1)
+            .flatten()
+            .any(|&m| r.arm_mean_returns[0].is_none_or(|b| m > b));
+        let mut v = self.visited.lock().unwrap_or_else(|p| p.into_inner());
+        let e = v.entry(cell.to_string()).or_default();
+        e.latent_dim = r.latent.len();
+        e.latent.extend_from_slice(&r.latent);
+        e.obs_dim = step.obs.len();
+        e.obs.extend(step.obs.iter().map(|&x| x as f32));
+        e.extrinsic_better.push(better);
+    }
+
+    /// A finished episode of `cell`.
+    pub fn log_episode(&self, cell: &str, episode: usize, r: &EpisodeResult) {
+        self.rec.set_time_sequence("episode", episode as i64);
+        self.scalar(format!("cells/{cell}/scores/return"), r.episode_return);
+        self.scalar(
+            format!("cells/{cell}/scores/normalized_score"),
+            r.normalized_score,
+        );
+        let _ = self.rec.flush_blocking();
+    }
+
+    /// PCA maps of the states `cell` visited so far (Fig. 4a/4b); returns the number of states.
+    pub fn log_pca(&self, cell: &str) -> usize {
+        let v = self.visited.lock().unwrap_or_else(|p| p.into_inner());
+        let Some(e) = v.get(cell) else {
+            return 0;
+        };
+        let colors: Vec<rerun::Color> =
+            e.extrinsic_better.iter().map(|&b| state_color(b)).collect();
+        for (name, rows, d) in [
+            ("latent", &e.latent, e.latent_dim),
+            ("observation", &e.obs, e.obs_dim),
+        ] {
+            let pca = Pca::fit(rows, d, 2);
+            if pca.components.len() < 2 {
+                continue;
+            }
+            let xy = pca.project(rows, d);
+            let points: Vec<(f32, f32)> = xy.chunks(2).map(|p| (p[0], p[1])).collect();
+            let _ = self.rec.log_static(
+                format!("cells/{cell}/pca/{name}"),
+                &rerun::Points2D::new(points)
+                    .with_colors(colors.clone())
+                    .with_radii([0.02f32]),
+            );
+        }
+        e.extrinsic_better.len()
+    }
+
+    /// A figure's series: `points` are (x, mean, spread); drawn as a line with vertical bars.
+    pub fn log_series(
+        &self,
+        figure: &str,
+        series: &str,
+        points: &[(f64, f64, f64)],
+        color: [u8; 3],
+    ) {
+        let c = rerun::Color::from_rgb(color[0], color[1], color[2]);
+        let base = format!("figures/{figure}/{series}");
+        let line: Vec<(f32, f32)> = points.iter().map(|p| (p.0 as f32, p.1 as f32)).collect();
+        let _ = self.rec.log_static(
+            format!("{base}/mean"),
+            &rerun::LineStrips2D::new([line.clone()]).with_colors([c]),
+        );
+        let _ = self.rec.log_static(
+            format!("{base}/points"),
+            &rerun::Points2D::new(line).with_colors([c]).with_labels(
+                points
+                    .iter()
+                    .map(|p| format!("{series}: {:.1} ± {:.1}", p.1, p.2)),
+            ),
+        );
+        let bars: Vec<Vec<(f32, f32)>> = points
+            .iter()
+            .map(|p| {
+                vec![
+                    (p.0 as f32, (p.1 - p.2) as f32),
+                    (p.0 as f32, (p.1 + p.2) as f32),
+                ]
+            })
+            .collect();
+        let _ = self.rec.log_static(
+            format!("{base}/spread"),
+            &rerun::LineStrips2D::new(bars).with_colors([c]),
+        );
+    }
+
+    /// A heatmap: `values[r][c]` drawn as unit boxes labelled with the value (Fig. 3a).
+    pub fn log_heatmap(&self, figure: &str, rows: &[String], cols: &[String], values: &[Vec<f64>]) {
+        let (mut mins, mut sizes, mut colors, mut labels) = (vec![], vec![], vec![], vec![]);
+        for (r, row) in values.iter().enumerate() {
+            for (c, &v) in row.iter().enumerate() {
+                mins.push((c as f32, r as f32));
+                sizes.push((0.95f32, 0.95f32));
+                let t = v.clamp(0.0, 1.0);
+                colors.push(rerun::Color::from_rgb(
+                    (255.0 * t) as u8,
+                    60,
+                    (255.0 * (1.0 - t)) as u8,
+                ));
+                labels.push(format!("{} / {}: {v:.2}", rows[r], cols[c]));
+            }
+        }
+        let _ = self.rec.log_static(
+            format!("figures/{figure}/heatmap"),
+            &rerun::Boxes2D::from_mins_and_sizes(mins, sizes)
+                .with_colors(colors)
+                .with_labels(labels),
+        );
+    }
+
+    /// A markdown table.
+    pub fn log_table(&self, name: &str, markdown: &str) {
+        let _ = self.rec.log_static(
+            format!("tables/{name}"),
+            &rerun::TextDocument::new(markdown).with_media_type(rerun::MediaType::markdown()),
+        );
+    }
+
+    /// Flushes and renames the file to its final name.
+    pub fn finish(self) -> Result<PathBuf, VizError> {
+        self.rec.flush_blocking().map_err(|e| err(&self.path, e))?;
+        drop(self.rec);
+        std::fs::rename(&self.partial, &self.path).map_err(|e| err(&self.path, e))?;
+        Ok(self.path)
+    }
+}
+
+/// The entity name of arm `k`.
+pub fn arm_name(k: usize) -> String {
+    if k == 0 {
+        "bc".into()
+    } else {
+        format!("extrinsic_{}", k - 1)
+    }
+}
+
+fn err(p: &Path, e: impl std::fmt::Display) -> VizError {
+    VizError::Rerun {
+        file: p.display().to_string(),
+        detail: e.to_string(),
+    }
+}
+
+/// Records one cell's evaluation.
+pub struct CellObserver<'a> {
+    rec: &'a Recorder,
+    cell: &'a str,
+}
+
+impl EvalObserver for CellObserver<'_> {
+    fn on_step(&self, episode: usize, step: &StepInfo<'_>, report: Option<&StepReport>) {
+        self.rec.log_step(self.cell, episode, step, report);
+    }
+
+    fn on_episode(&self, episode: usize, result: &EpisodeResult) {
+        self.rec.log_episode(self.cell, episode, result);
+    }
+}
