@@ -47,8 +47,10 @@ fn s(p: &Path) -> &str {
 }
 
 fn results(out: &Path) -> Vec<(String, String)> {
-    let mut v: Vec<(String, String)> = std::fs::read_dir(out.join("cells"))
-        .expect("cells")
+    let Ok(dir) = std::fs::read_dir(out.join("cells")) else {
+        return Vec::new();
+    };
+    let mut v: Vec<(String, String)> = dir
         .filter_map(|e| e.ok())
         .filter_map(|e| {
             let r = e.path().join("result.json");
@@ -186,4 +188,58 @@ fn experiment_runs_resumes_shards_and_records() {
             "{e}"
         );
     }
+}
+
+#[test]
+fn a_killed_run_resumes_without_losing_or_repeating_cells() {
+    let t = tempfile::tempdir().expect("tmp");
+    let d = t.path();
+    let file = tiny_experiment(d);
+    let killed = d.join("killed");
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_lmbope"))
+        .args([
+            "experiment",
+            "run",
+            s(&file),
+            "--out",
+            s(&killed),
+            "--no-record",
+        ])
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("spawn");
+    // Kill it as soon as the first cell has finished.
+    loop {
+        if !results(&killed).is_empty() || child.try_wait().expect("wait").is_some() {
+            let _ = child.kill();
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    let _ = child.wait();
+    let before = results(&killed);
+    assert!(!before.is_empty());
+    lmbope_ok(&[
+        "experiment",
+        "run",
+        s(&file),
+        "--out",
+        s(&killed),
+        "--no-record",
+    ]);
+    let after = results(&killed);
+    assert_eq!(after.len(), 8, "every cell once: {after:?}");
+    for b in &before {
+        assert!(after.contains(b), "finished work kept: {b:?}");
+    }
+    let clean = d.join("clean");
+    lmbope_ok(&[
+        "experiment",
+        "run",
+        s(&file),
+        "--out",
+        s(&clean),
+        "--no-record",
+    ]);
+    assert_eq!(results(&clean), after, "resumed run = uninterrupted run");
 }
