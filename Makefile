@@ -31,7 +31,7 @@ demo: build
 test: deps $(FIXTURES) $(RRD_PY)
 	$(CARGO) fmt --all --check
 	$(CARGO) test --workspace --doc
-	LMBOPE_RRD_PYTHON=$(abspath $(RRD_PY)) $(CARGO) test --workspace --all-targets
+	HDF5_USE_FILE_LOCKING=FALSE LMBOPE_RRD_PYTHON=$(abspath $(RRD_PY)) $(CARGO) test --workspace --all-targets
 
 ## rrd-venv: rerun-sdk 0.36.3 (the rerun crate's version) for the recording read-back test
 rrd-venv: $(RRD_PY)

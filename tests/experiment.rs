@@ -243,3 +243,51 @@ fn a_killed_run_resumes_without_losing_or_repeating_cells() {
     ]);
     assert_eq!(results(&clean), after, "resumed run = uninterrupted run");
 }
+
+#[test]
+fn the_demo_experiment_runs_at_a_tiny_size_and_its_recordings_hold_every_entity() {
+    let t = tempfile::tempdir().expect("tmp");
+    let out = t.path().join("demo");
+    let demo = repo().join("experiments/demo.toml");
+    lmbope_ok(&[
+        "experiment",
+        "run",
+        s(&demo),
+        "--out",
+        s(&out),
+        "--episodes",
+        "1",
+        "--max-steps",
+        "8",
+    ]);
+    let table = lmbope_ok(&["experiment", "report", s(&out)]);
+    assert!(
+        table.contains("| hopper-medium-replay-15k |") && table.contains("l-mbop-e"),
+        "{table}"
+    );
+    let cell = "hopper-medium-replay-15k__l-mbop-e__seed0";
+    if let Some(e) = entities(&out.join("cells").join(cell).join("recording.rrd")) {
+        assert_eq!(e["blueprint"], true);
+        for suffix in [
+            "episode_0/p_t",
+            "episode_0/ess",
+            "episode_0/return",
+            "scores/return",
+            "pca/latent",
+        ] {
+            let path = format!("/cells/{cell}/{suffix}");
+            assert!(
+                e["entities"][&path].as_u64().is_some_and(|n| n > 0),
+                "{path}: {e}"
+            );
+        }
+    }
+    if let Some(e) = entities(&out.join("report.rrd")) {
+        assert!(
+            e["entities"]["/tables/results"]
+                .as_u64()
+                .is_some_and(|n| n > 0),
+            "{e}"
+        );
+    }
+}

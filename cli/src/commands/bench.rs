@@ -18,6 +18,28 @@ pub enum BenchCommand {
     /// Planning step time for N in {100, 1000}, H in {5, 10, 15}, K_Q = 10, 2x256 MLPs, on
     /// the latent model (latent 9) and the observation-space model (obs 11), 1 and 2 threads.
     Plan(PlanArgs),
+    /// The recorder's cost: the same evaluation of a trained run with and without the Rerun
+    /// recorder (per-step planner reports, episode scores, PCA at the end).
+    Record(RecordArgs),
+}
+
+/// Arguments of `bench record`.
+#[derive(Args)]
+pub struct RecordArgs {
+    /// A run directory made by `lmbope train` (a planning variant).
+    run: std::path::PathBuf,
+    /// Episodes per measurement.
+    #[arg(long, default_value_t = 4)]
+    episodes: usize,
+    /// Steps per episode at most.
+    #[arg(long, default_value_t = 300)]
+    max_steps: usize,
+    /// Repetitions of each measurement (the fastest counts).
+    #[arg(long, default_value_t = 3)]
+    repeats: usize,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
 }
 
 /// Arguments of `bench plan`.
@@ -96,6 +118,7 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
         BenchCommand::Env(a) => env(a),
         BenchCommand::Sac(a) => sac(a),
         BenchCommand::Plan(a) => plan(a),
+        BenchCommand::Record(a) => record(a),
     }
 }
 
@@ -455,4 +478,67 @@ fn plan(args: PlanArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+fn record(a: RecordArgs) -> Result<()> {
+    use lmbope::algo::agent::LoadedRun;
+    use lmbope::eval::trained::{EvalConfig, NoObserver, evaluate_run};
+    let run = LoadedRun::load(&a.run)?;
+    let cfg = EvalConfig {
+        episodes: a.episodes,
+        threads: 1,
+        max_steps: Some(a.max_steps),
+        ..Default::default()
+    };
+    let dir = tempfile_dir()?;
+    let (mut plain, mut recorded) = (f64::INFINITY, f64::INFINITY);
+    let mut steps = 0;
+    for r in 0..a.repeats.max(1) {
+        let t = std::time::Instant::now();
+        let s = evaluate_run(&run, &cfg, &NoObserver)?;
+        plain = plain.min(t.elapsed().as_secs_f64());
+        steps = s.episodes.iter().map(|e| e.steps).sum::<usize>();
+        let t = std::time::Instant::now();
+        let layout = lmbope_viz::Layout {
+            figures: vec![],
+            tables: vec![],
+            cells: vec!["bench".into()],
+        };
+        let rec = lmbope_viz::Recorder::create(
+            &dir.join(format!("bench_{r}.rrd")),
+            "lmbope-bench",
+            &layout,
+        )?;
+        evaluate_run(&run, &cfg, &rec.cell("bench"))?;
+        rec.log_pca("bench");
+        rec.finish()?;
+        recorded = recorded.min(t.elapsed().as_secs_f64());
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    let overhead = 100.0 * (recorded - plain) / plain;
+    let json = serde_json::json!({
+        "run": a.run.display().to_string(),
+        "steps": steps,
+        "without_recorder_ms_per_step": 1e3 * plain / steps.max(1) as f64,
+        "with_recorder_ms_per_step": 1e3 * recorded / steps.max(1) as f64,
+        "overhead_percent": overhead,
+    });
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&json)?);
+    } else {
+        println!(
+            "{} steps: {:.3} ms/step without the recorder, {:.3} with it ({overhead:+.1}%)",
+            steps,
+            1e3 * plain / steps.max(1) as f64,
+            1e3 * recorded / steps.max(1) as f64
+        );
+    }
+    Ok(())
+}
+
+/// A fresh folder under the system's temporary directory.
+fn tempfile_dir() -> Result<std::path::PathBuf> {
+    let d = std::env::temp_dir().join(format!("lmbope-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&d)?;
+    Ok(d)
 }

@@ -205,14 +205,18 @@ fn run_cells(a: RunArgs) -> Result<()> {
     let results = run_experiment(&exp, base, &out, shard, sink_ref, &mut |e| match e {
         ExperimentEvent::Cell { cell, .. } => {
             episodes = 0;
-            bar.set_message(format!("{} (training)", cell.id));
+            bar.set_message(format!("{} (training, then evaluating)", cell.id));
         }
         ExperimentEvent::Skipped(cell) => {
             bar.inc(1);
             bar.println(format!("{}: finished before, kept", cell.id));
         }
-        ExperimentEvent::Episode(_) => {
+        ExperimentEvent::Episode(r) => {
             episodes += 1;
+            bar.set_message(format!(
+                "episode {episodes}/{}: score {:.1}",
+                exp.eval.episodes, r.normalized_score
+            ));
         }
         ExperimentEvent::Finished(r) => {
             bar.inc(1);
