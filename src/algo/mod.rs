@@ -219,7 +219,9 @@ impl TrainConfig {
     }
 }
 
-fn merge(base: &mut toml::Table, over: toml::Table) {
+/// Lays `over` on `base`, tables merged key by key (config files over presets, experiment
+/// layers over each other).
+pub fn merge(base: &mut toml::Table, over: toml::Table) {
     for (k, v) in over {
         match (base.get_mut(&k), v) {
             (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),

@@ -547,39 +547,49 @@ pub fn train_run(
     }
 
     let fqe_epochs = cfg.fqe.steps / cfg.fqe.log_every.max(1);
+    // One FQE stage: Q_b and each Q_c differ only in the usable rows, the seed and a'.
+    let fqe_stage = |name: &str,
+                     usable: &[bool],
+                     seed: u64,
+                     next_actions: &mut crate::model::fqe::NextActions<'_>,
+                     tick: &mut dyn FnMut(EpochLoss)|
+     -> Result<(Component, Vec<EpochLoss>), RunError> {
+        let data = FqeData {
+            x: &x,
+            next_x: &next_x,
+            actions: &t.actions,
+            rewards: &rewards,
+            terminated: &t.terminated,
+            usable,
+            episode: &t.episode,
+            split_seed: cfg.seed,
+            x_dim,
+            a_dim: a,
+        };
+        let f =
+            fit_fqe::<TrainBackend>(data, &cfg.fqe, seed, &dev, next_actions, &mut |e| tick(*e));
+        let mut net = f.to_dense("q").map_err(err(name))?;
+        fold(&mut net);
+        let mut c = Component::default();
+        c.push_net("q", &net);
+        Ok((c, f.curve))
+    };
     if input.algo.fqe_value() {
+        // SARSA needs a': rows without one that still bootstrap cannot train.
+        let usable: Vec<bool> = (0..t.len())
+            .map(|i| t.has_next_action[i] || t.terminated[i])
+            .collect();
         stage("q_b", fqe_epochs, on_event, &mut |tick| {
-            // SARSA needs a' : rows without one that still bootstrap cannot train.
-            let usable: Vec<bool> = (0..t.len())
-                .map(|i| t.has_next_action[i] || t.terminated[i])
-                .collect();
-            let data = FqeData {
-                x: &x,
-                next_x: &next_x,
-                actions: &t.actions,
-                rewards: &rewards,
-                terminated: &t.terminated,
-                usable: &usable,
-                episode: &t.episode,
-                split_seed: cfg.seed,
-                x_dim,
-                a_dim: a,
-            };
-            let f = fit_fqe::<TrainBackend>(
-                data,
-                &cfg.fqe,
+            fqe_stage(
+                "q_b",
+                &usable,
                 cfg.seed ^ 0x9b,
-                &dev,
                 &mut |idx, _| crate::model::fit::gather(&t.next_actions, a, idx),
-                &mut |e| tick(*e),
-            );
-            let mut net = f.to_dense("q").map_err(err("q_b"))?;
-            fold(&mut net);
-            let mut c = Component::default();
-            c.push_net("q", &net);
-            Ok((c, f.curve))
+                tick,
+            )
         })?;
     }
+    let all_rows = vec![true; t.len()];
     for (k, (_, actor)) in input.extrinsic.iter().enumerate() {
         let name = format!("q_c_{k}");
         let sac = match actor {
@@ -587,24 +597,10 @@ pub fn train_run(
             ExtrinsicPolicy::Mlp(_) => None,
         };
         stage(&name, fqe_epochs, on_event, &mut |tick| {
-            let usable = vec![true; t.len()];
-            let data = FqeData {
-                x: &x,
-                next_x: &next_x,
-                actions: &t.actions,
-                rewards: &rewards,
-                terminated: &t.terminated,
-                usable: &usable,
-                episode: &t.episode,
-                split_seed: cfg.seed,
-                x_dim,
-                a_dim: a,
-            };
-            let f = fit_fqe::<TrainBackend>(
-                data,
-                &cfg.fqe,
+            fqe_stage(
+                &name,
+                &all_rows,
                 cfg.seed ^ (0x9c + k as u64),
-                &dev,
                 &mut |idx, rng| {
                     let s2 = crate::model::fit::gather(&t.next_obs, d, idx);
                     match (&sac, actor) {
@@ -613,13 +609,8 @@ pub fn train_run(
                         (None, ExtrinsicPolicy::Sac(_)) => unreachable!("SAC actors have an arm"),
                     }
                 },
-                &mut |e| tick(*e),
-            );
-            let mut net = f.to_dense("q").map_err(err(&name))?;
-            fold(&mut net);
-            let mut c = Component::default();
-            c.push_net("q", &net);
-            Ok((c, f.curve))
+                tick,
+            )
         })?;
     }
     Ok(manifest)

@@ -90,7 +90,8 @@ pub fn eval_task(run_task: &str, reward: Option<RewardOverride>) -> Result<Strin
     }
 }
 
-fn mean_std(v: &[f64]) -> (f64, f64) {
+/// Mean and population standard deviation.
+pub fn mean_std(v: &[f64]) -> (f64, f64) {
     let n = v.len().max(1) as f64;
     let m = v.iter().sum::<f64>() / n;
     (

@@ -184,18 +184,6 @@ pub struct ExperimentFile {
     pub eval: EvalSection,
 }
 
-/// Lays `over` on `base`, tables key by key.
-pub fn merge(base: &mut toml::Table, over: toml::Table) {
-    for (k, v) in over {
-        match (base.get_mut(&k), v) {
-            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
-            (_, v) => {
-                base.insert(k, v);
-            }
-        }
-    }
-}
-
 fn value_text(v: &toml::Value) -> String {
     match v {
         toml::Value::String(s) => s.clone(),
@@ -259,6 +247,14 @@ impl ExperimentFile {
         Self::parse(&text, &path.display().to_string())
     }
 
+    /// The swept values as written (strings without quotes), in order; empty without a sweep.
+    pub fn sweep_values(&self) -> Vec<String> {
+        self.sweep
+            .as_ref()
+            .map(|s| s.values.iter().map(value_text).collect())
+            .unwrap_or_default()
+    }
+
     /// Every variant: `algos` first, then `[[variants]]`.
     pub fn variants(&self) -> Vec<Variant> {
         let mut v: Vec<Variant> = self
@@ -285,7 +281,7 @@ impl ExperimentFile {
     /// The grid, in a fixed order: dataset, variant, swept value, seed.
     pub fn cells(&self) -> Vec<Cell> {
         let values: Vec<Option<String>> = match &self.sweep {
-            Some(s) => s.values.iter().map(|v| Some(value_text(v))).collect(),
+            Some(_) => self.sweep_values().into_iter().map(Some).collect(),
             None => vec![None],
         };
         let mut cells = Vec::new();

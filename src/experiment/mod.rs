@@ -374,7 +374,7 @@ pub fn base_config(algo: Algo, layers: &[&toml::Table], what: &str) -> Result<Tr
     let mut text = String::new();
     let mut merged = toml::Table::new();
     for l in layers {
-        file::merge(&mut merged, (*l).clone());
+        crate::algo::merge(&mut merged, (*l).clone());
     }
     text.push_str(&toml::to_string(&merged).map_err(|e| format!("{what}: {e}"))?);
     TrainConfig::from_toml(algo, &text, what)

@@ -6,6 +6,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::{CellResult, ExperimentFile, result_path};
+use crate::eval::trained::mean_std;
 
 /// The cells of one (dataset, variant, swept value) over seeds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -41,15 +42,6 @@ pub struct Report {
     pub markdown: String,
     /// CSV (one row per group).
     pub csv: String,
-}
-
-fn mean_std(v: &[f64]) -> (f64, f64) {
-    let n = v.len().max(1) as f64;
-    let m = v.iter().sum::<f64>() / n;
-    (
-        m,
-        (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n).sqrt(),
-    )
 }
 
 /// Reads the finished cells of `exp` under `out` and merges them.

@@ -186,7 +186,6 @@ fn run_cells(a: RunArgs) -> Result<()> {
     );
     std::fs::write(&tmp, text)?;
     std::fs::rename(&tmp, &copy)?;
-    std::fs::write(out.join("experiment.base"), abs_base.display().to_string())?;
     let sink = RerunSink {
         app: format!("lmbope-{}", exp.name),
         open: Mutex::new(HashMap::new()),
@@ -280,16 +279,7 @@ fn make_report(a: ReportArgs) -> Result<()> {
     match exp.figure {
         FigureKind::Table => {}
         FigureKind::ScoreVsParameter => {
-            let values: Vec<String> = exp
-                .sweep
-                .as_ref()
-                .map(|s| {
-                    s.values
-                        .iter()
-                        .map(|v| v.to_string().trim_matches('"').to_string())
-                        .collect()
-                })
-                .unwrap_or_default();
+            let values = exp.sweep_values();
             let x_of = |v: &Option<String>| -> f64 {
                 let v = v.clone().unwrap_or_default();
                 v.parse::<f64>()
@@ -311,16 +301,7 @@ fn make_report(a: ReportArgs) -> Result<()> {
         }
         FigureKind::PtHeatmap => {
             let rows: Vec<String> = exp.datasets.iter().map(|d| d.name.clone()).collect();
-            let cols: Vec<String> = exp
-                .sweep
-                .as_ref()
-                .map(|s| {
-                    s.values
-                        .iter()
-                        .map(|v| v.to_string().trim_matches('"').to_string())
-                        .collect()
-                })
-                .unwrap_or_default();
+            let cols = exp.sweep_values();
             let values: Vec<Vec<f64>> = rows
                 .iter()
                 .map(|r| {
