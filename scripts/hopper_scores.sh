@@ -4,6 +4,7 @@
 #   scripts/hopper_scores.sh OUT [QUALITIES] [SEEDS] [EPISODES]
 # e.g. scripts/hopper_scores.sh runs/scores "random medium medium-replay medium-expert" "0 1 2" 10
 # Runs resume: finished training stages and finished evaluations (eval.json) are kept.
+# LMBOPE_ALGOS="mbop bc" limits the variants (default: all six).
 # Prints the table (markdown) at the end; scripts/score_table.py OUT prints it again.
 set -euo pipefail
 out=${1:?usage: scripts/hopper_scores.sh OUT [QUALITIES] [SEEDS] [EPISODES]}
@@ -17,7 +18,7 @@ bin=${LMBOPE_BIN:-target/release/lmbope}
 extrinsic=$data/policies/sac-medium.safetensors
 for q in $qualities; do
   for s in $seeds; do
-    for algo in l-mbop-e l-mbop mbop mopp mbop-e bc; do
+    for algo in ${LMBOPE_ALGOS:-l-mbop-e l-mbop mbop mopp mbop-e bc}; do
       run=$out/$q/$algo/seed$s
       ext=()
       case $algo in *-e) ext=(--extrinsic "$extrinsic");; esac

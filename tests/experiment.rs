@@ -158,13 +158,13 @@ fn experiment_runs_resumes_shards_and_records() {
         assert_eq!(e["blueprint"], true, "the layout travels in the file");
         let e = &e["entities"];
         for suffix in [
-            "episode_0/p_t",
-            "episode_0/p_bc_ge/extrinsic_0",
-            "episode_0/arm_return/bc",
-            "episode_0/arm_return/extrinsic_0",
-            "episode_0/ess",
-            "episode_0/reward",
-            "episode_0/return",
+            "bandit/p_t/episode_0",
+            "bandit/p_bc_ge/extrinsic_0/episode_0",
+            "arm_return/bc/episode_0",
+            "arm_return/extrinsic_0/episode_0",
+            "ess/episode_0",
+            "reward/episode_0",
+            "return/episode_0",
             "scores/return",
             "scores/normalized_score",
             "pca/latent",
@@ -269,9 +269,9 @@ fn the_demo_experiment_runs_at_a_tiny_size_and_its_recordings_hold_every_entity(
     if let Some(e) = entities(&out.join("cells").join(cell).join("recording.rrd")) {
         assert_eq!(e["blueprint"], true);
         for suffix in [
-            "episode_0/p_t",
-            "episode_0/ess",
-            "episode_0/return",
+            "bandit/p_t/episode_0",
+            "ess/episode_0",
+            "return/episode_0",
             "scores/return",
             "pca/latent",
         ] {

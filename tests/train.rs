@@ -150,9 +150,13 @@ fn train_eval_and_model_report_from_the_command_line() {
     let v: serde_json::Value = serde_json::from_str(&report).expect("json");
     assert_eq!(v[0]["model"], "latent");
     assert_eq!(v[1]["model"], "observation");
-    assert_eq!(
-        v[1]["report"]["disagreement"].as_array().map(Vec::len),
-        Some(3)
+    let spread = v[1]["report"]["disagreement"]
+        .as_array()
+        .expect("disagreement per h");
+    assert_eq!(spread.len(), 3);
+    assert!(
+        spread.iter().all(|x| x.as_f64().is_some_and(|x| x > 0.0)),
+        "independently initialised heads disagree: {spread:?}"
     );
     // Zero-shot reward: evaluated in hopper-jump.
     let out = lmbope_ok(&[

@@ -39,6 +39,20 @@ impl LoadedRun {
     /// [`Self::load`] with other arm settings (K_Q, sigma_M, value samples) than the run's:
     /// they act at planning time only, so sweeps need no retraining.
     pub fn load_with_arms(dir: &Path, arms_cfg: Option<&ArmConfig>) -> Result<Self, RunError> {
+        Self::load_inner(dir, arms_cfg, false)
+    }
+
+    /// [`Self::load`] with the dynamics model computing ensemble disagreement at every step
+    /// (planning computes it only when MOPP prunes by it: it runs every head on every row).
+    pub fn load_measuring_disagreement(dir: &Path) -> Result<Self, RunError> {
+        Self::load_inner(dir, None, true)
+    }
+
+    fn load_inner(
+        dir: &Path,
+        arms_cfg: Option<&ArmConfig>,
+        always_disagreement: bool,
+    ) -> Result<Self, RunError> {
         let m = RunManifest::read(dir)?;
         let read = |name: &str| Component::read(dir, name, &m);
         let file = |name: &str| component_path(dir, name);
@@ -63,11 +77,15 @@ impl LoadedRun {
         };
         let model: Option<Box<dyn DynamicsModel>> = if m.algo.latent() {
             let mut l = latent_from(&read("latent")?, &file("latent"))?;
-            l.with_disagreement = cfg.planner.prune_keep_fraction.is_some() && l.heads.len() > 1;
+            l.with_disagreement = (always_disagreement
+                || cfg.planner.prune_keep_fraction.is_some())
+                && l.heads.len() > 1;
             Some(Box::new(l))
         } else if m.algo.observation_model() {
             let mut o = ensemble_from(&read("dynamics")?, &file("dynamics"))?;
-            o.with_disagreement = cfg.planner.prune_keep_fraction.is_some() && o.heads.len() > 1;
+            o.with_disagreement = (always_disagreement
+                || cfg.planner.prune_keep_fraction.is_some())
+                && o.heads.len() > 1;
             Some(Box::new(o))
         } else {
             None

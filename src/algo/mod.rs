@@ -134,7 +134,9 @@ impl Default for TruncatedValueConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ArmConfig {
-    /// Candidate actions per BC proposal, K_Q (1: plain samples, no critic call). Default 10.
+    /// Candidate actions per BC proposal, K_Q (1: plain samples, no critic call). Default 1:
+    /// on hopper-medium (L-MBOP-E, 3 seeds x 10 episodes) K_Q = 1 / 3 / 10 scored
+    /// 31.5 / 31.3 / 28.3; max-Q over more candidates picks actions the critic overrates.
     pub k_q: usize,
     /// Scale of the BC proposals' standard deviation, sigma_M. Default 1.0.
     pub sigma_m: f64,
@@ -145,7 +147,7 @@ pub struct ArmConfig {
 impl Default for ArmConfig {
     fn default() -> Self {
         Self {
-            k_q: 10,
+            k_q: 1,
             sigma_m: 1.0,
             value_samples: 4,
         }
@@ -180,18 +182,19 @@ pub struct TrainConfig {
 }
 
 impl TrainConfig {
-    /// The defaults of `algo`: MBOP proposes plain samples (K_Q = 1); MOPP boosts sigma_M to
-    /// 1.5, picks max-Q over K_Q = 10 with its truncated-return critic and prunes the 10% of
-    /// rollouts with the highest ensemble disagreement; latent variants use max-Q over K_Q = 10.
+    /// The defaults of `algo`: every variant but MOPP proposes plain BC samples (K_Q = 1, the
+    /// tuned default); MOPP boosts sigma_M to 1.5, picks max-Q over K_Q = 10 with its
+    /// truncated-return critic and prunes the 10% of rollouts with the highest ensemble
+    /// disagreement.
     pub fn preset(algo: Algo) -> Self {
         let mut c = Self::default();
         match algo {
-            Algo::Mbop | Algo::MbopE => c.arms.k_q = 1,
             Algo::Mopp => {
+                c.arms.k_q = 10;
                 c.arms.sigma_m = 1.5;
                 c.planner.prune_keep_fraction = Some(0.9);
             }
-            Algo::Bc | Algo::LMbop | Algo::LMbopE => {}
+            Algo::Bc | Algo::Mbop | Algo::MbopE | Algo::LMbop | Algo::LMbopE => {}
         }
         c
     }
@@ -247,6 +250,7 @@ mod preset_tests {
             assert_eq!(json, format!("\"{}\"", a.name()));
         }
         assert_eq!(TrainConfig::preset(Algo::Mbop).arms.k_q, 1);
+        assert_eq!(TrainConfig::preset(Algo::Mopp).arms.k_q, 10);
         assert!(
             TrainConfig::preset(Algo::Mopp)
                 .planner

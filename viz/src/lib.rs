@@ -7,16 +7,20 @@
 //!
 //! | path | archetype | what |
 //! |---|---|---|
-//! | `cells/<cell>/episode_<i>/p_t` | Scalars [step] | fraction of rollouts that followed BC |
-//! | `cells/<cell>/episode_<i>/p_bc_ge/<arm>` | Scalars [step] | P(x_b >= x_c) per extrinsic arm |
-//! | `cells/<cell>/episode_<i>/arm_return/<arm>` | Scalars [step] | mean rollout return per arm (`bc`, `extrinsic_<k>`) |
-//! | `cells/<cell>/episode_<i>/ess` | Scalars [step] | effective sample size of the MPPI weights |
-//! | `cells/<cell>/episode_<i>/reward`, `.../return` | Scalars [step] | reward, running episode return |
+//! | `cells/<cell>/bandit/p_t/episode_<i>` | Scalars [step] | fraction of rollouts that followed BC |
+//! | `cells/<cell>/bandit/p_bc_ge/<arm>/episode_<i>` | Scalars [step] | P(x_b >= x_c) per extrinsic arm |
+//! | `cells/<cell>/arm_return/<arm>/episode_<i>` | Scalars [step] | mean rollout return per arm (`bc`, `extrinsic_<k>`) |
+//! | `cells/<cell>/ess/episode_<i>` | Scalars [step] | effective sample size of the MPPI weights |
+//! | `cells/<cell>/reward/episode_<i>`, `cells/<cell>/return/episode_<i>` | Scalars [step] | reward, running episode return |
 //! | `cells/<cell>/scores/return`, `.../normalized_score` | Scalars [episode] | per episode |
 //! | `cells/<cell>/pca/latent`, `cells/<cell>/pca/observation` | Points2D (static) | visited states, red where the extrinsic arm's rollouts had the higher mean return |
 //! | `figures/<figure>/<series>` | LineStrips2D + Points2D (static) | score against the swept value, spread over seeds as vertical bars |
 //! | `figures/<figure>/heatmap` | Boxes2D (static) | one labelled cell per (row, column) |
 //! | `tables/<name>` | TextDocument (static, markdown) | result tables (Table I) |
+//!
+//! The signal comes before the episode in each path because a view's contents can only name
+//! a subtree (`path/**`; the viewer supports no other wildcard): each view of a cell shows one
+//! signal of every episode, one line per episode.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -102,35 +106,34 @@ fn blueprint(layout: &Layout) -> rerun::blueprint::Blueprint {
         }),
     );
     if !first.is_empty() {
-        tabs.push(Grid::new(first).into());
+        tabs.push(Grid::new(first).with_name("results").into());
     }
     for c in &layout.cells {
+        let series = |title: &str, sub: &str| {
+            ContainerLike::from(
+                TimeSeriesView::new(title)
+                    .with_origin(format!("cells/{c}/{sub}"))
+                    .with_contents(["$origin/**"]),
+            )
+        };
+        let map = |title: &str, sub: &str| {
+            ContainerLike::from(
+                Spatial2DView::new(title)
+                    .with_origin(format!("cells/{c}/{sub}"))
+                    .with_contents(["$origin/**"]),
+            )
+        };
         tabs.push(
             Grid::new(vec![
-                ContainerLike::from(
-                    TimeSeriesView::new(format!("{c}: p_t"))
-                        .with_origin(format!("cells/{c}"))
-                        .with_contents(["$origin/*/p_t", "$origin/*/p_bc_ge/**"]),
-                ),
-                ContainerLike::from(
-                    TimeSeriesView::new(format!("{c}: arm returns"))
-                        .with_origin(format!("cells/{c}"))
-                        .with_contents(["$origin/*/arm_return/**"]),
-                ),
-                ContainerLike::from(
-                    TimeSeriesView::new(format!("{c}: reward, return, ESS"))
-                        .with_origin(format!("cells/{c}"))
-                        .with_contents(["$origin/*/return", "$origin/*/ess"]),
-                ),
-                ContainerLike::from(
-                    Spatial2DView::new(format!("{c}: PCA latent"))
-                        .with_origin(format!("cells/{c}/pca/latent")),
-                ),
-                ContainerLike::from(
-                    Spatial2DView::new(format!("{c}: PCA observation"))
-                        .with_origin(format!("cells/{c}/pca/observation")),
-                ),
+                series("p_t and P(x_b >= x_c)", "bandit"),
+                series("mean rollout return per arm", "arm_return"),
+                series("episode return", "return"),
+                series("reward", "reward"),
+                series("MPPI effective sample size", "ess"),
+                map("PCA of latent states", "pca/latent"),
+                map("PCA of observations", "pca/observation"),
             ])
+            .with_name(c.as_str())
             .into(),
         );
     }
@@ -181,23 +184,23 @@ impl Recorder {
         step: &StepInfo<'_>,
         report: Option<&StepReport>,
     ) {
-        let base = format!("cells/{cell}/episode_{episode}");
+        let (base, ep) = (format!("cells/{cell}"), format!("episode_{episode}"));
         self.rec.set_time_sequence("step", step.step as i64);
-        self.scalar(format!("{base}/reward"), step.reward);
-        self.scalar(format!("{base}/return"), step.episode_return);
+        self.scalar(format!("{base}/reward/{ep}"), step.reward);
+        self.scalar(format!("{base}/return/{ep}"), step.episode_return);
         let Some(r) = report else {
             return;
         };
-        self.scalar(format!("{base}/p_t"), r.p_bc);
-        self.scalar(format!("{base}/ess"), r.effective_sample_size);
+        self.scalar(format!("{base}/bandit/p_t/{ep}"), r.p_bc);
+        self.scalar(format!("{base}/ess/{ep}"), r.effective_sample_size);
         for (k, p) in r.p_bc_ge.iter().enumerate() {
             if let Some(p) = p {
-                self.scalar(format!("{base}/p_bc_ge/extrinsic_{k}"), *p);
+                self.scalar(format!("{base}/bandit/p_bc_ge/extrinsic_{k}/{ep}"), *p);
             }
         }
         for (k, m) in r.arm_mean_returns.iter().enumerate() {
             if let Some(m) = m {
-                self.scalar(format!("{base}/arm_return/{}", arm_name(k)), *m);
+                self.scalar(format!("{base}/arm_return/{}/{ep}", arm_name(k)), *m);
             }
         }
         let better = r
@@ -248,7 +251,8 @@ impl Recorder {
                 format!("cells/{cell}/pca/{name}"),
                 &rerun::Points2D::new(points)
                     .with_colors(colors.clone())
-                    .with_radii([0.02f32]),
+                    // Screen-sized points: the two spaces' extents differ by orders of magnitude.
+                    .with_radii([rerun::components::Radius::new_ui_points(2.5)]),
             );
         }
         e.extrinsic_better.len()

@@ -33,7 +33,7 @@ pub fn run(a: ModelReportArgs) -> Result<()> {
     let mut reports = Vec::new();
     let mut held_key: Option<(String, u64, String)> = None;
     for dir in &a.runs {
-        let run = LoadedRun::load(dir)?;
+        let run = LoadedRun::load_measuring_disagreement(dir)?;
         let m = &run.manifest;
         let Some(model) = run.model.as_deref() else {
             bail!("{}: a {} run has no dynamics model", dir.display(), m.algo);
