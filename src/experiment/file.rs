@@ -255,6 +255,39 @@ impl ExperimentFile {
             .unwrap_or_default()
     }
 
+    /// The swept values as positions on an integer axis (a recording's sequence timeline),
+    /// with the axis' name: the values themselves when all are integers (`latent.latent_dim`);
+    /// the values x 100, rounded, when all are numbers (`arms.sigma_m x100`); else their order,
+    /// the name listing it (`extrinsic: 0 low, 1 medium`). Empty without a sweep.
+    pub fn sweep_axis(&self) -> (String, Vec<i64>) {
+        let Some(sw) = &self.sweep else {
+            return ("sweep".into(), Vec::new());
+        };
+        let ints: Option<Vec<i64>> = sw.values.iter().map(|v| v.as_integer()).collect();
+        if let Some(x) = ints {
+            return (sw.key.clone(), x);
+        }
+        let nums: Option<Vec<f64>> = sw
+            .values
+            .iter()
+            .map(|v| v.as_float().or(v.as_integer().map(|i| i as f64)))
+            .collect();
+        if let Some(x) = nums {
+            let x = x.iter().map(|v| (v * 100.0).round() as i64).collect();
+            return (format!("{} x100", sw.key), x);
+        }
+        let names = self.sweep_values();
+        let listing: Vec<String> = names
+            .iter()
+            .enumerate()
+            .map(|(i, n)| format!("{i} {n}"))
+            .collect();
+        (
+            format!("{}: {}", sw.key, listing.join(", ")),
+            (0..names.len() as i64).collect(),
+        )
+    }
+
     /// Every variant: `algos` first, then `[[variants]]`.
     pub fn variants(&self) -> Vec<Variant> {
         let mut v: Vec<Variant> = self

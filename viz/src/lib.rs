@@ -14,7 +14,7 @@
 //! | `cells/<cell>/reward/episode_<i>`, `cells/<cell>/return/episode_<i>` | Scalars [step] | reward, running episode return |
 //! | `cells/<cell>/scores/return`, `.../normalized_score` | Scalars [episode] | per episode |
 //! | `cells/<cell>/pca/latent`, `cells/<cell>/pca/observation` | Points2D (static) | visited states, red where the extrinsic arm's rollouts had the higher mean return |
-//! | `figures/<figure>/<series>` | LineStrips2D + Points2D (static) | score against the swept value, spread over seeds as vertical bars |
+//! | `figures/<figure>/<series>/{mean,upper,lower}` | Scalars [swept value] | score against the swept value (on a sequence timeline named after the swept key), mean +- spread over seeds |
 //! | `figures/<figure>/heatmap` | Boxes2D (static) | one labelled cell per (row, column) |
 //! | `tables/<name>` | TextDocument (static, markdown) | result tables (Table I) |
 //!
@@ -55,11 +55,24 @@ fn state_color(extrinsic_better: bool) -> rerun::Color {
     }
 }
 
+/// How a figure under `figures/<name>` is drawn.
+#[derive(Debug, Clone, PartialEq)]
+pub enum FigureView {
+    /// Score lines plotted against the sequence timeline `timeline`, which holds the swept
+    /// value ([`Recorder::log_series`]); the viewer opens on that timeline.
+    Plot {
+        /// The timeline's name.
+        timeline: String,
+    },
+    /// Labelled 2D boxes ([`Recorder::log_heatmap`]).
+    Map,
+}
+
 /// What the layout of a recording shows first.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Layout {
     /// Figure views (entity subtrees under `figures/`), shown first.
-    pub figures: Vec<String>,
+    pub figures: Vec<(String, FigureView)>,
     /// Tables (under `tables/`).
     pub tables: Vec<String>,
     /// Cells whose planner time series and PCA maps get views.
@@ -92,12 +105,17 @@ fn blueprint(layout: &Layout) -> rerun::blueprint::Blueprint {
     let mut first: Vec<ContainerLike> = layout
         .figures
         .iter()
-        .map(|f| {
-            ContainerLike::from(
+        .map(|(f, view)| match view {
+            FigureView::Plot { .. } => ContainerLike::from(
+                TimeSeriesView::new(f)
+                    .with_origin(format!("figures/{f}"))
+                    .with_contents(["$origin/**"]),
+            ),
+            FigureView::Map => ContainerLike::from(
                 Spatial2DView::new(f)
                     .with_origin(format!("figures/{f}"))
                     .with_contents(["$origin/**"]),
-            )
+            ),
         })
         .collect();
     first.extend(
@@ -137,7 +155,14 @@ fn blueprint(layout: &Layout) -> rerun::blueprint::Blueprint {
             .into(),
         );
     }
-    Blueprint::new(Tabs::new(tabs)).with_auto_views(false)
+    let bp = Blueprint::new(Tabs::new(tabs)).with_auto_views(false);
+    match layout.figures.iter().find_map(|(_, v)| match v {
+        FigureView::Plot { timeline } => Some(timeline),
+        FigureView::Map => None,
+    }) {
+        Some(t) => bp.with_time_panel(rerun::blueprint::TimePanel::new().with_timeline(t)),
+        None => bp,
+    }
 }
 
 impl Recorder {
@@ -258,42 +283,42 @@ impl Recorder {
         e.extrinsic_better.len()
     }
 
-    /// A figure's series: `points` are (x, mean, spread); drawn as a line with vertical bars.
+    /// A figure's series on the sequence timeline `timeline` (the swept value): `points` are
+    /// (x, mean, spread); drawn as the mean line with thin lines at mean +- spread.
     pub fn log_series(
         &self,
         figure: &str,
+        timeline: &str,
         series: &str,
-        points: &[(f64, f64, f64)],
+        points: &[(i64, f64, f64)],
         color: [u8; 3],
     ) {
         let c = rerun::Color::from_rgb(color[0], color[1], color[2]);
         let base = format!("figures/{figure}/{series}");
-        let line: Vec<(f32, f32)> = points.iter().map(|p| (p.0 as f32, p.1 as f32)).collect();
-        let _ = self.rec.log_static(
-            format!("{base}/mean"),
-            &rerun::LineStrips2D::new([line.clone()]).with_colors([c]),
-        );
-        let _ = self.rec.log_static(
-            format!("{base}/points"),
-            &rerun::Points2D::new(line).with_colors([c]).with_labels(
-                points
-                    .iter()
-                    .map(|p| format!("{series}: {:.1} ± {:.1}", p.1, p.2)),
-            ),
-        );
-        let bars: Vec<Vec<(f32, f32)>> = points
-            .iter()
-            .map(|p| {
-                vec![
-                    (p.0 as f32, (p.1 - p.2) as f32),
-                    (p.0 as f32, (p.1 + p.2) as f32),
-                ]
-            })
-            .collect();
-        let _ = self.rec.log_static(
-            format!("{base}/spread"),
-            &rerun::LineStrips2D::new(bars).with_colors([c]),
-        );
+        for (part, width, name) in [
+            ("mean", 2.5f32, series.to_string()),
+            ("upper", 0.8, format!("{series} + spread")),
+            ("lower", 0.8, format!("{series} - spread")),
+        ] {
+            let _ = self.rec.log_static(
+                format!("{base}/{part}"),
+                &rerun::SeriesLines::new()
+                    .with_colors([c])
+                    .with_widths([width])
+                    .with_names([name]),
+            );
+        }
+        // An empty name cannot be a timeline; fall back to a fixed one.
+        let timeline = rerun::TimelineName::try_new(timeline)
+            .unwrap_or_else(|_| rerun::TimelineName::from_static_str("sweep"));
+        for &(x, mean, spread) in points {
+            self.rec.set_time_sequence(timeline, x);
+            self.scalar(format!("{base}/mean"), mean);
+            self.scalar(format!("{base}/upper"), mean + spread);
+            self.scalar(format!("{base}/lower"), mean - spread);
+        }
+        // Later logs must not carry the swept value as their time.
+        self.rec.reset_time();
     }
 
     /// A heatmap: `values[r][c]` drawn as unit boxes labelled with the value (Fig. 3a).

@@ -15,7 +15,7 @@ use lmbope::experiment::{
     slurm_script,
 };
 use lmbope::planner::StepReport;
-use lmbope_viz::{Layout, Recorder};
+use lmbope_viz::{FigureView, Layout, Recorder};
 
 /// Experiment subcommands.
 #[derive(Subcommand)]
@@ -240,8 +240,8 @@ fn run_cells(a: RunArgs) -> Result<()> {
     Ok(())
 }
 
-/// (swept value, mean score, spread over seeds).
-type SeriesPoint = (f64, f64, f64);
+/// (swept value's position on the figure's axis, mean score, spread over seeds).
+type SeriesPoint = (i64, f64, f64);
 
 fn make_report(a: ReportArgs) -> Result<()> {
     let file = a
@@ -253,11 +253,17 @@ fn make_report(a: ReportArgs) -> Result<()> {
     lmbope::algo::checkpoint::write_atomic(&a.out.join("report.md"), rep.markdown.as_bytes())?;
     lmbope::algo::checkpoint::write_atomic(&a.out.join("report.csv"), rep.csv.as_bytes())?;
     let figure = exp.name.clone();
+    let (axis, xs) = exp.sweep_axis();
     let layout = Layout {
-        figures: if exp.figure == FigureKind::Table {
-            vec![]
-        } else {
-            vec![figure.clone()]
+        figures: match exp.figure {
+            FigureKind::Table => vec![],
+            FigureKind::ScoreVsParameter => vec![(
+                figure.clone(),
+                FigureView::Plot {
+                    timeline: axis.clone(),
+                },
+            )],
+            FigureKind::PtHeatmap => vec![(figure.clone(), FigureView::Map)],
         },
         tables: vec!["results".into()],
         cells: vec![],
@@ -280,10 +286,9 @@ fn make_report(a: ReportArgs) -> Result<()> {
         FigureKind::Table => {}
         FigureKind::ScoreVsParameter => {
             let values = exp.sweep_values();
-            let x_of = |v: &Option<String>| -> f64 {
-                let v = v.clone().unwrap_or_default();
-                v.parse::<f64>()
-                    .unwrap_or_else(|_| values.iter().position(|x| *x == v).unwrap_or(0) as f64)
+            let x_of = |v: &Option<String>| -> i64 {
+                let i = values.iter().position(|x| Some(x) == v.as_ref());
+                i.and_then(|i| xs.get(i).copied()).unwrap_or(0)
             };
             let mut series: Vec<(String, Vec<SeriesPoint>)> = Vec::new();
             for g in &rep.groups {
@@ -295,8 +300,8 @@ fn make_report(a: ReportArgs) -> Result<()> {
                 }
             }
             for (i, (name, mut pts)) in series.into_iter().enumerate() {
-                pts.sort_by(|a, b| a.0.total_cmp(&b.0));
-                rec.log_series(&figure, &name, &pts, palette[i % palette.len()]);
+                pts.sort_by_key(|p| p.0);
+                rec.log_series(&figure, &axis, &name, &pts, palette[i % palette.len()]);
             }
         }
         FigureKind::PtHeatmap => {
