@@ -187,6 +187,9 @@ fn experiment_runs_resumes_shards_and_records() {
                 .is_some_and(|n| n > 0),
             "{e}"
         );
+        // The cells' recordings are copied in: one file holds the whole experiment.
+        let path = format!("/cells/{cell}/bandit/p_t/episode_0");
+        assert!(e[&path].as_u64().is_some_and(|n| n > 0), "{path} in {e}");
     }
 }
 

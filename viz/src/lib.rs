@@ -172,7 +172,15 @@ impl Recorder {
         if let Some(d) = path.parent() {
             std::fs::create_dir_all(d).map_err(|e| err(path, e))?;
         }
+        // Chunks of up to 2 s of rows (the SDK's default is 0.2 s): a planner step logs ~10
+        // scalars every ~10 ms, and each chunk carries its own schema, so short chunks made the
+        // files ~10x larger. Episodes end with a flush, so a killed run loses at most 2 s.
+        let batching = rerun::log::ChunkBatcherConfig {
+            flush_tick: std::time::Duration::from_secs(2),
+            ..rerun::log::ChunkBatcherConfig::DEFAULT
+        };
         let rec = rerun::RecordingStreamBuilder::new(rerun::ApplicationId::new_or_unknown(app))
+            .batcher_config(batching)
             .with_blueprint(blueprint(layout))
             .save(&partial)
             .map_err(|e| err(path, e))?;
@@ -351,6 +359,29 @@ impl Recorder {
             format!("tables/{name}"),
             &rerun::TextDocument::new(markdown).with_media_type(rerun::MediaType::markdown()),
         );
+    }
+
+    /// Copies the data of the recording at `path` (a cell's) into this one, under the same
+    /// entity paths; its blueprint is not copied. Returns the number of messages copied.
+    pub fn include(&self, path: &Path) -> Result<usize, VizError> {
+        use rerun::log::LogMsg;
+        let store = self
+            .rec
+            .store_info()
+            .map(|i| i.store_id)
+            .ok_or_else(|| err(&self.path, "the recording is disabled"))?;
+        let file = std::fs::File::open(path).map_err(|e| err(path, e))?;
+        let mut copied = 0;
+        for msg in re_log_encoding::DecoderApp::decode_lazy(std::io::BufReader::new(file)) {
+            let msg = msg.map_err(|e| err(path, e))?;
+            if let LogMsg::ArrowMsg(id, data) = msg
+                && id.kind() == rerun::StoreKind::Recording
+            {
+                self.rec.record_msg(LogMsg::ArrowMsg(store.clone(), data));
+                copied += 1;
+            }
+        }
+        Ok(copied)
     }
 
     /// Flushes and renames the file to its final name.

@@ -254,6 +254,14 @@ fn make_report(a: ReportArgs) -> Result<()> {
     lmbope::algo::checkpoint::write_atomic(&a.out.join("report.csv"), rep.csv.as_bytes())?;
     let figure = exp.name.clone();
     let (axis, xs) = exp.sweep_axis();
+    let recordings: Vec<(String, PathBuf)> = results
+        .iter()
+        .map(|r| {
+            let f = a.out.join("cells").join(&r.cell.id).join("recording.rrd");
+            (r.cell.id.clone(), f)
+        })
+        .filter(|(_, f)| f.exists())
+        .collect();
     let layout = Layout {
         figures: match exp.figure {
             FigureKind::Table => vec![],
@@ -266,7 +274,7 @@ fn make_report(a: ReportArgs) -> Result<()> {
             FigureKind::PtHeatmap => vec![(figure.clone(), FigureView::Map)],
         },
         tables: vec!["results".into()],
-        cells: vec![],
+        cells: recordings.iter().map(|(id, _)| id.clone()).collect(),
     };
     let rec = Recorder::create(
         &a.out.join("report.rrd"),
@@ -328,19 +336,11 @@ fn make_report(a: ReportArgs) -> Result<()> {
             rec.log_heatmap(&figure, &rows, &cols, &values);
         }
     }
-    for r in &results {
-        rec.log_episode(
-            &r.cell.id,
-            r.cell.seed as usize,
-            &EpisodeResult {
-                seed: r.cell.seed,
-                episode_return: r.summary.mean_return,
-                normalized_score: r.summary.mean_normalized_score,
-                steps: 0,
-                terminated: false,
-                act_secs: 0.0,
-            },
-        );
+    // The cells' own recordings (planner series, per-episode scores, PCA maps) go into the
+    // report too, so that one file holds the whole experiment.
+    for (id, file) in &recordings {
+        rec.include(file)
+            .with_context(|| format!("copying cell {id}'s recording into the report"))?;
     }
     let path = rec.finish()?;
     print!("{}", rep.markdown);
