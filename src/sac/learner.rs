@@ -1,6 +1,6 @@
 //! One SAC gradient step: temperature, critics, actor, then the target critics (SB3's order).
 
-use burn::module::AutodiffModule;
+use burn::module::{AutodiffModule, Module};
 use burn::optim::adaptor::OptimizerAdaptor;
 use burn::optim::{Adam, AdamConfig, GradientsParams, Optimizer};
 use burn::prelude::Tensor;
@@ -157,7 +157,9 @@ impl<B: AutodiffBackend> SacLearner<B> {
         self.critics = self.critic_opt.step(lr, self.critics.clone(), grads);
 
         // Actor: alpha log pi(a|s) - min Q(s, a), a ~ pi, through the updated critics.
-        let (pq1, pq2) = self.critics.forward(obs, pi);
+        // The critics are constants here: untracked parameters spare the backward pass their
+        // weight gradients (the actor's optimiser would drop them anyway).
+        let (pq1, pq2) = self.critics.clone().no_grad().forward(obs, pi);
         let actor_loss = (logp.mul_scalar(alpha) - pq1.min_pair(pq2)).mean();
         let actor_value = to_vec(actor_loss.clone().inner())[0] as f64;
         let mut grads = actor_loss.backward();
