@@ -30,11 +30,13 @@ pub struct LatentConfig {
     pub hidden: Vec<usize>,
     /// Dynamics heads K (sharing encoder and decoder). Default 1.
     pub heads: usize,
-    /// Weight l1 of the reward term. Default 1.0.
+    /// Weight l1 of the reward term. Default 1.0 (0.3 and 3 scored the same on hopper-medium).
     pub reward_weight: f64,
-    /// Weight l2 of the reconstruction term. Default 1.0.
+    /// Weight l2 of the reconstruction term. Default 0.3: on hopper-medium (L-MBOP-E, 3 seeds
+    /// x 10 episodes) it scored 32.7 against 31.5 for 1.0 (3.0: 30.3 on one seed), and its
+    /// decoded 10-step prediction error was 40% lower.
     pub recon_weight: f64,
-    /// Detach the target e(s'). Default true.
+    /// Detach the target e(s'). Default true (false scored 30.6 against 32.0 on one seed).
     pub stop_gradient_target: bool,
     /// Adam learning rate. Default 1e-3.
     pub learning_rate: f64,
@@ -57,7 +59,7 @@ impl Default for LatentConfig {
             hidden: vec![256, 256],
             heads: 1,
             reward_weight: 1.0,
-            recon_weight: 1.0,
+            recon_weight: 0.3,
             stop_gradient_target: true,
             learning_rate: 1e-3,
             batch_size: 256,
