@@ -5,7 +5,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::{CellResult, ExperimentFile, result_path};
+use super::{CellResult, ExperimentFile, FigureKind, result_path};
 use crate::eval::trained::mean_std;
 
 /// The cells of one (dataset, variant, swept value) over seeds.
@@ -130,10 +130,19 @@ pub fn report(exp: &ExperimentFile, out: &Path) -> Result<(Report, Vec<CellResul
                 .iter()
                 .find(|g| &g.dataset == d && &g.variant == v && &g.sweep_value == val)
             {
-                Some(g) => md.push_str(&format!(
-                    " {:.1} ± {:.1} ({}) |",
-                    g.score_mean, g.score_spread, g.episodes
-                )),
+                Some(g) => {
+                    md.push_str(&format!(
+                        " {:.1} ± {:.1} ({})",
+                        g.score_mean, g.score_spread, g.episodes
+                    ));
+                    // The heatmap's own values: the converged p_t beside the score.
+                    match g.converged_p_t {
+                        Some(p) if exp.figure == FigureKind::PtHeatmap => {
+                            md.push_str(&format!(", p_t {p:.2} |"))
+                        }
+                        _ => md.push_str(" |"),
+                    }
+                }
                 None => md.push_str(" - |"),
             }
         }

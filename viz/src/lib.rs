@@ -347,7 +347,9 @@ impl Recorder {
         }
         let _ = self.rec.log_static(
             format!("figures/{figure}/heatmap"),
+            // Boxes are outlines: thick ones, so that the colour reads.
             &rerun::Boxes2D::from_mins_and_sizes(mins, sizes)
+                .with_radii([rerun::components::Radius::new_ui_points(4.0)])
                 .with_colors(colors)
                 .with_labels(labels),
         );
@@ -370,6 +372,8 @@ impl Recorder {
             .store_info()
             .map(|i| i.store_id)
             .ok_or_else(|| err(&self.path, "the recording is disabled"))?;
+        // What this recording logged so far goes first: copied messages bypass the batcher.
+        self.rec.flush_blocking().map_err(|e| err(&self.path, e))?;
         let file = std::fs::File::open(path).map_err(|e| err(path, e))?;
         let mut copied = 0;
         for msg in re_log_encoding::DecoderApp::decode_lazy(std::io::BufReader::new(file)) {
