@@ -75,17 +75,14 @@ impl LoadedRun {
             ),
             Err(_) => spec_bounds,
         };
+        let disagreement = always_disagreement || cfg.planner.prune_keep_fraction.is_some();
         let model: Option<Box<dyn DynamicsModel>> = if m.algo.latent() {
             let mut l = latent_from(&read("latent")?, &file("latent"))?;
-            l.with_disagreement = (always_disagreement
-                || cfg.planner.prune_keep_fraction.is_some())
-                && l.heads.len() > 1;
+            l.with_disagreement = disagreement && l.heads.len() > 1;
             Some(Box::new(l))
         } else if m.algo.observation_model() {
             let mut o = ensemble_from(&read("dynamics")?, &file("dynamics"))?;
-            o.with_disagreement = (always_disagreement
-                || cfg.planner.prune_keep_fraction.is_some())
-                && o.heads.len() > 1;
+            o.with_disagreement = disagreement && o.heads.len() > 1;
             Some(Box::new(o))
         } else {
             None

@@ -131,27 +131,22 @@ fn every_shipped_experiment_file_parses_into_valid_cells() {
 
 #[test]
 fn swept_values_map_onto_an_integer_axis_named_after_the_key() {
-    let e = ExperimentFile::parse(FILE, "t.toml").expect("parses");
-    assert_eq!(
-        e.sweep_axis(),
-        ("arms.sigma_m x100".to_string(), vec![50, 200])
-    );
-    let ints = FILE.replace(
-        "key = \"arms.sigma_m\"\nvalues = [0.5, 2.0]",
-        "key = \"latent.latent_dim\"\nvalues = [3, 9]",
-    );
-    let e = ExperimentFile::parse(&ints, "t.toml").expect("parses");
-    assert_eq!(
-        e.sweep_axis(),
-        ("latent.latent_dim".to_string(), vec![3, 9])
-    );
-    let names = FILE.replace(
-        "key = \"arms.sigma_m\"\nvalues = [0.5, 2.0]",
-        "key = \"extrinsic\"\nvalues = [\"high\", \"low\"]",
-    );
-    let e = ExperimentFile::parse(&names, "t.toml").expect("parses");
-    assert_eq!(
-        e.sweep_axis(),
-        ("extrinsic: 0 high, 1 low".to_string(), vec![0, 1])
-    );
+    let sweep = "key = \"arms.sigma_m\"\nvalues = [0.5, 2.0]";
+    for (replacement, axis, xs) in [
+        (sweep, "arms.sigma_m x100", vec![50, 200]),
+        (
+            "key = \"latent.latent_dim\"\nvalues = [3, 9]",
+            "latent.latent_dim",
+            vec![3, 9],
+        ),
+        (
+            "key = \"extrinsic\"\nvalues = [\"high\", \"low\"]",
+            "extrinsic: 0 high, 1 low",
+            vec![0, 1],
+        ),
+    ] {
+        let text = FILE.replace(sweep, replacement);
+        let e = ExperimentFile::parse(&text, "t.toml").expect("parses");
+        assert_eq!(e.sweep_axis(), (axis.to_string(), xs), "{replacement}");
+    }
 }

@@ -172,9 +172,9 @@ impl Recorder {
         if let Some(d) = path.parent() {
             std::fs::create_dir_all(d).map_err(|e| err(path, e))?;
         }
-        // Chunks of up to 2 s of rows (the SDK's default is 0.2 s): a planner step logs ~10
-        // scalars every ~10 ms, and each chunk carries its own schema, so short chunks made the
-        // files ~10x larger. Episodes end with a flush, so a killed run loses at most 2 s.
+        // Chunks of up to 2 s of rows (the SDK's default is 0.2 s): fewer, longer chunks for
+        // runs whose planner logs ~10 scalars every ~10 ms (the demo's files came out the same
+        // size either way). Episodes end with a flush, so a killed run loses at most 2 s.
         let batching = rerun::log::ChunkBatcherConfig {
             flush_tick: std::time::Duration::from_secs(2),
             ..rerun::log::ChunkBatcherConfig::DEFAULT
