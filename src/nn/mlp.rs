@@ -53,6 +53,11 @@ impl<B: Backend> Mlp<B> {
         h
     }
 
+    /// The layers, first to last.
+    pub fn layers(&self) -> &[Linear<B>] {
+        &self.layers
+    }
+
     /// Polyak averaging of every parameter: `self <- (1 - tau) self + tau source`.
     pub fn polyak(self, source: &Mlp<B>, tau: f64) -> Self {
         let layers = self

@@ -38,6 +38,9 @@ pub struct SacConfig {
     pub log_std_range: (f64, f64),
     /// Threads for stepping the environments (0: one per core). Default 0.
     pub env_threads: usize,
+    /// Threads of a gradient step, whose independent parts run two at a time: 1 or 2 (more
+    /// are not used). Results do not depend on it. Default 2.
+    pub learner_threads: usize,
     /// Seed of networks, noise, sampling and environments. Default 0.
     pub seed: u64,
 }
@@ -61,6 +64,7 @@ impl Default for SacConfig {
             initial_alpha: 1.0,
             log_std_range: (-20.0, 2.0),
             env_threads: 0,
+            learner_threads: 2,
             seed: 0,
         }
     }
@@ -91,6 +95,9 @@ impl SacConfig {
                 "num_envs / eval_every / checkpoint_every / eval_episodes",
                 "expected > 0",
             );
+        }
+        if self.learner_threads == 0 {
+            return bad("learner_threads", "expected 1 or 2");
         }
         if self.initial_alpha.is_nan() || self.initial_alpha <= 0.0 {
             return bad("initial_alpha", "expected > 0");

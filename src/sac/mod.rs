@@ -3,6 +3,7 @@
 //! uniform random actions for the first steps. Used to make D4RL-style datasets and the
 //! extrinsic policies of L-MBOP-E. Defaults follow Stable-Baselines3's SAC.
 
+mod backprop;
 mod config;
 mod learner;
 mod networks;

@@ -13,9 +13,9 @@ use crate::policy::{Dense, SacActor};
 /// The actor: ReLU trunk, then mean and log-std heads.
 #[derive(Module, Debug)]
 pub struct ActorNet<B: Backend> {
-    hidden: Vec<Linear<B>>,
-    mean: Linear<B>,
-    log_std: Linear<B>,
+    pub(super) hidden: Vec<Linear<B>>,
+    pub(super) mean: Linear<B>,
+    pub(super) log_std: Linear<B>,
 }
 
 /// ln(2 pi) / 2.

@@ -433,7 +433,9 @@ fn save_checkpoint<B: AutodiffBackend>(
         .map_err(|x| e(&tmp, x))?;
     Recorder::<B>::record(&rec, l.actor_opt.to_record(), tmp.join("actor_opt"))
         .map_err(|x| e(&tmp, x))?;
-    Recorder::<B>::record(&rec, l.critic_opt.to_record(), tmp.join("critic_opt"))
+    Recorder::<B>::record(&rec, l.q1_opt.to_record(), tmp.join("q1_opt"))
+        .map_err(|x| e(&tmp, x))?;
+    Recorder::<B>::record(&rec, l.q2_opt.to_record(), tmp.join("q2_opt"))
         .map_err(|x| e(&tmp, x))?;
     Recorder::<B>::record(&rec, l.alpha_opt.to_record(), tmp.join("alpha_opt"))
         .map_err(|x| e(&tmp, x))?;
@@ -484,10 +486,14 @@ fn load_checkpoint<B: AutodiffBackend>(
         .actor_opt
         .clone()
         .load_record(Recorder::<B>::load(&rec, ckpt.join("actor_opt"), device).map_err(e)?);
-    l.critic_opt = l
-        .critic_opt
+    l.q1_opt = l
+        .q1_opt
         .clone()
-        .load_record(Recorder::<B>::load(&rec, ckpt.join("critic_opt"), device).map_err(e)?);
+        .load_record(Recorder::<B>::load(&rec, ckpt.join("q1_opt"), device).map_err(e)?);
+    l.q2_opt = l
+        .q2_opt
+        .clone()
+        .load_record(Recorder::<B>::load(&rec, ckpt.join("q2_opt"), device).map_err(e)?);
     l.alpha_opt = l
         .alpha_opt
         .clone()
