@@ -50,6 +50,11 @@ impl VecTask {
     pub fn reset(&mut self, seeds: &[u64]) -> Result<Vec<Vec<f64>>, TaskError> {
         assert_eq!(seeds.len(), self.tasks.len(), "one seed per copy");
         let tasks = &mut self.tasks;
+        // One copy steps on the calling thread: handing it to the pool and back costs more
+        // than the step, and the pool's idle threads would spin beside the caller's work.
+        if let [task] = tasks.as_mut_slice() {
+            return task.reset(seeds[0]).map(|o| vec![o]);
+        }
         self.pool.install(|| {
             tasks
                 .par_iter_mut()
@@ -64,6 +69,9 @@ impl VecTask {
     pub fn step(&mut self, actions: &[Vec<f64>]) -> Vec<Result<Step, TaskError>> {
         assert_eq!(actions.len(), self.tasks.len(), "one action per copy");
         let tasks = &mut self.tasks;
+        if let [task] = tasks.as_mut_slice() {
+            return vec![task.step(&actions[0])];
+        }
         self.pool.install(|| {
             tasks
                 .par_iter_mut()

@@ -13,7 +13,7 @@ use serde::Serialize;
 pub enum BenchCommand {
     /// Environment steps per second, one copy and vectorised, per task.
     Env(EnvArgs),
-    /// SAC gradient steps per second (batch 256, 2x256 networks) and the whole training loop.
+    /// SAC gradient steps per second (batch 256, 2x256 networks, two learner threads) and acting time.
     Sac(SacArgs),
     /// Planning step time for N in {100, 1000}, H in {5, 10, 15}, K_Q = 10, 2x256 MLPs, on
     /// the latent model (latent 9) and the observation-space model (obs 11), 1 and 2 threads.
