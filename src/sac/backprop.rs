@@ -10,12 +10,9 @@ use burn::module::ParamId;
 use burn::nn::Linear;
 use burn::optim::GradientsParams;
 use burn::prelude::{Backend, Tensor};
-use burn::tensor::activation::{relu, softplus};
+use burn::tensor::activation::relu;
 
-use super::networks::ActorNet;
-
-/// ln(2 pi) / 2.
-const HALF_LN_2PI: f64 = 0.918_938_533_204_672_7;
+use super::networks::{ActorNet, squashed_gaussian};
 
 /// The inputs of each layer of a ReLU stack (what the weight gradients need); the input of a
 /// hidden layer is the previous layer's ReLU output, whose sign also masks the gradient.
@@ -147,16 +144,7 @@ impl<B: Backend> ActorNet<B> {
         let mu = self.mean.forward(h.clone());
         let ls_raw = self.log_std.forward(h.clone());
         let ls = ls_raw.clone().clamp(log_std_range.0, log_std_range.1);
-        let std = ls.clone().exp();
-        let u = mu + std.clone() * eps.clone();
-        // As in `sample`: log N(u; mu, std) - log(1 - tanh(u)^2), the latter in the stable form
-        // 2 (ln 2 - u - softplus(-2u)).
-        let gauss = eps.clone().powf_scalar(2.0).mul_scalar(-0.5) - ls - HALF_LN_2PI;
-        let jac = (u.clone().neg() - softplus(u.clone().mul_scalar(-2.0), 1.0)
-            + std::f64::consts::LN_2)
-            .mul_scalar(2.0);
-        let logp = (gauss - jac).sum_dim(1);
-        let pi = u.tanh();
+        let (pi, logp, std) = squashed_gaussian(mu, ls, eps.clone());
         let tape = ActorTape {
             trunk,
             h,

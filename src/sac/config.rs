@@ -97,7 +97,10 @@ impl SacConfig {
             );
         }
         if self.learner_threads == 0 {
-            return bad("learner_threads", "expected 1 or 2");
+            return bad(
+                "learner_threads",
+                "expected at least 1 (two are used at most)",
+            );
         }
         if self.initial_alpha.is_nan() || self.initial_alpha <= 0.0 {
             return bad("initial_alpha", "expected > 0");

@@ -64,15 +64,8 @@ impl<B: Backend> ActorNet<B> {
         log_std_range: (f64, f64),
     ) -> (Tensor<B, 2>, Tensor<B, 2>) {
         let (mu, ls) = self.distribution(obs, log_std_range);
-        let u = mu + ls.clone().exp() * eps.clone();
-        // log N(u; mu, std) = -eps^2/2 - log std - ln(2 pi)/2; tanh's Jacobian in the stable
-        // form log(1 - tanh(u)^2) = 2 (ln 2 - u - softplus(-2u)).
-        let gauss = eps.powf_scalar(2.0).mul_scalar(-0.5) - ls - HALF_LN_2PI;
-        let jac = (u.clone().neg() - softplus(u.clone().mul_scalar(-2.0), 1.0)
-            + std::f64::consts::LN_2)
-            .mul_scalar(2.0);
-        let logp = (gauss - jac).sum_dim(1);
-        (u.tanh(), logp)
+        let (pi, logp, _) = squashed_gaussian(mu, ls, eps);
+        (pi, logp)
     }
 
     /// `tanh(mu)`.
@@ -120,6 +113,25 @@ impl<B: Backend> ActorNet<B> {
             log_std: linear_import(self.log_std, "log_std", &tensors, device)?,
         })
     }
+}
+
+/// `tanh(u)` with `u = mu + std * eps`, its log-probability summed over action components,
+/// and `std = exp(ls)`.
+pub(super) fn squashed_gaussian<B: Backend>(
+    mu: Tensor<B, 2>,
+    ls: Tensor<B, 2>,
+    eps: Tensor<B, 2>,
+) -> (Tensor<B, 2>, Tensor<B, 2>, Tensor<B, 2>) {
+    let std = ls.clone().exp();
+    let u = mu + std.clone() * eps.clone();
+    // log N(u; mu, std) = -eps^2/2 - log std - ln(2 pi)/2; tanh's Jacobian in the stable
+    // form log(1 - tanh(u)^2) = 2 (ln 2 - u - softplus(-2u)).
+    let gauss = eps.powf_scalar(2.0).mul_scalar(-0.5) - ls - HALF_LN_2PI;
+    let jac = (u.clone().neg() - softplus(u.clone().mul_scalar(-2.0), 1.0)
+        + std::f64::consts::LN_2)
+        .mul_scalar(2.0);
+    let logp = (gauss - jac).sum_dim(1);
+    (u.tanh(), logp, std)
 }
 
 /// The twin critics Q1, Q2 on (observation, action).
