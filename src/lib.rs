@@ -16,3 +16,4 @@ pub mod planner;
 pub mod policy;
 pub mod sac;
 pub mod task;
+pub mod validation;

@@ -29,6 +29,8 @@ pub struct LoadedRun {
     pub bc: DenseMlp,
     /// The extrinsic policies.
     pub extrinsic: Vec<ExtrinsicPolicy>,
+    /// The arm settings the arms were built with (the run's, or those given at loading).
+    pub arm_config: ArmConfig,
 }
 
 impl LoadedRun {
@@ -54,6 +56,11 @@ impl LoadedRun {
         arms_cfg: Option<&ArmConfig>,
         always_disagreement: bool,
     ) -> Result<Self, RunError> {
+        if let Some(a) = arms_cfg {
+            let mut c = crate::validation::Checker::new();
+            c.section("arms", a);
+            c.finish().map_err(|e| RunError::Named(e.to_string()))?;
+        }
         let m = RunManifest::read(dir)?;
         let read = |name: &str| Component::read(dir, name, &m);
         let file = |name: &str| component_path(dir, name);
@@ -63,10 +70,8 @@ impl LoadedRun {
         let mut extrinsic = Vec::new();
         for k in 0..m.extrinsic.len() {
             let p = dir.join(format!("extrinsic_{k}.safetensors"));
-            extrinsic.push(ExtrinsicPolicy::load(&p).map_err(|detail| RunError::Io {
-                file: p.display().to_string(),
-                detail,
-            })?);
+            // The loader's messages name the file.
+            extrinsic.push(ExtrinsicPolicy::load(&p).map_err(RunError::Named)?);
         }
         let spec_bounds = (vec![-1.0f32; m.act_dim], vec![1.0f32; m.act_dim]);
         let (low, high) = match crate::task::spec(&m.task) {
@@ -130,6 +135,7 @@ impl LoadedRun {
                 }
             }
         }
+        let arm_config = arm_cfg.clone();
         Ok(Self {
             dir: dir.to_path_buf(),
             manifest: m,
@@ -137,6 +143,7 @@ impl LoadedRun {
             arms,
             bc,
             extrinsic,
+            arm_config,
         })
     }
 

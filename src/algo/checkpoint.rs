@@ -10,7 +10,10 @@
 //! ```
 //! A component file is written (temporary name, then rename) when its stage ends, so a killed
 //! `train` resumes at the first missing one. Loading checks the format, library version, algo
-//! and task of every file against the manifest and fails with a message naming the file.
+//! and task of every file against the manifest, and its tensors (sizes, finite values, and the
+//! `checksum` of the metadata: FNV-1a over names, shapes and values; files written before the
+//! checksum existed have none and get the other checks), and fails with a message naming the
+//! file; `train` trains a stage whose file fails again.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -64,6 +67,9 @@ pub enum RunError {
         /// What failed.
         detail: String,
     },
+    /// A failure whose message names its file already.
+    #[error("{0}")]
+    Named(String),
     /// A file does not belong to this run or this library.
     #[error("{file}: {detail}")]
     Mismatch {
@@ -74,6 +80,16 @@ pub enum RunError {
     },
 }
 
+impl From<crate::nn::TensorFileError> for RunError {
+    /// Keeps the file and the detail apart, so the path is printed once.
+    fn from(e: crate::nn::TensorFileError) -> Self {
+        match e {
+            crate::nn::TensorFileError::Io { file, detail } => Self::Io { file, detail },
+            crate::nn::TensorFileError::Layout { file, detail } => Self::Mismatch { file, detail },
+        }
+    }
+}
+
 fn io(file: &Path, e: impl std::fmt::Display) -> RunError {
     RunError::Io {
         file: file.display().to_string(),
@@ -81,14 +97,115 @@ fn io(file: &Path, e: impl std::fmt::Display) -> RunError {
     }
 }
 
-/// Writes `bytes` to `path` through a temporary name.
+/// Writes `bytes` to `path` through a temporary name, removed again when the write fails.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), RunError> {
-    if let Some(dir) = path.parent() {
+    if let Some(dir) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
     }
     let tmp = path.with_extension("partial");
-    std::fs::write(&tmp, bytes).map_err(|e| io(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| io(path, e))
+    let written = std::fs::write(&tmp, bytes)
+        .map_err(|e| io(path, e))
+        .and_then(|()| std::fs::rename(&tmp, path).map_err(|e| io(path, e)));
+    if written.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    written
+}
+
+/// The checksum of tensors: FNV-1a over each tensor's name, shape and values, in name order.
+pub fn checksum(tensors: &[NamedTensor]) -> String {
+    let mut sorted: Vec<&NamedTensor> = tensors.iter().collect();
+    sorted.sort_by(|a, b| a.name.cmp(&b.name));
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    let mut feed = |bytes: &[u8]| {
+        for &b in bytes {
+            h = (h ^ b as u64).wrapping_mul(0x0100_0000_01b3);
+        }
+    };
+    for t in sorted {
+        feed(t.name.as_bytes());
+        feed(&[0]);
+        for &s in &t.shape {
+            feed(&(s as u64).to_le_bytes());
+        }
+        for v in &t.data {
+            feed(&v.to_le_bytes());
+        }
+    }
+    format!("{h:016x}")
+}
+
+/// Checks tensors as read: each holds as many values as its shape says, every value is
+/// finite, and the metadata's `checksum` (when present) matches.
+pub fn verify_tensors(
+    tensors: &[NamedTensor],
+    metadata: &HashMap<String, String>,
+) -> Result<(), String> {
+    for t in tensors {
+        let n: usize = t.shape.iter().product();
+        if n != t.data.len() {
+            return Err(format!(
+                "tensor '{}' holds {} values, its shape {:?} says {n}",
+                t.name,
+                t.data.len(),
+                t.shape
+            ));
+        }
+        if let Some(i) = t.data.iter().position(|v| !v.is_finite()) {
+            return Err(format!(
+                "tensor '{}' holds a non-finite value ({}) at index {i}: the training that \
+                 wrote it diverged or the file is damaged",
+                t.name, t.data[i]
+            ));
+        }
+    }
+    if let Some(want) = metadata.get("checksum") {
+        let got = checksum(tensors);
+        if &got != want {
+            return Err(format!(
+                "checksum {got} of the tensors differs from the {want} written with them: the \
+                 file was altered or damaged"
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The keys whose values differ between two manifests, as `key: OLD -> NEW` (dotted JSON
+/// paths, `config.planner.kappa`).
+pub fn differing_keys(old: &RunManifest, new: &RunManifest) -> Vec<String> {
+    fn walk(path: &str, a: &serde_json::Value, b: &serde_json::Value, out: &mut Vec<String>) {
+        use serde_json::Value::Object;
+        match (a, b) {
+            (Object(x), Object(y)) => {
+                let mut keys: Vec<&String> = x.keys().chain(y.keys()).collect();
+                keys.sort();
+                keys.dedup();
+                let null = serde_json::Value::Null;
+                for k in keys {
+                    let p = if path.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{path}.{k}")
+                    };
+                    walk(
+                        &p,
+                        x.get(k).unwrap_or(&null),
+                        y.get(k).unwrap_or(&null),
+                        out,
+                    );
+                }
+            }
+            _ if a != b => out.push(format!("{path}: {a} -> {b}")),
+            _ => {}
+        }
+    }
+    let mut out = Vec::new();
+    match (serde_json::to_value(old), serde_json::to_value(new)) {
+        (Ok(a), Ok(b)) => walk("", &a, &b, &mut out),
+        _ => out.push("(the manifests do not serialise)".into()),
+    }
+    out
 }
 
 impl RunManifest {
@@ -209,18 +326,20 @@ impl Component {
     /// Writes the component `name` of the run in `dir`.
     pub fn write(&self, dir: &Path, name: &str, m: &RunManifest) -> Result<(), RunError> {
         let p = component_path(dir, name);
+        let mut metadata = m.metadata(name);
+        metadata.insert("checksum".into(), checksum(&self.tensors));
         TensorFile {
             tensors: self.tensors.clone(),
-            metadata: m.metadata(name),
+            metadata,
         }
         .write(&p)
-        .map_err(|e| io(&p, e))
+        .map_err(RunError::from)
     }
 
     /// Reads component `name` of the run in `dir`, checking that it belongs to the run.
     pub fn read(dir: &Path, name: &str, m: &RunManifest) -> Result<Self, RunError> {
         let p = component_path(dir, name);
-        let f = TensorFile::read(&p).map_err(|e| io(&p, e))?;
+        let f = TensorFile::read(&p)?;
         for (k, want) in m.metadata(name) {
             let got = f.metadata.get(&k).map(String::as_str).unwrap_or("(none)");
             if got != want {
@@ -233,6 +352,10 @@ impl Component {
                 });
             }
         }
+        verify_tensors(&f.tensors, &f.metadata).map_err(|detail| RunError::Mismatch {
+            file: p.display().to_string(),
+            detail,
+        })?;
         Ok(Self { tensors: f.tensors })
     }
 }

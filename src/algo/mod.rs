@@ -24,8 +24,9 @@ use crate::model::ensemble::EnsembleConfig;
 use crate::model::fit::FitConfig;
 use crate::model::fqe::FqeConfig;
 use crate::model::latent::LatentConfig;
-use crate::planner::PlannerConfig;
+use crate::planner::{PlanSizes, PlannerConfig};
 use crate::task::RewardOverride;
+use crate::validation::{Checker, Real, Validate};
 
 /// One of the six variants.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -128,12 +129,20 @@ impl std::fmt::Display for Algo {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TruncatedValueConfig {
-    /// Steps summed. Default 10.
+    /// Steps summed. Valid: >= 1. Default 10.
     pub horizon: usize,
-    /// Discount inside the sum. Default 0.99.
+    /// Discount inside the sum. Valid: [0, 1]. Default 0.99.
     pub gamma: f64,
     /// Fitting.
     pub fit: FitConfig,
+}
+
+impl Validate for TruncatedValueConfig {
+    fn check(&self, c: &mut Checker) {
+        c.count("horizon", self.horizon, 1);
+        c.real("gamma", self.gamma, Real::Closed(0.0, 1.0));
+        c.section("fit", &self.fit);
+    }
 }
 
 impl Default for TruncatedValueConfig {
@@ -150,14 +159,25 @@ impl Default for TruncatedValueConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ArmConfig {
-    /// Candidate actions per BC proposal, K_Q (1: plain samples, no critic call). Default 1:
+    /// Candidate actions per BC proposal, K_Q (1: plain samples, no critic call). Valid: >= 1.
+    /// Default 1:
     /// on hopper-medium (L-MBOP-E, 3 seeds x 10 episodes) K_Q = 1 / 3 / 10 scored
     /// 31.5 / 31.3 / 28.3; max-Q over more candidates picks actions the critic overrates.
     pub k_q: usize,
-    /// Scale of the BC proposals' standard deviation, sigma_M. Default 1.0.
+    /// Scale of the BC proposals' standard deviation, sigma_M (0: the BC mean). Valid: finite,
+    /// >= 0. Default 1.0.
     pub sigma_m: f64,
-    /// Actions averaged in each terminal value `V(z) = mean_k Q(z, a_k)`. Default 4.
+    /// Actions averaged in each terminal value `V(z) = mean_k Q(z, a_k)`. Valid: >= 1.
+    /// Default 4.
     pub value_samples: usize,
+}
+
+impl Validate for ArmConfig {
+    fn check(&self, c: &mut Checker) {
+        c.count("k_q", self.k_q, 1);
+        c.real("sigma_m", self.sigma_m, Real::AtLeast(0.0));
+        c.count("value_samples", self.value_samples, 1);
+    }
 }
 
 impl Default for ArmConfig {
@@ -202,6 +222,19 @@ pub struct TrainConfig {
     pub arms: ArmConfig,
 }
 
+impl Validate for TrainConfig {
+    /// Every section, used by the algorithm or not: all of them are saved in `run.json`.
+    fn check(&self, c: &mut Checker) {
+        c.section("latent", &self.latent);
+        c.section("ensemble", &self.ensemble);
+        c.section("bc", &self.bc);
+        c.section("value", &self.value);
+        c.section("fqe", &self.fqe);
+        c.section("planner", &self.planner);
+        c.section("arms", &self.arms);
+    }
+}
+
 impl TrainConfig {
     /// The defaults of `algo`: every variant but MOPP proposes plain BC samples (K_Q = 1, the
     /// tuned default); MOPP boosts sigma_M to 1.5, picks max-Q over K_Q = 10 with its FQE
@@ -226,8 +259,13 @@ impl TrainConfig {
     }
 
     /// The preset of `algo` with the keys of a TOML document laid over it (tables merge key
-    /// by key). Unknown keys are rejected with the list of valid ones.
+    /// by key), validated ([`Validate`]). Unknown keys are rejected with the list of valid
+    /// ones; a value of the wrong type with its line and key.
     pub fn from_toml(algo: Algo, text: &str, what: &str) -> Result<Self, String> {
+        // Read the document alone first: its errors then carry the line, the column and the
+        // key, which the merged table no longer knows.
+        toml::from_str::<Self>(text)
+            .map_err(|e| format!("{what}: {}", e.to_string().trim_end()))?;
         let over: toml::Table = text
             .parse()
             .map_err(|e| format!("{what}: not valid TOML: {e}"))?;
@@ -238,7 +276,48 @@ impl TrainConfig {
             .try_into()
             .map_err(|e: toml::de::Error| format!("{what}: {}", e.message()))?;
         cfg.resolve();
+        cfg.validate().map_err(|e| format!("{what}: {e}"))?;
         Ok(cfg)
+    }
+
+    /// The sizes that decide the planner's buffers for a run of `algo` on `obs_dim`
+    /// observations and `act_dim` actions (the extrinsic actors' layers are taken to be no
+    /// wider than the widest configured one, 256 at least, as the reference SAC actors are).
+    pub fn plan_sizes(&self, algo: Algo, obs_dim: usize, act_dim: usize) -> PlanSizes {
+        let model_hidden: &[usize] = if algo.latent() {
+            &self.latent.hidden
+        } else {
+            &self.ensemble.fit.hidden
+        };
+        let critic_hidden: &[usize] = if algo.truncated_value() {
+            &self.value.fit.hidden
+        } else {
+            &self.fqe.hidden
+        };
+        let widest = model_hidden
+            .iter()
+            .chain(&self.bc.hidden)
+            .chain(critic_hidden)
+            .copied()
+            .chain([obs_dim, act_dim, if algo.extrinsic() { 256 } else { 0 }])
+            .max()
+            .unwrap_or(0);
+        let heads = if algo.latent() {
+            self.latent.heads
+        } else {
+            self.ensemble.heads
+        };
+        PlanSizes {
+            state_dim: if algo.latent() {
+                self.latent.latent_dim
+            } else {
+                obs_dim
+            },
+            obs_dim,
+            act_dim,
+            widest_layer: widest,
+            rows_per_rollout: heads.max(self.arms.k_q).max(self.arms.value_samples),
+        }
     }
 
     /// Applies the top-level seed where sub-configs carry their own.

@@ -87,6 +87,7 @@ fn input(ds: &Dataset, algo: Algo) -> TrainInput<'_> {
             vec![]
         },
         cache: None,
+        memory_limit_mb: crate::planner::DEFAULT_MEMORY_LIMIT_MB,
     }
 }
 

@@ -19,6 +19,7 @@ use crate::model::latent::train_latent;
 use crate::nn::{DenseMlp, TrainBackend};
 use crate::planner::models::{LatentModel, SacArm};
 use crate::policy::ExtrinsicPolicy;
+use crate::validation::Validate;
 
 /// What a run trains on.
 pub struct TrainInput<'a> {
@@ -38,6 +39,10 @@ pub struct TrainInput<'a> {
     /// stage's result depends on (data, its config section, seed, upstream stages); None: no
     /// sharing. L-MBOP and L-MBOP-E on the same data share the latent model, BC and Q_b.
     pub cache: Option<std::path::PathBuf>,
+    /// Limit in MiB on the planner's buffers of one episode with the run's planner settings
+    /// (checked before training, so a run that could never be evaluated is not trained).
+    /// Usually [`crate::planner::DEFAULT_MEMORY_LIMIT_MB`].
+    pub memory_limit_mb: u64,
 }
 
 /// Progress of a training run, for progress bars and logs.
@@ -62,6 +67,14 @@ pub enum TrainEvent<'a> {
         /// The stage.
         stage: &'a str,
     },
+    /// A finished stage's file failed its check (truncated, altered, non-finite): it is
+    /// trained again.
+    Damaged {
+        /// The stage.
+        stage: &'a str,
+        /// What the check found.
+        detail: String,
+    },
     /// A stage ended (or was found finished: `secs` is None).
     Done {
         /// The stage.
@@ -71,10 +84,20 @@ pub enum TrainEvent<'a> {
     },
 }
 
-/// Checks the inputs against each other before any training: extrinsic policies are given
-/// exactly when the algorithm uses them, and their sizes fit the dataset.
+/// Checks the inputs against each other before any training: every setting within its range
+/// ([`Validate`]), the planner within the memory limit, extrinsic policies given exactly
+/// when the algorithm uses them, and their sizes fit the dataset.
 pub fn validate(input: &TrainInput<'_>) -> Result<(), String> {
     let (d, a) = (input.dataset.obs_dim(), input.dataset.act_dim());
+    input.config.validate().map_err(|e| e.to_string())?;
+    if input.algo != Algo::Bc {
+        let sizes = input.config.plan_sizes(input.algo, d, a);
+        input
+            .config
+            .planner
+            .check_memory(&sizes, 1, input.memory_limit_mb)
+            .map_err(|e| e.to_string())?;
+    }
     if input.algo.extrinsic() && input.extrinsic.is_empty() {
         return Err(format!(
             "{} needs at least one extrinsic policy (--extrinsic FILE)",
@@ -209,7 +232,8 @@ struct CacheSlot {
     key: String,
 }
 
-/// Runs a stage unless its component exists (or is in the cache), then saves what it made.
+/// Runs a stage unless its component exists and passes its check (or is in the cache), then
+/// saves what it made. True when the stage's file is new (trained or copied from the cache).
 fn run_stage(
     dir: &Path,
     manifest: &RunManifest,
@@ -218,25 +242,39 @@ fn run_stage(
     cache: Option<CacheSlot>,
     on_event: &mut dyn FnMut(TrainEvent<'_>),
     work: &mut StageWork<'_>,
-) -> Result<(), RunError> {
-    if component_path(dir, name).exists() {
-        on_event(TrainEvent::Done {
-            stage: name,
-            secs: None,
-        });
-        return Ok(());
-    }
+) -> Result<bool, RunError> {
     let io = |p: &Path, e: std::io::Error| RunError::Io {
         file: p.display().to_string(),
         detail: e.to_string(),
     };
+    let own = component_path(dir, name);
+    if own.exists() {
+        match Component::read(dir, name, manifest) {
+            Ok(_) => {
+                on_event(TrainEvent::Done {
+                    stage: name,
+                    secs: None,
+                });
+                return Ok(false);
+            }
+            Err(e) => {
+                on_event(TrainEvent::Damaged {
+                    stage: name,
+                    detail: e.to_string(),
+                });
+                std::fs::remove_file(&own).map_err(|e| io(&own, e))?;
+            }
+        }
+    }
     if let Some(c) = &cache {
         let file = c.dir.join(format!("{}.safetensors", c.key));
-        if file.exists() {
-            let f = crate::nn::TensorFile::read(&file).map_err(|e| RunError::Io {
-                file: file.display().to_string(),
-                detail: e.to_string(),
-            })?;
+        // A damaged cache entry is trained again (and replaced), as a damaged stage is.
+        let cached = file
+            .exists()
+            .then(|| crate::nn::TensorFile::read(&file))
+            .and_then(Result::ok)
+            .filter(|f| super::checkpoint::verify_tensors(&f.tensors, &f.metadata).is_ok());
+        if let Some(f) = cached {
             let curve = c.dir.join(format!("{}.csv", c.key));
             if curve.exists() {
                 let to = dir.join("curves").join(format!("{name}.csv"));
@@ -245,7 +283,7 @@ fn run_stage(
             }
             Component { tensors: f.tensors }.write(dir, name, manifest)?;
             on_event(TrainEvent::Cached { stage: name });
-            return Ok(());
+            return Ok(true);
         }
     }
     on_event(TrainEvent::Start {
@@ -271,7 +309,7 @@ fn run_stage(
         stage: name,
         secs: Some(start.elapsed().as_secs_f64()),
     });
-    Ok(())
+    Ok(true)
 }
 
 /// Trains (or resumes) the run of `input` in `dir`.
@@ -281,15 +319,24 @@ pub fn train_run(
     on_event: &mut dyn FnMut(TrainEvent<'_>),
 ) -> Result<RunManifest, RunError> {
     let manifest = manifest_of(input);
+    // Nothing invalid may reach run.json: a NaN would be written as null and make the run
+    // unreadable.
+    validate(input).map_err(|detail| RunError::Mismatch {
+        file: RunManifest::path(dir).display().to_string(),
+        detail,
+    })?;
     if RunManifest::path(dir).exists() {
         let old = RunManifest::read(dir)?;
         if old != manifest {
+            let differ = super::checkpoint::differing_keys(&old, &manifest);
             return Err(RunError::Mismatch {
                 file: RunManifest::path(dir).display().to_string(),
                 detail: format!(
-                    "the directory holds another run ({} on {}, a different dataset, extrinsic \
-                     policy or config); choose another --out or delete it",
-                    old.algo, old.dataset
+                    "the directory holds another run ({} on {}); these keys differ (the \
+                     directory's, then this run's): {}; choose another --out or delete it",
+                    old.algo,
+                    old.dataset,
+                    differ.join("; ")
                 ),
             });
         }
@@ -308,7 +355,10 @@ pub fn train_run(
     let (d, a) = (t.obs_dim, t.act_dim);
     for (k, (_, actor)) in input.extrinsic.iter().enumerate() {
         let p = dir.join(format!("extrinsic_{k}.safetensors"));
-        if !p.exists() {
+        // A copy that no longer reads back as the given actor is written again.
+        let intact =
+            ExtrinsicPolicy::load(&p).is_ok_and(|c| c.fingerprint() == actor.fingerprint());
+        if !intact {
             actor.save(&p).map_err(|detail| RunError::Io {
                 file: p.display().to_string(),
                 detail,
@@ -403,10 +453,12 @@ pub fn train_run(
         move |detail: String| RunError::Mismatch { file, detail }
     };
 
-    // The model stage.
+    // The model stage. Every later stage reads its states: when it is new (trained again
+    // after a damaged file, say), what was trained on the old one goes.
     let mut latent: Option<LatentModel> = None;
+    let mut model_is_new = false;
     if input.algo.latent() {
-        stage("latent", cfg.latent.max_epochs, on_event, &mut |tick| {
+        model_is_new = stage("latent", cfg.latent.max_epochs, on_event, &mut |tick| {
             let tl = train_latent::<TrainBackend>(ds, &cfg.latent, &dev, &mut |e, tr, va| {
                 tick(EpochLoss {
                     epoch: e,
@@ -433,7 +485,7 @@ pub fn train_run(
         )?);
     }
     if input.algo.observation_model() {
-        stage(
+        model_is_new = stage(
             "dynamics",
             cfg.ensemble.fit.max_epochs * cfg.ensemble.heads.max(1),
             on_event,
@@ -456,6 +508,21 @@ pub fn train_run(
         )?;
         let file = component_path(dir, "dynamics");
         ensemble_from(&Component::read(dir, "dynamics", &manifest)?, &file)?;
+    }
+
+    if model_is_new {
+        let later = ["bc".to_string(), "value".into(), "q_b".into()]
+            .into_iter()
+            .chain((0..input.extrinsic.len()).map(|k| format!("q_c_{k}")));
+        for name in later {
+            let p = component_path(dir, &name);
+            if p.exists() {
+                std::fs::remove_file(&p).map_err(|e| RunError::Io {
+                    file: p.display().to_string(),
+                    detail: e.to_string(),
+                })?;
+            }
+        }
     }
 
     // What the BC policy and the critics read: latent states, or standardised observations

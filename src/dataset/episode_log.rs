@@ -96,9 +96,23 @@ const SUMMARY_SCHEMA: &str = r#"{
   "required": ["task", "seed", "steps", "episode_return", "final_obs"]
 }"#;
 
-/// Streams one episode into an MCAP file.
+/// What an MCAP writer error means: the I/O error inside it (mcap's own message for it,
+/// "I/O error from writing, or reading a compression stream", hides the cause).
+fn mcap_detail(e: &mcap::McapError) -> String {
+    match e {
+        mcap::McapError::Io(io) if io.kind() == std::io::ErrorKind::StorageFull => {
+            format!("the disk is full ({io})")
+        }
+        mcap::McapError::Io(io) => io.to_string(),
+        other => other.to_string(),
+    }
+}
+
+/// Streams one episode into an MCAP file; the temporary file goes when the writer is dropped
+/// unfinished (a failed write, an error of the episode).
 pub struct EpisodeLogWriter {
-    writer: mcap::Writer<BufWriter<File>>,
+    /// None once finished.
+    writer: Option<mcap::Writer<BufWriter<File>>>,
     tmp: PathBuf,
     out: PathBuf,
     step_channel: u16,
@@ -116,38 +130,56 @@ impl EpisodeLogWriter {
         }
         let tmp = temp_sibling(out);
         let file = File::create(&tmp).map_err(|e| write_err(out, e))?;
-        let mcap_err = |e: mcap::McapError| write_err(out, e);
-        let mut writer = mcap::WriteOptions::new()
+        let mcap_err = |e: mcap::McapError| write_err(out, mcap_detail(&e));
+        let created = mcap::WriteOptions::new()
             .profile("")
             .library(concat!("lmbope ", env!("CARGO_PKG_VERSION")))
-            .create(BufWriter::new(file))
-            .map_err(mcap_err)?;
+            .create(BufWriter::new(file));
+        let writer = match created {
+            Ok(w) => w,
+            Err(e) => {
+                let _ = std::fs::remove_file(&tmp);
+                return Err(mcap_err(e));
+            }
+        };
+        // From here on an error drops `log`, which removes the temporary file.
+        let mut log = Self {
+            writer: Some(writer),
+            tmp,
+            out: out.to_path_buf(),
+            step_channel: 0,
+            summary_channel: 0,
+            dt_nanos: (control_dt_secs * 1e9).round() as u64,
+            sequence: 0,
+        };
         let meta: BTreeMap<String, String> = [("task".to_string(), task.to_string())].into();
-        let s1 = writer
+        let w = log.writer_mut()?;
+        let s1 = w
             .add_schema("lmbope.StepLog", "jsonschema", STEP_SCHEMA.as_bytes())
             .map_err(mcap_err)?;
-        let s2 = writer
+        let s2 = w
             .add_schema(
                 "lmbope.EpisodeSummary",
                 "jsonschema",
                 SUMMARY_SCHEMA.as_bytes(),
             )
             .map_err(mcap_err)?;
-        let step_channel = writer
+        let step_channel = w
             .add_channel(s1, "/episode/step", "json", &meta)
             .map_err(mcap_err)?;
-        let summary_channel = writer
+        let summary_channel = w
             .add_channel(s2, "/episode/summary", "json", &meta)
             .map_err(mcap_err)?;
-        Ok(Self {
-            writer,
-            tmp,
-            out: out.to_path_buf(),
-            step_channel,
-            summary_channel,
-            dt_nanos: (control_dt_secs * 1e9).round() as u64,
-            sequence: 0,
-        })
+        log.step_channel = step_channel;
+        log.summary_channel = summary_channel;
+        Ok(log)
+    }
+
+    fn writer_mut(&mut self) -> Result<&mut mcap::Writer<BufWriter<File>>, DatasetError> {
+        let out = self.out.clone();
+        self.writer
+            .as_mut()
+            .ok_or_else(|| write_err(&out, "the log is already finished"))
     }
 
     fn write(&mut self, channel: u16, step: usize, data: &[u8]) -> Result<(), DatasetError> {
@@ -159,9 +191,10 @@ impl EpisodeLogWriter {
             publish_time: t,
         };
         self.sequence += 1;
-        self.writer
+        let out = self.out.clone();
+        self.writer_mut()?
             .write_to_known_channel(&header, data)
-            .map_err(|e| write_err(&self.out, e))
+            .map_err(|e| write_err(&out, mcap_detail(&e)))
     }
 
     /// Appends one step.
@@ -174,9 +207,28 @@ impl EpisodeLogWriter {
     pub fn finish(mut self, summary: &EpisodeSummary) -> Result<(), DatasetError> {
         let data = serde_json::to_vec(summary).map_err(|e| write_err(&self.out, e))?;
         self.write(self.summary_channel, summary.steps, &data)?;
-        self.writer.finish().map_err(|e| write_err(&self.out, e))?;
-        drop(self.writer);
-        std::fs::rename(&self.tmp, &self.out).map_err(|e| write_err(&self.out, e))
+        let out = self.out.clone();
+        let mut w = self
+            .writer
+            .take()
+            .ok_or_else(|| write_err(&out, "the log is already finished"))?;
+        let closed = w.finish().map_err(|e| write_err(&out, mcap_detail(&e)));
+        drop(w);
+        closed
+            .and_then(|_| std::fs::rename(&self.tmp, &out).map_err(|e| write_err(&out, e)))
+            .inspect_err(|_| {
+                let _ = std::fs::remove_file(&self.tmp);
+            })
+    }
+}
+
+impl Drop for EpisodeLogWriter {
+    /// An unfinished log leaves no temporary file behind.
+    fn drop(&mut self) {
+        if let Some(w) = self.writer.take() {
+            drop(w);
+            let _ = std::fs::remove_file(&self.tmp);
+        }
     }
 }
 

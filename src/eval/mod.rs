@@ -54,6 +54,17 @@ pub enum EvalError {
     /// The policy's networks do not fit the task's observations.
     #[error("policy: {0}")]
     Policy(#[from] crate::nn::ShapeError),
+    /// Evaluation settings outside their ranges.
+    #[error("evaluation settings: {0}")]
+    Settings(crate::validation::InvalidSettings),
+    /// A folder or file of the evaluation could not be written.
+    #[error("{file}: {detail}")]
+    Io {
+        /// The path.
+        file: String,
+        /// What failed.
+        detail: String,
+    },
 }
 
 /// [`run_episode`], also writing an MCAP episode log (steps with MuJoCo states, and the

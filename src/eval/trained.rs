@@ -12,14 +12,15 @@ use crate::algo::agent::{BcPolicy, LoadedRun, PlanningPolicy};
 use crate::planner::PlannerConfig;
 use crate::planner::StepReport;
 use crate::task::{RewardOverride, TaskError};
+use crate::validation::{Checker, InvalidSettings, Validate};
 
 /// How a run is evaluated.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct EvalConfig {
-    /// Episodes. Default 10.
+    /// Episodes. Valid: >= 1. Default 10.
     pub episodes: usize,
-    /// Episodes run at once (threads). Default 2.
+    /// Episodes run at once (threads). Valid: >= 1. Default 2.
     pub threads: usize,
     /// Seed of episode `i` is `seed + i`. Default 1000 (apart from training seeds).
     pub seed: u64,
@@ -29,12 +30,54 @@ pub struct EvalConfig {
     /// Whether the rollouts use `reward` (false: plan with the model's reward, score with
     /// `reward`). Default true.
     pub reward_in_rollouts: bool,
-    /// At most this many steps per episode (the task's limit applies too). Default none.
+    /// At most this many steps per episode (the task's limit applies too). Valid: >= 1.
+    /// Default none.
     pub max_steps: Option<usize>,
     /// Planner settings instead of the run's (N, H, kappa, ...). Default none.
     pub planner: Option<PlannerConfig>,
     /// Write an MCAP log per episode here. Default none.
     pub log_dir: Option<PathBuf>,
+    /// Limit in MiB on the planner's buffers of the episodes that run at once (see
+    /// [`PlannerConfig::buffer_bytes`]). Valid: >= 1. Default
+    /// [`crate::planner::DEFAULT_MEMORY_LIMIT_MB`] (4096).
+    pub memory_limit_mb: u64,
+}
+
+impl Validate for EvalConfig {
+    fn check(&self, c: &mut Checker) {
+        c.count("episodes", self.episodes, 1);
+        c.count("threads", self.threads, 1);
+        if let Some(m) = self.max_steps {
+            c.count("max_steps", m, 1);
+        }
+        c.count("memory_limit_mb", self.memory_limit_mb as usize, 1);
+        if let Some(p) = &self.planner {
+            c.section("planner", p);
+        }
+    }
+}
+
+/// Every setting that shaped an evaluation, as `eval.json` records it.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct EvalSettings {
+    /// Episodes.
+    pub episodes: usize,
+    /// Episodes run at once.
+    pub threads: usize,
+    /// Seed of the first episode.
+    pub seed: u64,
+    /// Steps per episode at most (the task's limit where none was given).
+    pub max_steps: usize,
+    /// Reward scored with (None: the task's).
+    pub reward: Option<RewardOverride>,
+    /// Whether the rollouts used `reward`.
+    pub reward_in_rollouts: bool,
+    /// The planner's settings (None for `bc`).
+    pub planner: Option<PlannerConfig>,
+    /// The arms' settings (None for `bc`).
+    pub arms: Option<crate::algo::ArmConfig>,
+    /// The memory limit the planner was checked against, MiB.
+    pub memory_limit_mb: u64,
 }
 
 impl Default for EvalConfig {
@@ -48,6 +91,7 @@ impl Default for EvalConfig {
             max_steps: None,
             planner: None,
             log_dir: None,
+            memory_limit_mb: crate::planner::DEFAULT_MEMORY_LIMIT_MB,
         }
     }
 }
@@ -79,6 +123,9 @@ pub struct EvalSummary {
     pub planning_ms_per_step: f64,
     /// What the planner did, over all steps of all episodes (None for `bc`).
     pub planning: Option<PlanningStats>,
+    /// Every setting of the evaluation (empty in summaries written before it existed).
+    #[serde(default)]
+    pub settings: EvalSettings,
 }
 
 /// Means over every planning step of an evaluation: whether MPPI weighted the rollouts or
@@ -149,10 +196,26 @@ pub fn evaluate_run(
         ))
         .into());
     }
+    cfg.validate().map_err(EvalError::Settings)?;
     let planner_cfg = cfg
         .planner
         .clone()
         .unwrap_or_else(|| run.manifest.config.planner.clone());
+    let plans = run.manifest.algo != crate::algo::Algo::Bc;
+    if plans {
+        let mut train_cfg = run.manifest.config.clone();
+        train_cfg.arms = run.arm_config.clone();
+        let sizes = train_cfg.plan_sizes(run.manifest.algo, spec.obs_dim, spec.act_dim);
+        planner_cfg
+            .check_memory(&sizes, cfg.threads.min(cfg.episodes), cfg.memory_limit_mb)
+            .map_err(|e| EvalError::Settings(InvalidSettings(vec![e])))?;
+    }
+    if let Some(d) = &cfg.log_dir {
+        std::fs::create_dir_all(d).map_err(|e| EvalError::Io {
+            file: d.display().to_string(),
+            detail: format!("cannot create the episode log folder: {e}"),
+        })?;
+    }
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(cfg.threads.max(1))
         .build()
@@ -171,9 +234,6 @@ pub fn evaluate_run(
                     .log_dir
                     .as_ref()
                     .map(|d| d.join(format!("episode_{i:04}.mcap")));
-                if let Some(d) = &cfg.log_dir {
-                    std::fs::create_dir_all(d).map_err(|e| TaskError::Model(e.to_string()))?;
-                }
                 let plan_reward = cfg.reward.filter(|_| cfg.reward_in_rollouts);
                 // Sums of ESS and p_t over the episode's planning steps, and their count.
                 let mut sums = (0.0f64, 0.0f64, 0usize);
@@ -251,5 +311,70 @@ pub fn evaluate_run(
         wall_secs: start.elapsed().as_secs_f64(),
         planning_ms_per_step: 1e3 * act / steps.max(1) as f64,
         planning,
+        settings: EvalSettings {
+            episodes: cfg.episodes,
+            threads: cfg.threads,
+            seed: cfg.seed,
+            max_steps,
+            reward: cfg.reward,
+            reward_in_rollouts: cfg.reward_in_rollouts,
+            planner: plans.then(|| planner_cfg.clone()),
+            arms: plans.then(|| run.arm_config.clone()),
+            memory_limit_mb: cfg.memory_limit_mb,
+        },
     })
+}
+
+/// Evaluates `run` into the folder `out`: `out/eval.json` (the summary) and
+/// `out/episodes/episode_<i>.mcap`. The logs are written to `out/episodes.partial` and replace
+/// the folder's old ones only when every episode finished, so an evaluation never leaves
+/// episode logs of another one beside its summary, and a failed one leaves the old
+/// evaluation as it was.
+pub fn evaluate_into(
+    run: &LoadedRun,
+    cfg: &EvalConfig,
+    out: &std::path::Path,
+    observer: &dyn EvalObserver,
+) -> Result<EvalSummary, EvalError> {
+    let io = |p: &std::path::Path, what: &str, e: std::io::Error| EvalError::Io {
+        file: p.display().to_string(),
+        detail: format!("{what}: {e}"),
+    };
+    std::fs::create_dir_all(out).map_err(|e| io(out, "cannot create the output folder", e))?;
+    let partial = out.join("episodes.partial");
+    if partial.exists() {
+        std::fs::remove_dir_all(&partial)
+            .map_err(|e| io(&partial, "cannot clear an interrupted evaluation's logs", e))?;
+    }
+    let cfg = EvalConfig {
+        log_dir: Some(partial.clone()),
+        ..cfg.clone()
+    };
+    let summary = evaluate_run(run, &cfg, observer).inspect_err(|_| {
+        let _ = std::fs::remove_dir_all(&partial);
+    })?;
+    let (episodes, summary_path) = (out.join("episodes"), out.join("eval.json"));
+    if summary_path.exists() {
+        std::fs::remove_file(&summary_path)
+            .map_err(|e| io(&summary_path, "cannot replace the old summary", e))?;
+    }
+    if episodes.exists() {
+        std::fs::remove_dir_all(&episodes)
+            .map_err(|e| io(&episodes, "cannot remove the old episode logs", e))?;
+    }
+    std::fs::rename(&partial, &episodes).map_err(|e| io(&episodes, "cannot move the logs", e))?;
+    let json = serde_json::to_string_pretty(&summary).map_err(|e| EvalError::Io {
+        file: summary_path.display().to_string(),
+        detail: e.to_string(),
+    })?;
+    crate::algo::checkpoint::write_atomic(&summary_path, json.as_bytes()).map_err(|e| {
+        EvalError::Io {
+            file: summary_path.display().to_string(),
+            detail: match e {
+                crate::algo::checkpoint::RunError::Io { detail, .. } => detail,
+                other => other.to_string(),
+            },
+        }
+    })?;
+    Ok(summary)
 }

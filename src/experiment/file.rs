@@ -26,6 +26,7 @@
 //! episodes = 10
 //! ```
 
+use crate::validation::{Checker, Validate};
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
@@ -116,16 +117,30 @@ pub struct Sweep {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct EvalSection {
-    /// Episodes per cell. Default 10.
+    /// Episodes per cell. Valid: >= 1. Default 10.
     pub episodes: usize,
-    /// Episodes at once. Default 2.
+    /// Episodes at once. Valid: >= 1. Default 2.
     pub threads: usize,
     /// Seed of the first episode. Default 1000.
     pub seed: u64,
-    /// Steps per episode at most. Default: the task's limit.
+    /// Steps per episode at most. Valid: >= 1. Default: the task's limit.
     pub max_steps: Option<usize>,
     /// Zero-shot reward of every cell. Default none.
     pub reward: Option<RewardOverride>,
+    /// Limit in MiB on the planner's buffers of the episodes that run at once. Valid: >= 1.
+    /// Default [`crate::planner::DEFAULT_MEMORY_LIMIT_MB`] (4096).
+    pub memory_limit_mb: u64,
+}
+
+impl Validate for EvalSection {
+    fn check(&self, c: &mut Checker) {
+        c.count("episodes", self.episodes, 1);
+        c.count("threads", self.threads, 1);
+        if let Some(m) = self.max_steps {
+            c.count("max_steps", m, 1);
+        }
+        c.count("memory_limit_mb", self.memory_limit_mb as usize, 1);
+    }
 }
 
 impl Default for EvalSection {
@@ -136,6 +151,7 @@ impl Default for EvalSection {
             seed: 1000,
             max_steps: None,
             reward: None,
+            memory_limit_mb: crate::planner::DEFAULT_MEMORY_LIMIT_MB,
         }
     }
 }
@@ -218,6 +234,9 @@ impl ExperimentFile {
         if exp.seeds.is_empty() {
             return Err(format!("{what}: `seeds` is empty"));
         }
+        let mut c = Checker::new();
+        c.section("eval", &exp.eval);
+        c.finish().map_err(|e| format!("{what}: {e}"))?;
         for v in exp.variants() {
             for n in v.extrinsic.iter().flatten() {
                 if !exp.extrinsic.iter().any(|e| &e.name == n) {

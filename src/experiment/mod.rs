@@ -229,7 +229,16 @@ pub fn run_experiment(
         extrinsic.insert(e.name.clone(), pol);
     }
     for c in &cells {
-        exp.config_of(c).map_err(ExperimentError::File)?;
+        let cfg = exp.config_of(c).map_err(ExperimentError::File)?;
+        if c.algo != Algo::Bc
+            && let Some(ds) = datasets.get(&c.dataset)
+        {
+            let sizes = cfg.plan_sizes(c.algo, ds.obs_dim(), ds.act_dim());
+            let at_once = exp.eval.threads.min(exp.eval.episodes);
+            cfg.planner
+                .check_memory(&sizes, at_once, exp.eval.memory_limit_mb)
+                .map_err(|e| ExperimentError::File(format!("{} (cell {}): {e}", exp.name, c.id)))?;
+        }
     }
     let mut results = Vec::new();
     let total = cells.len();
@@ -283,6 +292,7 @@ pub fn run_experiment(
                 })
                 .collect::<Result<_, _>>()?,
             cache: Some(out.join("cache")),
+            memory_limit_mb: exp.eval.memory_limit_mb,
         };
         crate::algo::train::validate(&input).map_err(ExperimentError::File)?;
         let start = std::time::Instant::now();
@@ -311,6 +321,7 @@ pub fn run_experiment(
             max_steps: exp.eval.max_steps,
             planner: None,
             log_dir: None,
+            memory_limit_mb: exp.eval.memory_limit_mb,
         };
         let (summary, converged_p_t) = {
             let obs = sink.observer(cell, &dir);

@@ -10,18 +10,26 @@ use super::fit::{EpochLoss, FitConfig, FitData, FitLoss, fit_mlp};
 use crate::dataset::{ColumnStats, Transitions};
 use crate::nn::DenseMlp;
 use crate::planner::models::ObservationModel;
+use crate::validation::{Checker, Validate};
 
 /// Settings of the observation-space ensemble.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct EnsembleConfig {
-    /// Heads K. Default 3.
+    /// Heads K. Valid: >= 1. Default 3.
     pub heads: usize,
     /// Each head trains on its own bootstrap resample of the training rows (with more than
     /// one head). Default true.
     pub bootstrap: bool,
     /// Fitting of each head.
     pub fit: FitConfig,
+}
+
+impl Validate for EnsembleConfig {
+    fn check(&self, c: &mut Checker) {
+        c.count("heads", self.heads, 1);
+        c.section("fit", &self.fit);
+    }
 }
 
 impl Default for EnsembleConfig {

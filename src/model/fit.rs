@@ -15,22 +15,24 @@ use serde::{Deserialize, Serialize};
 
 use crate::nn::{Mlp, MlpConfig, tensor2, to_vec};
 use crate::planner::models::BC_LOG_STD_RANGE;
+use crate::validation::{Checker, Real, Validate};
 
 /// Settings shared by every supervised fit.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct FitConfig {
-    /// Hidden layer sizes. Default [256, 256].
+    /// Hidden layer sizes, each >= 1. Default [256, 256].
     pub hidden: Vec<usize>,
-    /// Adam learning rate. Default 1e-3.
+    /// Adam learning rate. Valid: finite, > 0. Default 1e-3.
     pub learning_rate: f64,
-    /// Mini-batch size. Default 256.
+    /// Mini-batch size. Valid: >= 1. Default 256.
     pub batch_size: usize,
-    /// Passes over the training rows at most. Default 30.
+    /// Passes over the training rows at most. Valid: >= 1. Default 30.
     pub max_epochs: usize,
-    /// Stop after this many epochs without a better validation loss. Default 4.
+    /// Stop after this many epochs without a better validation loss. Valid: >= 0. Default 4.
     pub patience: usize,
-    /// Fraction of episodes held out for validation. Default 0.1.
+    /// Fraction of episodes held out for validation (at least one episode is). Valid:
+    /// (0, 1). Default 0.1.
     pub validation_fraction: f64,
     /// Gaussian-likelihood fits only (the BC): beta of the beta-NLL (Seitzer et al. 2022),
     /// each dimension's NLL weighted by its detached `sigma^(2 beta)`. 0: the plain
@@ -38,6 +40,21 @@ pub struct FitConfig {
     /// 1: the mean gets the gradient of MSE while sigma is still fitted. Valid: [0, 1].
     /// Default 0.
     pub nll_beta: f64,
+}
+
+impl Validate for FitConfig {
+    fn check(&self, c: &mut Checker) {
+        c.layers("hidden", &self.hidden);
+        c.real("learning_rate", self.learning_rate, Real::Above(0.0));
+        c.count("batch_size", self.batch_size, 1);
+        c.count("max_epochs", self.max_epochs, 1);
+        c.real(
+            "validation_fraction",
+            self.validation_fraction,
+            Real::Open(0.0, 1.0),
+        );
+        c.real("nll_beta", self.nll_beta, Real::Closed(0.0, 1.0));
+    }
 }
 
 impl Default for FitConfig {

@@ -32,18 +32,20 @@ use serde::{Deserialize, Serialize};
 
 use super::fit::{EpochLoss, gather, split_rows};
 use crate::nn::{DenseMlp, Mlp, MlpConfig, tensor2, to_vec};
+use crate::validation::{Checker, Real, Validate};
 
 /// FQE settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct FqeConfig {
-    /// Hidden layer sizes. Default [256, 256].
+    /// Hidden layer sizes, each >= 1. Default [256, 256].
     pub hidden: Vec<usize>,
-    /// Discount. Default 0.99 (SPEC.md: gamma = 1 diverges on long data).
+    /// Discount. Valid: [0, 1) (SPEC.md: gamma = 1 diverges on long data, and the stopping
+    /// rule divides by 1 - gamma). Default 0.99.
     pub gamma: f64,
-    /// Adam learning rate. Default 3e-4.
+    /// Adam learning rate. Valid: finite, > 0. Default 3e-4.
     pub learning_rate: f64,
-    /// Mini-batch size. Default 256.
+    /// Mini-batch size. Valid: >= 1. Default 256.
     pub batch_size: usize,
     /// Upper bound on the TD gradient steps (see the module docs for the rule that picks
     /// them). Valid: >= 1. Default 50000.
@@ -52,14 +54,37 @@ pub struct FqeConfig {
     /// `exp(-steps tau (1 - gamma))`. Valid: (0, 1). Default 0.05.
     pub target_residual: f64,
     /// Gradient steps of the Monte-Carlo warm start (0: start from random weights).
-    /// Default 2000.
+    /// Valid: >= 0. Default 2000.
     pub warm_start_steps: usize,
     /// Polyak rate of the target network. Valid: (0, 1]. Default 0.02.
     pub tau: f64,
-    /// Held-out episodes for the recorded TD loss. Default 0.1.
+    /// Held-out episodes for the recorded TD loss (at least one episode is). Valid: (0, 1).
+    /// Default 0.1.
     pub validation_fraction: f64,
-    /// Steps between loss-curve entries. Default 1000.
+    /// Steps between loss-curve entries. Valid: >= 1. Default 1000.
     pub log_every: usize,
+}
+
+impl Validate for FqeConfig {
+    fn check(&self, c: &mut Checker) {
+        c.layers("hidden", &self.hidden);
+        c.real("gamma", self.gamma, Real::ClosedOpen(0.0, 1.0));
+        c.real("learning_rate", self.learning_rate, Real::Above(0.0));
+        c.count("batch_size", self.batch_size, 1);
+        c.count("max_steps", self.max_steps, 1);
+        c.real(
+            "target_residual",
+            self.target_residual,
+            Real::Open(0.0, 1.0),
+        );
+        c.real("tau", self.tau, Real::OpenClosed(0.0, 1.0));
+        c.real(
+            "validation_fraction",
+            self.validation_fraction,
+            Real::Open(0.0, 1.0),
+        );
+        c.count("log_every", self.log_every, 1);
+    }
 }
 
 impl Default for FqeConfig {

@@ -19,37 +19,57 @@ use serde::{Deserialize, Serialize};
 use crate::dataset::{ColumnStats, Dataset, Transitions};
 use crate::nn::{DenseMlp, Mlp, MlpConfig, tensor2, to_vec};
 use crate::planner::models::LatentModel;
+use crate::validation::{Checker, Real, Validate};
 
 /// Settings of the latent model and its training.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LatentConfig {
-    /// Latent size. Default 9 (the paper's Fig. 2b).
+    /// Latent size. Valid: >= 1. Default 9 (the paper's Fig. 2b).
     pub latent_dim: usize,
-    /// Hidden sizes of encoder, decoder and each dynamics head. Default [256, 256].
+    /// Hidden sizes of encoder, decoder and each dynamics head, each >= 1. Default [256, 256].
     pub hidden: Vec<usize>,
-    /// Dynamics heads K (sharing encoder and decoder). Default 1.
+    /// Dynamics heads K (sharing encoder and decoder). Valid: >= 1. Default 1.
     pub heads: usize,
-    /// Weight l1 of the reward term. Default 1.0 (0.3 and 3 scored the same on hopper-medium).
+    /// Weight l1 of the reward term. Valid: finite, >= 0. Default 1.0 (0.3 and 3 scored the same on hopper-medium).
     pub reward_weight: f64,
-    /// Weight l2 of the reconstruction term. Default 0.3: on hopper-medium (L-MBOP-E, 3 seeds
+    /// Weight l2 of the reconstruction term. Valid: finite, >= 0. Default 0.3: on hopper-medium (L-MBOP-E, 3 seeds
     /// x 10 episodes) it scored 32.7 against 31.5 for 1.0 (3.0: 30.3 on one seed), and its
     /// decoded 10-step prediction error was 40% lower.
     pub recon_weight: f64,
     /// Detach the target e(s'). Default true (false scored 30.6 against 32.0 on one seed).
     pub stop_gradient_target: bool,
-    /// Adam learning rate. Default 1e-3.
+    /// Adam learning rate. Valid: finite, > 0. Default 1e-3.
     pub learning_rate: f64,
-    /// Mini-batch size. Default 256.
+    /// Mini-batch size. Valid: >= 1. Default 256.
     pub batch_size: usize,
-    /// Passes over the training transitions at most. Default 40.
+    /// Passes over the training transitions at most. Valid: >= 1. Default 40.
     pub max_epochs: usize,
-    /// Stop after this many epochs without a better validation loss. Default 5.
+    /// Stop after this many epochs without a better validation loss. Valid: >= 0. Default 5.
     pub patience: usize,
-    /// Fraction of episodes held out for validation. Default 0.1.
+    /// Fraction of episodes held out for validation (at least one episode is). Valid:
+    /// (0, 1). Default 0.1.
     pub validation_fraction: f64,
     /// Seed of initialisation, split and batches. Default 0.
     pub seed: u64,
+}
+
+impl Validate for LatentConfig {
+    fn check(&self, c: &mut Checker) {
+        c.count("latent_dim", self.latent_dim, 1);
+        c.layers("hidden", &self.hidden);
+        c.count("heads", self.heads, 1);
+        c.real("reward_weight", self.reward_weight, Real::AtLeast(0.0));
+        c.real("recon_weight", self.recon_weight, Real::AtLeast(0.0));
+        c.real("learning_rate", self.learning_rate, Real::Above(0.0));
+        c.count("batch_size", self.batch_size, 1);
+        c.count("max_epochs", self.max_epochs, 1);
+        c.real(
+            "validation_fraction",
+            self.validation_fraction,
+            Real::Open(0.0, 1.0),
+        );
+    }
 }
 
 impl Default for LatentConfig {

@@ -1,5 +1,6 @@
 //! Named f32 tensors and safetensors files with string metadata (library version, kind,
-//! config). Files are written to a temporary name and renamed.
+//! config). Files are written to a temporary name and renamed (the temporary file is removed
+//! when the write fails).
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -159,8 +160,14 @@ impl TensorFile {
                 .unwrap_or_default(),
             std::process::id()
         ));
-        std::fs::write(&tmp, out).map_err(|e| io(e.to_string()))?;
-        std::fs::rename(&tmp, path).map_err(|e| io(e.to_string()))
+        let written = std::fs::write(&tmp, out)
+            .and_then(|()| std::fs::rename(&tmp, path))
+            .map_err(|e| io(e.to_string()));
+        if written.is_err() {
+            // A failed write leaves no temporary file behind.
+            let _ = std::fs::remove_file(&tmp);
+        }
+        written
     }
 }
 

@@ -17,6 +17,8 @@ use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
 use serde::{Deserialize, Serialize};
 
+use crate::validation::{Checker, Real, Validate};
+
 pub use crate::nn::ShapeError;
 use crate::task::{RewardOverride, TerminationRule};
 pub use bandit::{ArmStats, Bandit, normal_cdf};
@@ -208,9 +210,10 @@ impl Gathered {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PlannerConfig {
-    /// Rollouts per step, N. Default 100.
+    /// Rollouts per step, N. Valid: >= 1 (and within the memory limit, see
+    /// [`PlannerConfig::buffer_bytes`]). Default 100.
     pub rollouts: usize,
-    /// Horizon, H. Default 10.
+    /// Horizon, H. Valid: >= 1. Default 10.
     pub horizon: usize,
     /// MPPI inverse temperature kappa, applied to returns on the scale `return_scale` says
     /// (default: in units of the step's spread of returns, so that kappa means the same on
@@ -219,23 +222,105 @@ pub struct PlannerConfig {
     /// The scale MPPI's kappa applies to. Default `spread`: `(R - max R) / std(R)` over the
     /// step's kept rollouts; `raw` is the paper's form on returns in reward units.
     pub return_scale: ReturnScale,
-    /// Mixing with the previous plan, beta. Default 0.5.
+    /// Mixing with the previous plan, beta. Valid: [0, 1]. Default 0.5.
     pub beta: f64,
     /// Stop accumulating reward after the termination rule fires on a decoded state.
     /// Default true.
     pub stop_at_termination: bool,
     /// MOPP's pruning: keep this fraction of rollouts with the lowest maximum ensemble
-    /// disagreement (None: no pruning). Default None.
+    /// disagreement (None: no pruning). Valid: (0, 1]. Default None.
     pub prune_keep_fraction: Option<f64>,
     /// Each rollout's predicted reward is the mean over the ensemble's heads, as in MBOP's
     /// paper (its next state still comes from head `n mod K`); false: its own head's reward.
     /// No effect with one head. Default true.
     pub mean_reward_over_heads: bool,
-    /// Prior std of arms with fewer than two returns (see [`Bandit`]). Default 1e6.
+    /// Prior std of arms with fewer than two returns (see [`Bandit`]). Valid: finite, > 0.
+    /// Default 1e6.
     pub bandit_prior_std: f64,
     /// Seed of the planner's sampling. Default 0.
     pub seed: u64,
 }
+
+impl Validate for PlannerConfig {
+    fn check(&self, c: &mut Checker) {
+        c.count("rollouts", self.rollouts, 1);
+        c.count("horizon", self.horizon, 1);
+        c.real("kappa", self.kappa, Real::AtLeast(0.0));
+        c.real("beta", self.beta, Real::Closed(0.0, 1.0));
+        if let Some(f) = self.prune_keep_fraction {
+            c.real("prune_keep_fraction", f, Real::OpenClosed(0.0, 1.0));
+        }
+        c.real("bandit_prior_std", self.bandit_prior_std, Real::Above(0.0));
+    }
+}
+
+/// The sizes that decide a planning step's buffers (see [`PlannerConfig::buffer_bytes`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlanSizes {
+    /// Size of a model state.
+    pub state_dim: usize,
+    /// Size of an observation.
+    pub obs_dim: usize,
+    /// Size of an action.
+    pub act_dim: usize,
+    /// The widest layer of any network the planner runs (model heads, arms, critics).
+    pub widest_layer: usize,
+    /// Rows a network call handles per rollout at most: the ensemble's heads, K_Q candidates
+    /// or the value's action samples, whichever is largest.
+    pub rows_per_rollout: usize,
+}
+
+impl PlannerConfig {
+    /// An upper estimate of the bytes one planning step holds at once: the plans
+    /// (N x H x act_dim), the rollouts' states, observations and actions with their per-arm
+    /// copies, and two activation buffers of the widest layer for `rows_per_rollout` rows a
+    /// rollout (f32 throughout; per-rollout returns and reports in f64).
+    pub fn buffer_bytes(&self, s: &PlanSizes) -> u64 {
+        let n = self.rollouts as u64;
+        let (sd, od, ad) = (s.state_dim as u64, s.obs_dim as u64, s.act_dim as u64);
+        let plans = self.horizon as u64 * ad;
+        // z and next z, observation rows and decoded ones, prev and step actions, gathered
+        // copies of all three for the arms.
+        let rollout = 3 * sd + 3 * od + 3 * ad;
+        let rows = s.rows_per_rollout.max(1) as u64;
+        let activations = rows * (2 * s.widest_layer as u64 + sd + od + 2 * ad + 1);
+        4 * n * (plans + rollout + activations) + 8 * 4 * n
+    }
+}
+
+impl PlannerConfig {
+    /// Refuses a configuration whose buffers for `episodes_at_once` concurrent episodes
+    /// ([`Self::buffer_bytes`] each) exceed `limit_mb` MiB, with the estimate.
+    pub fn check_memory(
+        &self,
+        sizes: &PlanSizes,
+        episodes_at_once: usize,
+        limit_mb: u64,
+    ) -> Result<(), crate::validation::InvalidSetting> {
+        let need = self.buffer_bytes(sizes) * episodes_at_once.max(1) as u64;
+        let need_mb = need.div_ceil(1 << 20);
+        if need_mb <= limit_mb {
+            return Ok(());
+        }
+        Err(crate::validation::InvalidSetting {
+            key: "planner.rollouts".into(),
+            value: self.rollouts.to_string(),
+            expected: format!(
+                "a planner that fits the memory limit: N = {} rollouts x H = {} with {} \
+                 episode(s) at once need about {need_mb} MiB of buffers, over the limit of \
+                 {limit_mb} MiB (lower rollouts, horizon or threads, or raise \
+                 --memory-limit-mb / memory_limit_mb)",
+                self.rollouts,
+                self.horizon,
+                episodes_at_once.max(1)
+            ),
+        })
+    }
+}
+
+/// The default limit on the planner's buffers of one evaluation (all episodes that run at
+/// once): 4 GiB, a sixth of this project's 24 GiB reference machine.
+pub const DEFAULT_MEMORY_LIMIT_MB: u64 = 4096;
 
 impl Default for PlannerConfig {
     fn default() -> Self {

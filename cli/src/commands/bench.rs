@@ -295,6 +295,26 @@ struct PlanFigure {
     mflop_per_step: f64,
     gflop_per_sec: f64,
     fraction_of_gemm_peak: f64,
+    /// The planner's buffer estimate ([`lmbope::planner::PlannerConfig::buffer_bytes`]), MiB.
+    estimated_buffer_mb: f64,
+    /// The process's resident memory when the cell started, MiB (None without /proc).
+    rss_before_mb: Option<f64>,
+    /// The process's peak resident memory during the cell, MiB: the peak is reset at the
+    /// cell's start through /proc/self/clear_refs (None where Linux does not offer it).
+    peak_rss_mb: Option<f64>,
+}
+
+/// A `/proc/self/status` field in MiB (`VmRSS`, `VmHWM`).
+fn proc_status_mb(key: &str) -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with(key))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}
+
+/// Resets the process's peak resident memory to its current value (Linux >= 4.0).
+fn reset_peak_rss() -> bool {
+    std::fs::write("/proc/self/clear_refs", "5").is_ok()
 }
 
 fn plan(args: PlanArgs) -> Result<()> {
@@ -425,6 +445,8 @@ fn plan(args: PlanArgs) -> Result<()> {
                     };
                     let mut state = planner.start_episode(0);
                     let o = vec![0.1f32; obs];
+                    let rss_before_mb = proc_status_mb("VmRSS:");
+                    let can_reset = reset_peak_rss();
                     pool.install(|| planner.plan(&o, &mut state))?;
                     counter.store(0, Ordering::Relaxed);
                     let t = Instant::now();
@@ -432,6 +454,16 @@ fn plan(args: PlanArgs) -> Result<()> {
                         std::hint::black_box(pool.install(|| planner.plan(&o, &mut state)))?;
                     }
                     let secs = t.elapsed().as_secs_f64() / args.steps as f64;
+                    let peak_rss_mb = can_reset.then(|| proc_status_mb("VmHWM:")).flatten();
+                    let sizes = lmbope::planner::PlanSizes {
+                        state_dim: model.state_dim(),
+                        obs_dim: obs,
+                        act_dim: act,
+                        widest_layer: h,
+                        rows_per_rollout: k_q,
+                    };
+                    let estimated_buffer_mb =
+                        planner.cfg.buffer_bytes(&sizes) as f64 * threads as f64 / (1 << 20) as f64;
                     let flop = 2.0 * counter.load(Ordering::Relaxed) as f64 / args.steps as f64;
                     let gflops = flop / secs / 1e9;
                     let fig = PlanFigure {
@@ -446,10 +478,13 @@ fn plan(args: PlanArgs) -> Result<()> {
                         mflop_per_step: flop / 1e6,
                         gflop_per_sec: gflops,
                         fraction_of_gemm_peak: gflops / peak_gflops,
+                        estimated_buffer_mb,
+                        rss_before_mb,
+                        peak_rss_mb,
                     };
                     if !args.json {
                         println!(
-                            "{:<22} N {:>5} H {:>3} thr {}: {:>8.2} ms/step {:>7.1} Hz {:>8.1} MFLOP {:>6.1} GFLOP/s ({:.0}% of GEMM peak {:.1})",
+                            "{:<22} N {:>5} H {:>3} thr {}: {:>8.2} ms/step {:>7.1} Hz {:>8.1} MFLOP {:>6.1} GFLOP/s ({:.0}% of GEMM peak {:.1}), peak RSS {} MiB (buffers est. {:.1} MiB)",
                             fig.model,
                             n,
                             hz,
@@ -459,7 +494,9 @@ fn plan(args: PlanArgs) -> Result<()> {
                             fig.mflop_per_step,
                             gflops,
                             100.0 * fig.fraction_of_gemm_peak,
-                            peak_gflops
+                            peak_gflops,
+                            fig.peak_rss_mb.map_or("?".into(), |m| format!("{m:.1}")),
+                            fig.estimated_buffer_mb
                         );
                     }
                     figures.push(fig);

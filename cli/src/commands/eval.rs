@@ -6,7 +6,7 @@ use anyhow::Result;
 use clap::Args;
 use lmbope::algo::agent::LoadedRun;
 use lmbope::eval::EpisodeResult;
-use lmbope::eval::trained::{EvalConfig, EvalObserver, evaluate_run};
+use lmbope::eval::trained::{EvalConfig, EvalObserver, evaluate_into};
 
 /// Prints a line per finished episode.
 struct PrintEpisodes {
@@ -76,6 +76,9 @@ pub struct EvalArgs {
     /// Print the summary as JSON.
     #[arg(long)]
     json: bool,
+    /// Limit in MiB on the planner's buffers of the episodes that run at once.
+    #[arg(long, default_value_t = lmbope::planner::DEFAULT_MEMORY_LIMIT_MB)]
+    memory_limit_mb: u64,
 }
 
 /// Runs `eval`.
@@ -120,12 +123,12 @@ pub fn run(a: EvalArgs) -> Result<()> {
         reward_in_rollouts: true,
         max_steps: a.max_steps,
         planner: Some(planner),
-        log_dir: Some(out.join("episodes")),
+        log_dir: None,
+        memory_limit_mb: a.memory_limit_mb,
     };
-    let s = evaluate_run(&run, &cfg, &PrintEpisodes { quiet: a.json })?;
-    let json = serde_json::to_string_pretty(&s)?;
-    lmbope::algo::checkpoint::write_atomic(&out.join("eval.json"), json.as_bytes())?;
+    let s = evaluate_into(&run, &cfg, &out, &PrintEpisodes { quiet: a.json })?;
     if a.json {
+        let json = serde_json::to_string_pretty(&s)?;
         println!("{json}");
     } else {
         println!(

@@ -49,6 +49,10 @@ pub struct TrainArgs {
     /// No progress bars (logs one line per stage).
     #[arg(long)]
     quiet: bool,
+    /// Limit in MiB on the planner's buffers of one evaluation episode with the run's planner
+    /// settings, checked before training.
+    #[arg(long, default_value_t = lmbope::planner::DEFAULT_MEMORY_LIMIT_MB)]
+    memory_limit_mb: u64,
 }
 
 /// Parses a reward override name.
@@ -112,6 +116,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
         config,
         extrinsic,
         cache: a.cache.clone(),
+        memory_limit_mb: a.memory_limit_mb,
     };
     validate(&input).map_err(anyhow::Error::msg)?;
     let start = std::time::Instant::now();
@@ -142,6 +147,11 @@ pub fn run(a: TrainArgs) -> Result<()> {
             }
         }
         TrainEvent::Cached { stage } => eprintln!("{stage}: taken from the cache"),
+        TrainEvent::Damaged { stage, detail } => {
+            eprintln!(
+                "{stage}: the finished stage's file failed its check, training again: {detail}"
+            )
+        }
         TrainEvent::Done { stage, secs } => {
             if let Some(b) = bar.take() {
                 b.finish();
