@@ -107,6 +107,16 @@ fn experiment_runs_resumes_shards_and_records() {
     let d = t.path();
     let file = tiny_experiment(d);
     let full = d.join("full");
+    // Zero episodes or steps would write 0-episode results that count as finished cells.
+    for (flag, key) in [
+        ("--episodes", "eval.episodes = 0"),
+        ("--max-steps", "eval.max_steps = 0"),
+    ] {
+        let e =
+            crate::util::lmbope_err(&["experiment", "run", s(&file), "--out", s(&full), flag, "0"]);
+        assert!(e.contains(key), "{e}");
+        assert!(!full.join("cells").exists(), "no cell was started");
+    }
     lmbope_ok(&["experiment", "run", s(&file), "--out", s(&full)]);
     let first = results(&full);
     assert_eq!(first.len(), 8, "2 variants x 2 values x 2 seeds: {first:?}");

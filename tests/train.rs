@@ -339,3 +339,130 @@ fn reference_onnx_actor_acts_as_its_safetensors_twin() {
     ]);
     assert!(out.contains("\"algo\": \"mbop-e\""), "{out}");
 }
+
+/// Issue 12's probes from the command line: every bad setting is refused naming its key
+/// before work starts, a damaged stage is retrained on resume, evaluations record their
+/// settings and replace old logs, messages name the path.
+#[test]
+fn settings_are_checked_before_work_from_the_command_line() {
+    let t = tempfile::tempdir().expect("tmp");
+    let d = t.path();
+    setup(d);
+    let (data, cfg, run) = (p(d, "data.hdf5"), p(d, "tiny.toml"), p(d, "run"));
+    let train = |config: &str, extra: &[&str]| {
+        let mut v = vec![
+            "train",
+            "--dataset",
+            &data,
+            "--task",
+            "hopper",
+            "--algo",
+            "l-mbop",
+            "--config",
+            config,
+            "--out",
+            &run,
+            "--quiet",
+        ];
+        v.extend(extra);
+        v.iter().map(|s| s.to_string()).collect::<Vec<_>>()
+    };
+    fn args(v: &[String]) -> Vec<&str> {
+        v.iter().map(String::as_str).collect()
+    }
+    std::fs::write(d.join("nan.toml"), format!("{TINY}\nkappa = nan\n")).expect("write");
+    let e = lmbope_err(&args(&train(&p(d, "nan.toml"), &[])));
+    assert!(
+        e.contains("nan.toml") && e.contains("planner.kappa = NaN"),
+        "{e}"
+    );
+    assert!(!d.join("run/run.json").exists(), "nothing written");
+    lmbope_ok(&args(&train(&cfg, &[])));
+    let e = lmbope_err(&args(&train(&cfg, &["--seed", "3"])));
+    assert!(e.contains("config.seed: 0 -> 3"), "{e}");
+    for (flag, value, key) in [
+        ("--episodes", "0", "episodes = 0"),
+        ("--max-steps", "0", "max_steps = 0"),
+        ("--threads", "0", "threads = 0"),
+        ("--kappa", "nan", "planner.kappa = NaN"),
+        ("--beta", "2", "planner.beta = 2"),
+        ("--rollouts", "0", "planner.rollouts = 0"),
+        ("--horizon", "0", "planner.horizon = 0"),
+        ("--k-q", "0", "arms.k_q = 0"),
+        ("--rollouts", "100000000", "MiB"),
+    ] {
+        let e = lmbope_err(&["eval", &run, flag, value]);
+        assert!(e.contains(key), "{flag} {value}: {e}");
+    }
+    assert!(!d.join("run/eval/eval.json").exists(), "no phantom result");
+    // A truncated stage file: refused by eval with its path, retrained by train.
+    let bc = d.join("run/bc.safetensors");
+    let bytes = std::fs::read(&bc).expect("bc");
+    std::fs::write(&bc, &bytes[..bytes.len() / 2]).expect("truncate");
+    let e = lmbope_err(&["eval", &run, "--episodes", "1"]);
+    assert!(e.contains("bc.safetensors"), "{e}");
+    let out = crate::util::lmbope(&args(&train(&cfg, &[])));
+    let log = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.success() && log.contains("bc: the finished stage's file failed"),
+        "{log}"
+    );
+    // Logs of an earlier evaluation go; the summary records the settings.
+    lmbope_ok(&["eval", &run, "--episodes", "3", "--max-steps", "5"]);
+    let json = lmbope_ok(&[
+        "eval",
+        &run,
+        "--episodes",
+        "1",
+        "--max-steps",
+        "6",
+        "--kappa",
+        "1.5",
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(&json).expect("json");
+    assert_eq!(v["settings"]["max_steps"], 6);
+    assert_eq!(v["settings"]["planner"]["kappa"], 1.5);
+    let logs = std::fs::read_dir(d.join("run/eval/episodes"))
+        .expect("logs")
+        .count();
+    assert_eq!(logs, 1);
+    // An output folder that cannot be made is named as such (it read "MuJoCo model").
+    std::fs::write(d.join("file"), "x").expect("write");
+    let bad_out = p(d, "file/eval");
+    let e = lmbope_err(&["eval", &run, "--episodes", "1", "--out", &bad_out]);
+    assert!(
+        e.contains("file/eval") && e.contains("output folder"),
+        "{e}"
+    );
+    assert!(!e.contains("MuJoCo"), "{e}");
+}
+
+#[test]
+fn bench_plan_reports_peak_memory_per_cell() {
+    let out = lmbope_ok(&[
+        "bench",
+        "plan",
+        "--rollouts",
+        "20",
+        "--horizons",
+        "2",
+        "--threads",
+        "1",
+        "--steps",
+        "1",
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(&out).expect("json");
+    let cells = v["cells"].as_array().expect("cells");
+    assert_eq!(cells.len(), 2);
+    for c in cells {
+        assert!(
+            c["estimated_buffer_mb"].as_f64().is_some_and(|m| m > 0.0),
+            "{c}"
+        );
+        if std::path::Path::new("/proc/self/clear_refs").exists() {
+            assert!(c["peak_rss_mb"].as_f64().is_some_and(|m| m > 0.0), "{c}");
+        }
+    }
+}

@@ -245,3 +245,259 @@ fn runs_share_stages_through_the_cache() {
     .expect("trains");
     assert_eq!(n, 0);
 }
+
+/// Issue 12's probes of the training settings: each value outside its range is refused by
+/// name with its range, from a config file (where `train` used to accept it, or panic later).
+#[test]
+fn every_setting_outside_its_range_is_refused_by_key() {
+    let table: [(&str, &str, &str); 22] = [
+        ("[planner]\nkappa = nan", "planner.kappa", "finite"),
+        ("[planner]\nkappa = inf", "planner.kappa", "finite"),
+        ("[planner]\nkappa = -1.0", "planner.kappa", ">= 0"),
+        ("[planner]\nrollouts = 0", "planner.rollouts", ">= 1"),
+        ("[planner]\nhorizon = 0", "planner.horizon", ">= 1"),
+        ("[planner]\nbeta = 1.5", "planner.beta", "[0, 1]"),
+        ("[planner]\nbeta = nan", "planner.beta", "[0, 1]"),
+        (
+            "[planner]\nprune_keep_fraction = 0.0",
+            "planner.prune_keep_fraction",
+            "(0, 1]",
+        ),
+        ("[arms]\nk_q = 0", "arms.k_q", ">= 1"),
+        ("[arms]\nsigma_m = -0.5", "arms.sigma_m", ">= 0"),
+        ("[arms]\nvalue_samples = 0", "arms.value_samples", ">= 1"),
+        ("[bc]\nlearning_rate = 0.0", "bc.learning_rate", "> 0"),
+        ("[bc]\nmax_epochs = 0", "bc.max_epochs", ">= 1"),
+        (
+            "[bc]\nvalidation_fraction = 1.5",
+            "bc.validation_fraction",
+            "(0, 1)",
+        ),
+        ("[bc]\nbatch_size = 0", "bc.batch_size", ">= 1"),
+        ("[bc]\nnll_beta = 2.0", "bc.nll_beta", "[0, 1]"),
+        ("[fqe]\ngamma = 1.5", "fqe.gamma", "[0, 1)"),
+        ("[fqe]\nmax_steps = 0", "fqe.max_steps", ">= 1"),
+        ("[fqe]\ntau = 0.0", "fqe.tau", "(0, 1]"),
+        ("[value]\ngamma = 1.5", "value.gamma", "[0, 1]"),
+        ("[latent]\nlatent_dim = 0", "latent.latent_dim", ">= 1"),
+        (
+            "[ensemble.fit]\nhidden = [64, 0]",
+            "ensemble.fit.hidden",
+            ">= 1",
+        ),
+    ];
+    for (text, key, range) in table {
+        let e = TrainConfig::from_toml(Algo::LMbopE, text, "probe.toml")
+            .expect_err(&format!("{text} is refused"));
+        assert!(
+            e.contains("probe.toml") && e.contains(&format!("{key} = ")) && e.contains(range),
+            "{text}: {e}"
+        );
+    }
+    // Every problem is named at once, not the first only.
+    let e = TrainConfig::from_toml(Algo::Mbop, "[planner]\nrollouts = 0\nhorizon = 0", "x")
+        .expect_err("two");
+    assert!(
+        e.contains("2 settings") && e.contains("planner.horizon"),
+        "{e}"
+    );
+    // A value of the wrong type names its line and key.
+    let e = TrainConfig::from_toml(Algo::Mbop, "[planner]\nrollouts = \"8\"", "t.toml")
+        .expect_err("type");
+    assert!(
+        e.contains("t.toml") && e.contains("line 2") && e.contains("rollouts"),
+        "{e}"
+    );
+}
+
+/// A config set in code (not read from a file) is checked by `train_run` itself: nothing
+/// invalid reaches `run.json`, where a NaN would be written as null and lock the run.
+#[test]
+fn train_run_refuses_invalid_settings_before_writing_anything() {
+    let ds = hopper_random(2, 10);
+    let root = tempfile::tempdir().expect("tmp");
+    let mut inp = input(&ds, Algo::LMbop);
+    inp.config.planner.kappa = f64::NAN;
+    let e = train_run(&inp, &root.path().join("r"), &mut |_| {})
+        .expect_err("refused")
+        .to_string();
+    assert!(e.contains("planner.kappa = NaN"), "{e}");
+    assert!(!root.path().join("r").join("run.json").exists());
+    // A planner whose buffers exceed the limit is refused with the estimate.
+    let mut big = input(&ds, Algo::LMbop);
+    big.config.planner.rollouts = 1_000_000;
+    big.config.latent.hidden = vec![256, 256];
+    let e = validate(&big).expect_err("too big");
+    assert!(
+        e.contains("planner.rollouts") && e.contains("MiB") && e.contains("4096"),
+        "{e}"
+    );
+    big.memory_limit_mb = 1 << 20;
+    validate(&big).expect("within a raised limit");
+}
+
+/// A damaged stage file is trained again on resume (and what read the old model with it),
+/// and refused with its path at loading.
+#[test]
+fn damaged_stage_files_are_retrained_on_resume_and_refused_on_load() {
+    let ds = hopper_random(4, 30);
+    let root = tempfile::tempdir().expect("tmp");
+    let inp = input(&ds, Algo::LMbop);
+    let dir = root.path().join("r");
+    let m = train_run(&inp, &dir, &mut |_| {}).expect("trains");
+    let bc = component_path(&dir, "bc");
+    let len = std::fs::metadata(&bc).expect("bc").len();
+    std::fs::OpenOptions::new()
+        .write(true)
+        .open(&bc)
+        .and_then(|f| f.set_len(len / 2))
+        .expect("truncate");
+    let e = LoadedRun::load(&dir).err().expect("refused").to_string();
+    assert!(e.contains("bc.safetensors"), "{e}");
+    let events = |dir: &std::path::Path| {
+        let mut ev = Vec::new();
+        train_run(&inp, dir, &mut |e| match e {
+            train::TrainEvent::Damaged { stage, .. } => ev.push(format!("damaged {stage}")),
+            train::TrainEvent::Start { stage, .. } => ev.push(format!("train {stage}")),
+            _ => {}
+        })
+        .expect("resumes");
+        ev
+    };
+    assert_eq!(events(&dir), ["damaged bc", "train bc"]);
+    LoadedRun::load(&dir).expect("usable again");
+    // Non-finite weights with a matching checksum: refused as well.
+    let mut c = Component::read(&dir, "q_b", &m).expect("q_b");
+    c.tensors[0].data[0] = f32::NAN;
+    c.write(&dir, "q_b", &m).expect("write");
+    let e = LoadedRun::load(&dir).err().expect("refused").to_string();
+    assert!(
+        e.contains("q_b.safetensors") && e.contains("non-finite"),
+        "{e}"
+    );
+    // One flipped value: the checksum finds it. A new latent model makes BC and Q_b stale.
+    let latent = component_path(&dir, "latent");
+    let mut bytes = std::fs::read(&latent).expect("latent");
+    let last = bytes.len() - 4;
+    bytes[last] ^= 0x01;
+    std::fs::write(&latent, bytes).expect("write");
+    let e = LoadedRun::load(&dir).err().expect("refused").to_string();
+    assert!(
+        e.contains("latent.safetensors") && e.contains("checksum"),
+        "{e}"
+    );
+    assert_eq!(
+        events(&dir),
+        ["damaged latent", "train latent", "train bc", "train q_b"]
+    );
+}
+
+/// Two runs in one directory: the refusal names the keys that differ.
+#[test]
+fn a_directory_of_another_run_names_the_keys_that_differ() {
+    let ds = hopper_random(2, 10);
+    let root = tempfile::tempdir().expect("tmp");
+    train_run(&input(&ds, Algo::Bc), root.path(), &mut |_| {}).expect("trains");
+    let mut other = input(&ds, Algo::Bc);
+    other.config.planner.kappa = 2.0;
+    let e = train_run(&other, root.path(), &mut |_| {})
+        .expect_err("refused")
+        .to_string();
+    assert!(e.contains("config.planner.kappa: 3.0 -> 2.0"), "{e}");
+}
+
+/// The evaluation's settings are checked first and recorded in the summary; an evaluation
+/// into a folder replaces its old episode logs.
+#[test]
+fn evaluation_settings_are_checked_recorded_and_logs_replaced() {
+    use crate::eval::trained::evaluate_into;
+    let ds = hopper_random(4, 30);
+    let root = tempfile::tempdir().expect("tmp");
+    let dir = root.path().join("r");
+    train_run(&input(&ds, Algo::LMbop), &dir, &mut |_| {}).expect("trains");
+    let run = LoadedRun::load(&dir).expect("loads");
+    let bad: [(EvalConfig, &str); 5] = [
+        (
+            EvalConfig {
+                episodes: 0,
+                ..eval_cfg()
+            },
+            "episodes = 0",
+        ),
+        (
+            EvalConfig {
+                threads: 0,
+                ..eval_cfg()
+            },
+            "threads = 0",
+        ),
+        (
+            EvalConfig {
+                max_steps: Some(0),
+                ..eval_cfg()
+            },
+            "max_steps = 0",
+        ),
+        (
+            EvalConfig {
+                planner: Some(crate::planner::PlannerConfig {
+                    kappa: f64::INFINITY,
+                    ..Default::default()
+                }),
+                ..eval_cfg()
+            },
+            "planner.kappa = inf",
+        ),
+        (
+            EvalConfig {
+                memory_limit_mb: 0,
+                ..eval_cfg()
+            },
+            "memory_limit_mb = 0",
+        ),
+    ];
+    let out = root.path().join("eval");
+    for (cfg, key) in bad {
+        let e = evaluate_into(&run, &cfg, &out, &NoObserver)
+            .expect_err(key)
+            .to_string();
+        assert!(e.contains(key), "{key}: {e}");
+    }
+    assert!(!out.join("eval.json").exists(), "nothing written");
+    let e = evaluate_run(
+        &run,
+        &EvalConfig {
+            planner: Some(crate::planner::PlannerConfig {
+                rollouts: 50_000_000,
+                ..run.manifest.config.planner.clone()
+            }),
+            ..eval_cfg()
+        },
+        &NoObserver,
+    )
+    .expect_err("over the memory limit")
+    .to_string();
+    assert!(e.contains("MiB") && e.contains("planner.rollouts"), "{e}");
+    let three = EvalConfig {
+        episodes: 3,
+        ..eval_cfg()
+    };
+    evaluate_into(&run, &three, &out, &NoObserver).expect("three");
+    let logs = |d: &std::path::Path| std::fs::read_dir(d.join("episodes")).expect("logs").count();
+    assert_eq!(logs(&out), 3);
+    let one = EvalConfig {
+        episodes: 1,
+        max_steps: Some(7),
+        ..eval_cfg()
+    };
+    let s = evaluate_into(&run, &one, &out, &NoObserver).expect("one");
+    assert_eq!(logs(&out), 1, "the old logs went");
+    assert!(!out.join("episodes.partial").exists());
+    let text = std::fs::read_to_string(out.join("eval.json")).expect("summary");
+    let v: serde_json::Value = serde_json::from_str(&text).expect("json");
+    assert_eq!(v["settings"]["episodes"], 1);
+    assert_eq!(v["settings"]["max_steps"], 7);
+    assert_eq!(v["settings"]["planner"]["rollouts"], 8);
+    assert_eq!(v["settings"]["arms"]["k_q"], 1);
+    assert_eq!(s.settings.seed, 1000);
+}

@@ -321,10 +321,7 @@ pub fn train_run(
     let manifest = manifest_of(input);
     // Nothing invalid may reach run.json: a NaN would be written as null and make the run
     // unreadable.
-    validate(input).map_err(|detail| RunError::Mismatch {
-        file: RunManifest::path(dir).display().to_string(),
-        detail,
-    })?;
+    validate(input).map_err(RunError::Named)?;
     if RunManifest::path(dir).exists() {
         let old = RunManifest::read(dir)?;
         if old != manifest {
@@ -359,10 +356,8 @@ pub fn train_run(
         let intact =
             ExtrinsicPolicy::load(&p).is_ok_and(|c| c.fingerprint() == actor.fingerprint());
         if !intact {
-            actor.save(&p).map_err(|detail| RunError::Io {
-                file: p.display().to_string(),
-                detail,
-            })?;
+            // The writer's messages name the file.
+            actor.save(&p).map_err(RunError::Named)?;
         }
     }
     // Cache keys: the data's fingerprint, then per stage its config and upstream keys.

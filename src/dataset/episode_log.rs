@@ -302,4 +302,22 @@ mod tests {
         assert_eq!(log.summary, Some(summary));
         let _ = std::fs::remove_dir_all(dir);
     }
+
+    #[test]
+    fn a_full_disk_is_named_and_an_unfinished_log_leaves_no_temporary_file() {
+        let full = mcap::McapError::Io(std::io::Error::from(std::io::ErrorKind::StorageFull));
+        let d = mcap_detail(&full);
+        assert!(d.contains("disk is full"), "{d}");
+        assert!(!d.contains("compression stream"), "{d}");
+        let dir = tempfile::tempdir().expect("tmp");
+        let path = dir.path().join("ep.mcap");
+        let w = EpisodeLogWriter::create(&path, "hopper", 0.008).expect("create");
+        assert_eq!(std::fs::read_dir(dir.path()).expect("dir").count(), 1);
+        drop(w);
+        assert_eq!(
+            std::fs::read_dir(dir.path()).expect("dir").count(),
+            0,
+            "the temporary file went with the writer"
+        );
+    }
 }

@@ -26,7 +26,6 @@
 //! episodes = 10
 //! ```
 
-use crate::validation::{Checker, Validate};
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
@@ -35,6 +34,7 @@ use super::Cell;
 use crate::algo::{Algo, TrainConfig};
 use crate::dataset::{Dataset, ReadOptions};
 use crate::task::RewardOverride;
+use crate::validation::{Checker, Validate};
 
 /// What the experiment's figure is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]

@@ -212,6 +212,12 @@ pub fn run_experiment(
     sink: &dyn CellSink,
     on_event: &mut dyn FnMut(ExperimentEvent<'_>),
 ) -> Result<Vec<CellResult>, ExperimentError> {
+    // The evaluation settings again: the command line may have changed them after parsing.
+    let mut check = crate::validation::Checker::new();
+    check.section("eval", &exp.eval);
+    check
+        .finish()
+        .map_err(|e| ExperimentError::File(format!("{}: {e}", exp.name)))?;
     let cells: Vec<Cell> = exp
         .cells()
         .into_iter()

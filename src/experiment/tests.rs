@@ -53,6 +53,25 @@ fn bad_files_name_the_problem() {
     let e = ExperimentFile::parse(&bad, "t.toml").expect("parses");
     let err = e.config_of(&e.cells()[0]).expect_err("unknown swept key");
     assert!(err.contains("sigma_mm"), "{err}");
+    // Evaluation settings outside their ranges (a 0-episode cell used to count as done).
+    for (line, key) in [
+        ("episodes = 0", "eval.episodes = 0"),
+        ("threads = 0", "eval.threads = 0"),
+        ("max_steps = 0", "eval.max_steps = 0"),
+    ] {
+        let bad = FILE.replace(
+            "values = [0.5, 2.0]",
+            &format!("values = [0.5, 2.0]\n[eval]\n{line}"),
+        );
+        let e = ExperimentFile::parse(&bad, "t.toml").expect_err(line);
+        assert!(e.contains("t.toml") && e.contains(key), "{e}");
+    }
+    // A cell whose config is out of range is refused when its config is made (before any
+    // cell runs: `run_experiment` makes every cell's config first).
+    let bad = FILE.replace("planner = { horizon = 4 }", "planner = { horizon = 0 }");
+    let e = ExperimentFile::parse(&bad, "t.toml").expect("parses");
+    let err = e.config_of(&e.cells()[0]).expect_err("horizon 0");
+    assert!(err.contains("planner.horizon = 0"), "{err}");
     assert!(Shard::parse("2/2").is_err() && Shard::parse("a").is_err());
     assert_eq!(Shard::parse("1/3"), Ok(Shard { index: 1, count: 3 }));
 }

@@ -206,4 +206,24 @@ mod tests {
         );
         let _ = std::fs::remove_dir_all(dir);
     }
+
+    #[test]
+    fn a_failed_write_leaves_no_temporary_file() {
+        let dir = tempfile::tempdir().expect("tmp");
+        // The rename fails: the target is a directory that is not empty.
+        let target = dir.path().join("t.safetensors");
+        std::fs::create_dir_all(target.join("x")).expect("dir");
+        let f = TensorFile::default();
+        let e = f.write(&target).expect_err("rename fails");
+        assert!(e.to_string().contains("t.safetensors"), "{e}");
+        let left: Vec<_> = std::fs::read_dir(dir.path())
+            .expect("dir")
+            .map(|e| e.expect("entry").file_name())
+            .collect();
+        assert_eq!(left, ["t.safetensors"], "only the directory remains");
+        let p = dir.path().join("run.json");
+        std::fs::create_dir_all(p.join("x")).expect("dir");
+        assert!(crate::algo::checkpoint::write_atomic(&p, b"{}").is_err());
+        assert!(!dir.path().join("run.partial").exists());
+    }
 }
