@@ -400,7 +400,7 @@ fn settings_are_checked_before_work_from_the_command_line() {
     let bytes = std::fs::read(&bc).expect("bc");
     std::fs::write(&bc, &bytes[..bytes.len() / 2]).expect("truncate");
     let e = lmbope_err(&["eval", &run, "--episodes", "1"]);
-    assert!(e.contains("bc.safetensors"), "{e}");
+    assert_eq!(e.matches("bc.safetensors").count(), 1, "the path once: {e}");
     let out = crate::util::lmbope(&args(&train(&cfg, &[])));
     let log = String::from_utf8_lossy(&out.stderr);
     assert!(

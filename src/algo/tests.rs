@@ -501,3 +501,20 @@ fn evaluation_settings_are_checked_recorded_and_logs_replaced() {
     assert_eq!(v["settings"]["arms"]["k_q"], 1);
     assert_eq!(s.settings.seed, 1000);
 }
+
+/// A training that diverges stops with an error naming the stage; no file of NaN weights is
+/// left for later loads to trip over.
+#[test]
+fn a_diverged_stage_is_an_error_not_a_file() {
+    let ds = hopper_random(4, 30);
+    let root = tempfile::tempdir().expect("tmp");
+    let mut inp = input(&ds, Algo::Bc);
+    // Adam's first step moves each weight by about the rate: 3e38 overflows f32 at once.
+    inp.config.bc.learning_rate = 3e38;
+    inp.config.bc.max_epochs = 3;
+    let e = train_run(&inp, root.path(), &mut |_| {})
+        .expect_err("diverges")
+        .to_string();
+    assert!(e.contains("stage bc") && e.contains("diverged"), "{e}");
+    assert!(!component_path(root.path(), "bc").exists());
+}

@@ -292,6 +292,13 @@ fn run_stage(
     });
     let start = Instant::now();
     let (c, curve) = work(&mut |loss| on_event(TrainEvent::Epoch { stage: name, loss }))?;
+    // A diverged training is an error here, not a file that every later load refuses.
+    super::checkpoint::verify_tensors(&c.tensors, &Default::default()).map_err(|detail| {
+        RunError::Named(format!(
+            "stage {name} produced unusable weights ({detail}); its training diverged: lower \
+             its learning rate"
+        ))
+    })?;
     write_curve(dir, name, &curve)?;
     c.write(dir, name, manifest)?;
     if let Some(slot) = &cache {
