@@ -7,6 +7,7 @@
 
 pub mod algo;
 pub mod dataset;
+pub mod diff;
 pub mod eval;
 pub mod experiment;
 pub mod generate;

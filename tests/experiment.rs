@@ -304,3 +304,132 @@ fn the_demo_experiment_runs_at_a_tiny_size_and_its_recordings_hold_every_entity(
         );
     }
 }
+
+/// Issue 11: cells keyed by what they depend on. A changed file over an old folder is refused
+/// naming the cells and keys (the folder's copy of the file untouched), `--rerun-changed`
+/// reruns exactly those (keeping the trained runs when only evaluation settings changed), the
+/// report leaves stale cells out by name, every result and recording carries its provenance,
+/// and `experiment diff` names the keys that differ between two folders.
+#[test]
+fn changed_cells_are_refused_rerun_on_request_and_diffed() {
+    let t = tempfile::tempdir().expect("tmp");
+    let d = t.path();
+    let file = tiny_experiment(d);
+    let out = d.join("out");
+    lmbope_ok(&["experiment", "run", s(&file), "--out", s(&out)]);
+    let first = results(&out);
+    let cell = "hmr__mbop__arms.sigma_m-0.5__seed0";
+    let result = |o: &Path| -> serde_json::Value {
+        let p = o.join("cells").join(cell).join("result.json");
+        serde_json::from_str(&std::fs::read_to_string(p).expect("result")).expect("json")
+    };
+    let r = result(&out);
+    let prov = &r["provenance"];
+    let commit = prov["git_commit"].as_str().expect("commit");
+    assert!(commit.len() == 40 || commit == "unknown", "{prov}");
+    assert!(
+        prov["command_line"]
+            .as_array()
+            .is_some_and(|a| a.iter().any(|x| x == "experiment")),
+        "{prov}"
+    );
+    assert!(
+        prov["started"].as_str().is_some_and(|t| t.ends_with('Z')),
+        "{prov}"
+    );
+    assert_eq!(r["inputs"]["config"]["planner"]["horizon"], 3);
+    assert_eq!(r["inputs"]["eval"]["episodes"], 2);
+    assert!(r["inputs"]["dataset"]["fingerprint"].as_str().is_some());
+    if let Some(e) = entities(&out.join("cells").join(cell).join("recording.rrd")) {
+        let names = e["entities"].as_object().expect("entities");
+        assert!(
+            names.contains_key("/__properties/provenance")
+                && names.contains_key("/__properties/inputs"),
+            "{e}"
+        );
+    }
+    // A changed default: refused, naming cells and keys; nothing changes in the folder.
+    let text = std::fs::read_to_string(&file).expect("file");
+    std::fs::write(&file, text.replace("horizon = 3", "horizon = 4")).expect("write");
+    let e = crate::util::lmbope_err(&["experiment", "run", s(&file), "--out", s(&out)]);
+    assert!(
+        e.contains("8 finished cell(s)")
+            && e.contains(cell)
+            && e.contains("config.planner.horizon: 3 -> 4")
+            && e.contains("--rerun-changed"),
+        "{e}"
+    );
+    let copy = std::fs::read_to_string(out.join("experiment.toml")).expect("copy");
+    assert!(copy.contains("horizon = 3"), "the old copy stays");
+    assert_eq!(results(&out), first);
+    // The report of the new file over the old folder: no cell mixed in silently.
+    let rep = crate::util::lmbope(&["experiment", "report", s(&out), "--file", s(&file)]);
+    let warn = String::from_utf8_lossy(&rep.stderr);
+    assert!(
+        rep.status.success() && warn.contains("8 finished cell(s) left out"),
+        "{warn}"
+    );
+    let md = std::fs::read_to_string(out.join("report.md")).expect("report");
+    assert!(
+        md.contains("0 of 8 cells finished") && md.contains(cell),
+        "{md}"
+    );
+    // --rerun-changed: every cell again, now at horizon 4.
+    let old = d.join("old");
+    copy_dir(&out, &old);
+    lmbope_ok(&[
+        "experiment",
+        "run",
+        s(&file),
+        "--out",
+        s(&out),
+        "--rerun-changed",
+    ]);
+    assert_eq!(result(&out)["inputs"]["config"]["planner"]["horizon"], 4);
+    assert_eq!(results(&out).len(), 8);
+    // Only the evaluation changes: the trained runs stay.
+    let stage = out.join("cells").join(cell).join("run/bc.safetensors");
+    let before = std::fs::metadata(&stage)
+        .and_then(|m| m.modified())
+        .expect("mtime");
+    let text = std::fs::read_to_string(&file).expect("file");
+    std::fs::write(&file, text.replace("episodes = 2", "episodes = 1")).expect("write");
+    lmbope_ok(&[
+        "experiment",
+        "run",
+        s(&file),
+        "--out",
+        s(&out),
+        "--rerun-changed",
+    ]);
+    let after = std::fs::metadata(&stage)
+        .and_then(|m| m.modified())
+        .expect("mtime");
+    assert_eq!(before, after, "the run was not trained again");
+    assert_eq!(
+        result(&out)["summary"]["episodes"].as_array().map(Vec::len),
+        Some(1)
+    );
+    // Two folders compared.
+    let diff = lmbope_ok(&["experiment", "diff", s(&old), s(&out)]);
+    assert!(
+        diff.contains("8 differ")
+            && diff.contains("inputs.config.planner.horizon (8 cells)")
+            && diff.contains("inputs.eval.episodes (8 cells)"),
+        "{diff}"
+    );
+    let per_cell = lmbope_ok(&["experiment", "diff", s(&old), s(&out), "--cells"]);
+    assert!(per_cell.contains(&format!("{cell}:")), "{per_cell}");
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).expect("mkdir");
+    for e in std::fs::read_dir(from).expect("dir").flatten() {
+        let target = to.join(e.file_name());
+        if e.path().is_dir() {
+            copy_dir(&e.path(), &target);
+        } else {
+            std::fs::copy(e.path(), &target).expect("copy");
+        }
+    }
+}

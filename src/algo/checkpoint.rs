@@ -174,38 +174,7 @@ pub fn verify_tensors(
 /// The keys whose values differ between two manifests, as `key: OLD -> NEW` (dotted JSON
 /// paths, `config.planner.kappa`).
 pub fn differing_keys(old: &RunManifest, new: &RunManifest) -> Vec<String> {
-    fn walk(path: &str, a: &serde_json::Value, b: &serde_json::Value, out: &mut Vec<String>) {
-        use serde_json::Value::Object;
-        match (a, b) {
-            (Object(x), Object(y)) => {
-                let mut keys: Vec<&String> = x.keys().chain(y.keys()).collect();
-                keys.sort();
-                keys.dedup();
-                let null = serde_json::Value::Null;
-                for k in keys {
-                    let p = if path.is_empty() {
-                        k.clone()
-                    } else {
-                        format!("{path}.{k}")
-                    };
-                    walk(
-                        &p,
-                        x.get(k).unwrap_or(&null),
-                        y.get(k).unwrap_or(&null),
-                        out,
-                    );
-                }
-            }
-            _ if a != b => out.push(format!("{path}: {a} -> {b}")),
-            _ => {}
-        }
-    }
-    let mut out = Vec::new();
-    match (serde_json::to_value(old), serde_json::to_value(new)) {
-        (Ok(a), Ok(b)) => walk("", &a, &b, &mut out),
-        _ => out.push("(the manifests do not serialise)".into()),
-    }
-    out
+    crate::diff::differing_keys(old, new)
 }
 
 impl RunManifest {

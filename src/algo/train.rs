@@ -216,6 +216,17 @@ pub fn fnv1a(bytes: &[u8]) -> u64 {
     })
 }
 
+/// A fingerprint of a dataset's transitions (observations, actions, rewards, terminations)
+/// and their count: `HASH-N`. Cache keys and experiment cells start from it.
+pub fn data_fingerprint(t: &Transitions) -> String {
+    let mut b = Vec::with_capacity(4 * (t.len() * (t.act_dim + 1) + t.obs.len()));
+    for v in t.obs.iter().chain(&t.actions).chain(&t.rewards) {
+        b.extend_from_slice(&v.to_le_bytes());
+    }
+    b.extend(t.terminated.iter().map(|&x| x as u8));
+    format!("{:016x}-{}", fnv1a(&b), t.len())
+}
+
 /// A config section as JSON, for cache keys.
 fn json<T: serde::Serialize>(v: &T) -> String {
     serde_json::to_string(v).unwrap_or_default()
@@ -368,14 +379,7 @@ pub fn train_run(
         }
     }
     // Cache keys: the data's fingerprint, then per stage its config and upstream keys.
-    let data_key = {
-        let mut b = Vec::with_capacity(4 * (t.len() * (a + 1) + t.obs.len()));
-        for v in t.obs.iter().chain(&t.actions).chain(&t.rewards) {
-            b.extend_from_slice(&v.to_le_bytes());
-        }
-        b.extend(t.terminated.iter().map(|&x| x as u8));
-        format!("{:016x}-{}", fnv1a(&b), t.len())
-    };
+    let data_key = data_fingerprint(&t);
     let seed = cfg.seed.to_string();
     let relabel = format!("{:?}", cfg.relabel);
     let model_key = if input.algo.latent() {

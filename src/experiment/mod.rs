@@ -7,7 +7,10 @@
 //! The runner knows nothing of recordings: a [`CellSink`] gets an observer per cell (the CLI
 //! passes the Rerun recorder of `viz/`).
 
+pub mod diff;
 mod file;
+pub mod inputs;
+pub mod provenance;
 mod report;
 
 pub use file::{
@@ -28,6 +31,8 @@ use crate::eval::trained::{EvalConfig, EvalObserver, EvalSummary, evaluate_run};
 use crate::eval::{EpisodeResult, StepInfo};
 use crate::planner::StepReport;
 use crate::policy::ExtrinsicPolicy;
+pub use inputs::{CellInputs, ChangedCell, DatasetInputs, EvalInputs, ExtrinsicInputs};
+pub use provenance::{Invocation, Provenance};
 
 /// One cell of the grid.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -60,14 +65,30 @@ pub struct CellResult {
     pub converged_p_t: Option<f64>,
     /// Seconds of training (0 when every stage came from the cache).
     pub train_secs: f64,
+    /// What the result depends on (None in results written before inputs were recorded).
+    #[serde(default)]
+    pub inputs: Option<CellInputs>,
+    /// What produced it (None in results written before provenance was recorded).
+    #[serde(default)]
+    pub provenance: Option<Provenance>,
+}
+
+/// How `run_experiment` treats finished cells, and what it records of its caller.
+#[derive(Debug, Clone, Default)]
+pub struct RunOptions {
+    /// Rerun the finished cells whose inputs no longer match the file (default: refuse).
+    pub rerun_changed: bool,
+    /// The caller's commit and command line, for each result's provenance.
+    pub invocation: Invocation,
 }
 
 /// Where recordings of cells go.
 pub trait CellSink: Sync {
     /// The observer of `cell`'s evaluation.
     fn observer<'a>(&'a self, cell: &'a Cell, dir: &Path) -> Box<dyn EvalObserver + 'a>;
-    /// `cell` finished (its observer is dropped before this call).
-    fn finished(&self, _cell: &Cell, _dir: &Path) {}
+    /// A cell finished, with its result (its observer is dropped before this call): the sink
+    /// may record the result's provenance and inputs before it closes the recording.
+    fn finished(&self, _result: &CellResult, _dir: &Path) {}
 }
 
 /// A sink that records nothing.
@@ -90,6 +111,12 @@ pub enum ExperimentEvent<'a> {
         position: usize,
         /// Cells in this shard.
         total: usize,
+    },
+    /// Every input was read and every finished cell matches the file (or was cleared for a
+    /// rerun); the first cell starts next.
+    InputsChecked {
+        /// Finished cells that will run again (`--rerun-changed`).
+        rerun: &'a [ChangedCell],
     },
     /// A cell was found finished.
     Skipped(&'a Cell),
@@ -114,6 +141,19 @@ pub enum ExperimentError {
     /// Evaluation failed.
     #[error(transparent)]
     Eval(#[from] crate::eval::EvalError),
+    /// Finished cells no longer match the experiment file.
+    #[error(
+        "{} finished cell(s) of {out} no longer match the experiment file (what differs, \
+         stored -> now):{}\nrerun them with --rerun-changed, or choose another --out",
+        changed.len(),
+        inputs::describe_changed(changed, 6)
+    )]
+    Changed {
+        /// The output folder.
+        out: String,
+        /// The cells and what differs.
+        changed: Vec<ChangedCell>,
+    },
     /// Writing a result failed.
     #[error("{file}: {detail}")]
     Io {
@@ -203,12 +243,64 @@ pub fn result_path(out: &Path, cell: &Cell) -> PathBuf {
     out.join("cells").join(&cell.id).join("result.json")
 }
 
-/// Runs the cells of `shard` that have no result yet.
+/// A cell's dataset: the named one, subsampled when the sweep is over `dataset.size`.
+fn cell_dataset<'d>(
+    exp: &ExperimentFile,
+    cell: &Cell,
+    datasets: &'d HashMap<String, Dataset>,
+    sized: &'d mut Option<Dataset>,
+) -> Result<&'d Dataset, ExperimentError> {
+    let ds = datasets
+        .get(&cell.dataset)
+        .ok_or_else(|| ExperimentError::File(format!("no dataset '{}'", cell.dataset)))?;
+    match (&exp.sweep, &cell.sweep_value) {
+        (Some(s), Some(v)) if s.key == "dataset.size" => {
+            let n: usize = v.parse().map_err(|_| {
+                ExperimentError::File(format!(
+                    "{}: sweep value '{v}' of dataset.size is not a number",
+                    exp.name
+                ))
+            })?;
+            Ok(sized.insert(ds.subsample(n, exp.data_seed)))
+        }
+        _ => Ok(ds),
+    }
+}
+
+/// The evaluation settings of `cell` that shape its scores.
+pub(crate) fn eval_inputs(exp: &ExperimentFile, cell: &Cell) -> EvalInputs {
+    let variant = exp.variant(&cell.variant);
+    EvalInputs {
+        episodes: exp.eval.episodes,
+        seed: exp.eval.seed,
+        max_steps: exp.eval.max_steps,
+        reward: variant
+            .as_ref()
+            .and_then(|v| v.eval_reward)
+            .or(exp.eval.reward),
+        reward_in_rollouts: variant.as_ref().is_none_or(|v| v.plan_with_eval_reward),
+    }
+}
+
+/// Reads a finished cell's result.
+pub fn read_result(path: &Path) -> Result<CellResult, ExperimentError> {
+    let io = |detail: String| ExperimentError::Io {
+        file: path.display().to_string(),
+        detail,
+    };
+    let text = std::fs::read_to_string(path).map_err(|e| io(e.to_string()))?;
+    serde_json::from_str(&text).map_err(|e| io(e.to_string()))
+}
+
+/// Runs the cells of `shard` that have no result yet. Every input is read and checked first;
+/// finished cells whose stored inputs differ from what the file makes of them now are refused
+/// ([`ExperimentError::Changed`]) or, with `opts.rerun_changed`, cleared and run again.
 pub fn run_experiment(
     exp: &ExperimentFile,
     base: &Path,
     out: &Path,
     shard: Shard,
+    opts: &RunOptions,
     sink: &dyn CellSink,
     on_event: &mut dyn FnMut(ExperimentEvent<'_>),
 ) -> Result<Vec<CellResult>, ExperimentError> {
@@ -234,21 +326,120 @@ pub fn run_experiment(
         let pol = ExtrinsicPolicy::load(&p).map_err(ExperimentError::File)?;
         extrinsic.insert(e.name.clone(), pol);
     }
+    // Fingerprints of the data (per dataset and size) and actors, for the cells' inputs.
+    let mut data_prints: HashMap<(String, Option<String>), (usize, String)> = HashMap::new();
+    let actor_print =
+        |p: &ExtrinsicPolicy| format!("{:016x}", crate::algo::train::fnv1a(&p.fingerprint()));
+    let mut all_inputs: Vec<CellInputs> = Vec::new();
     for c in &cells {
         let cfg = exp.config_of(c).map_err(ExperimentError::File)?;
-        if c.algo != Algo::Bc
-            && let Some(ds) = datasets.get(&c.dataset)
-        {
+        let mut sized = None;
+        let ds = cell_dataset(exp, c, &datasets, &mut sized)?;
+        if c.algo != Algo::Bc {
             let sizes = cfg.plan_sizes(c.algo, ds.obs_dim(), ds.act_dim());
             let at_once = exp.eval.threads.min(exp.eval.episodes);
             cfg.planner
                 .check_memory(&sizes, at_once, exp.eval.memory_limit_mb)
                 .map_err(|e| ExperimentError::File(format!("{} (cell {}): {e}", exp.name, c.id)))?;
         }
+        let size_key = match &exp.sweep {
+            Some(s) if s.key == "dataset.size" => c.sweep_value.clone(),
+            _ => None,
+        };
+        let (transitions, fingerprint) = data_prints
+            .entry((c.dataset.clone(), size_key))
+            .or_insert_with(|| {
+                let t = ds.transitions();
+                (t.len(), crate::algo::train::data_fingerprint(&t))
+            })
+            .clone();
+        let entry = exp
+            .datasets
+            .iter()
+            .find(|d| d.name == c.dataset)
+            .ok_or_else(|| ExperimentError::File(format!("no dataset '{}'", c.dataset)))?;
+        let ext = exp
+            .extrinsic_of(c)
+            .iter()
+            .map(|n| {
+                let e = exp.extrinsic.iter().find(|e| &e.name == n);
+                match (e, extrinsic.get(n)) {
+                    (Some(e), Some(p)) => Ok(ExtrinsicInputs {
+                        name: n.clone(),
+                        path: e.path.clone(),
+                        fingerprint: actor_print(p),
+                    }),
+                    _ => Err(ExperimentError::File(format!("no extrinsic '{n}'"))),
+                }
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        all_inputs.push(CellInputs::new(
+            cfg,
+            DatasetInputs {
+                name: c.dataset.clone(),
+                paths: entry.paths.clone(),
+                transitions,
+                fingerprint,
+            },
+            ext,
+            eval_inputs(exp, c),
+        ));
     }
+    // Finished cells that no longer match the file.
+    let mut changed: Vec<ChangedCell> = Vec::new();
+    for (cell, now) in cells.iter().zip(&all_inputs) {
+        let p = result_path(out, cell);
+        if !p.exists() {
+            continue;
+        }
+        let old = read_result(&p)?;
+        match &old.inputs {
+            Some(i) if i == now => {}
+            Some(i) => changed.push(ChangedCell {
+                cell: cell.id.clone(),
+                changes: i.changes(now),
+                retrain: !i.same_training(now),
+            }),
+            None => changed.push(ChangedCell {
+                cell: cell.id.clone(),
+                changes: vec!["(the result was written before cells recorded their inputs)".into()],
+                retrain: true,
+            }),
+        }
+    }
+    if !changed.is_empty() {
+        if !opts.rerun_changed {
+            return Err(ExperimentError::Changed {
+                out: out.display().to_string(),
+                changed,
+            });
+        }
+        for c in &changed {
+            let dir = out.join("cells").join(&c.cell);
+            let gone = |p: PathBuf| -> Result<(), ExperimentError> {
+                let r = if p.is_dir() {
+                    std::fs::remove_dir_all(&p)
+                } else if p.exists() {
+                    std::fs::remove_file(&p)
+                } else {
+                    Ok(())
+                };
+                r.map_err(|e| ExperimentError::Io {
+                    file: p.display().to_string(),
+                    detail: format!("cannot clear a changed cell: {e}"),
+                })
+            };
+            gone(dir.join("result.json"))?;
+            gone(dir.join("recording.rrd"))?;
+            if c.retrain {
+                gone(dir.join("run"))?;
+            }
+        }
+    }
+    on_event(ExperimentEvent::InputsChecked { rerun: &changed });
     let mut results = Vec::new();
     let total = cells.len();
-    for (position, cell) in cells.iter().enumerate() {
+    for (position, (cell, inputs)) in cells.iter().zip(all_inputs).enumerate() {
         let res_path = result_path(out, cell);
         if res_path.exists() {
             on_event(ExperimentEvent::Skipped(cell));
@@ -259,35 +450,22 @@ pub fn run_experiment(
             position,
             total,
         });
+        let started = provenance::now_utc();
         let dir = out.join("cells").join(&cell.id);
-        let cfg = exp.config_of(cell).map_err(ExperimentError::File)?;
         let entry = exp
             .datasets
             .iter()
             .find(|d| d.name == cell.dataset)
             .ok_or_else(|| ExperimentError::File(format!("no dataset '{}'", cell.dataset)))?;
-        let ds = &datasets[&cell.dataset];
-        let sized;
-        let ds = match (&exp.sweep, &cell.sweep_value) {
-            (Some(s), Some(v)) if s.key == "dataset.size" => {
-                let n: usize = v.parse().map_err(|_| {
-                    ExperimentError::File(format!(
-                        "{}: sweep value '{v}' of dataset.size is not a number",
-                        exp.name
-                    ))
-                })?;
-                sized = ds.subsample(n, exp.data_seed);
-                &sized
-            }
-            _ => ds,
-        };
+        let mut sized = None;
+        let ds = cell_dataset(exp, cell, &datasets, &mut sized)?;
         let ext_names = exp.extrinsic_of(cell);
         let input = TrainInput {
             dataset: ds,
             dataset_path: format!("{}:{}", entry.name, entry.paths.join("+")),
             task: exp.task_of(entry, ds).map_err(ExperimentError::File)?,
             algo: cell.algo,
-            config: cfg,
+            config: inputs.config.clone(),
             extrinsic: ext_names
                 .iter()
                 .map(|n| {
@@ -314,17 +492,13 @@ pub fn run_experiment(
             0.0
         };
         let run = LoadedRun::load(&dir.join("run"))?;
-        let variant = exp.variant(&cell.variant);
         let eval_cfg = EvalConfig {
-            episodes: exp.eval.episodes,
+            episodes: inputs.eval.episodes,
             threads: exp.eval.threads,
-            seed: exp.eval.seed,
-            reward: variant
-                .as_ref()
-                .and_then(|v| v.eval_reward)
-                .or(exp.eval.reward),
-            reward_in_rollouts: variant.as_ref().is_none_or(|v| v.plan_with_eval_reward),
-            max_steps: exp.eval.max_steps,
+            seed: inputs.eval.seed,
+            reward: inputs.eval.reward,
+            reward_in_rollouts: inputs.eval.reward_in_rollouts,
+            max_steps: inputs.eval.max_steps,
             planner: None,
             log_dir: None,
             memory_limit_mb: exp.eval.memory_limit_mb,
@@ -346,13 +520,15 @@ pub fn run_experiment(
             }
             (summary, collector.converged())
         };
-        sink.finished(cell, &dir);
         let result = CellResult {
             cell: cell.clone(),
             summary,
             converged_p_t,
             train_secs,
+            provenance: Some(Provenance::of(&opts.invocation, started, cell.seed)),
+            inputs: Some(inputs),
         };
+        sink.finished(&result, &dir);
         let json = serde_json::to_string_pretty(&result).map_err(|e| ExperimentError::Io {
             file: res_path.display().to_string(),
             detail: e.to_string(),

@@ -5,7 +5,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::{CellResult, ExperimentFile, FigureKind, result_path};
+use super::{CellResult, ChangedCell, ExperimentFile, FigureKind, result_path};
 use crate::eval::trained::mean_std;
 
 /// The cells of one (dataset, variant, swept value) over seeds.
@@ -42,19 +42,89 @@ pub struct Report {
     pub markdown: String,
     /// CSV (one row per group).
     pub csv: String,
+    /// Finished cells left out of the table because their stored inputs differ from what the
+    /// file makes of them (or were never recorded), with what differs.
+    pub stale: Vec<ChangedCell>,
+}
+
+/// What differs between a result's stored inputs and the file's cell, as far as the file
+/// alone tells (config, evaluation settings, dataset and extrinsic names and paths; the data's
+/// fingerprint needs the data and is checked by `experiment run`).
+fn stale_keys(exp: &ExperimentFile, r: &CellResult) -> Vec<String> {
+    let Some(stored) = &r.inputs else {
+        return vec!["(the result was written before cells recorded their inputs)".into()];
+    };
+    let config = match exp.config_of(&r.cell) {
+        Ok(c) => c,
+        Err(e) => return vec![format!("(the file makes no config of this cell: {e})")],
+    };
+    let paths = exp
+        .datasets
+        .iter()
+        .find(|d| d.name == r.cell.dataset)
+        .map(|d| d.paths.clone())
+        .unwrap_or_default();
+    let extrinsic: Vec<(String, String)> = exp
+        .extrinsic_of(&r.cell)
+        .into_iter()
+        .map(|n| {
+            let path = exp
+                .extrinsic
+                .iter()
+                .find(|e| e.name == n)
+                .map(|e| e.path.clone())
+                .unwrap_or_default();
+            (n, path)
+        })
+        .collect();
+    let stored_ext: Vec<(String, String)> = stored
+        .extrinsic
+        .iter()
+        .map(|e| (e.name.clone(), e.path.clone()))
+        .collect();
+    let pair = |config: &crate::algo::TrainConfig,
+                eval: &super::EvalInputs,
+                paths: &[String],
+                ext: &[(String, String)]| {
+        serde_json::json!({"config": config, "eval": eval, "dataset": {"paths": paths}, "extrinsic": ext})
+    };
+    crate::diff::differing_keys(
+        &pair(
+            &stored.config,
+            &stored.eval,
+            &stored.dataset.paths,
+            &stored_ext,
+        ),
+        &pair(
+            &config,
+            &super::eval_inputs(exp, &r.cell),
+            &paths,
+            &extrinsic,
+        ),
+    )
 }
 
 /// Reads the finished cells of `exp` under `out` and merges them.
 pub fn report(exp: &ExperimentFile, out: &Path) -> Result<(Report, Vec<CellResult>), String> {
     let cells = exp.cells();
     let mut results = Vec::new();
+    let mut stale: Vec<ChangedCell> = Vec::new();
     for c in &cells {
         let p = result_path(out, c);
         if p.exists() {
             let text = std::fs::read_to_string(&p).map_err(|e| format!("{}: {e}", p.display()))?;
             let r: CellResult =
                 serde_json::from_str(&text).map_err(|e| format!("{}: {e}", p.display()))?;
-            results.push(r);
+            let changes = stale_keys(exp, &r);
+            if changes.is_empty() {
+                results.push(r);
+            } else {
+                stale.push(ChangedCell {
+                    cell: r.cell.id.clone(),
+                    changes,
+                    retrain: false,
+                });
+            }
         }
     }
     let mut groups: Vec<Group> = Vec::new();
@@ -148,6 +218,18 @@ pub fn report(exp: &ExperimentFile, out: &Path) -> Result<(Report, Vec<CellResul
         }
         md.push('\n');
     }
+    if !stale.is_empty() {
+        md.push_str(&format!(
+            "\n**{} finished cell(s) left out**: their results were made with other settings \
+             than this file's (stored -> now); rerun them with `lmbope experiment run FILE \
+             --out OUT --rerun-changed`.\n",
+            stale.len()
+        ));
+        for c in &stale {
+            md.push_str(&format!("\n- `{}`: {}", c.cell, c.changes.join("; ")));
+        }
+        md.push('\n');
+    }
     let mut csv = String::from(
         "dataset,variant,sweep_key,sweep_value,seeds,episodes,score_mean,score_spread,converged_p_t\n",
     );
@@ -172,6 +254,7 @@ pub fn report(exp: &ExperimentFile, out: &Path) -> Result<(Report, Vec<CellResul
             cells: cells.len(),
             markdown: md,
             csv,
+            stale,
         },
         results,
     ))

@@ -204,6 +204,17 @@ impl Recorder {
         }
     }
 
+    /// A recording property `name` (shown in the viewer's recording panel, read back by the
+    /// SDKs under `/__properties/NAME`): one text field per pair, e.g. a cell's provenance.
+    pub fn log_properties(&self, name: &str, fields: &[(&'static str, String)]) {
+        let mut v = rerun::AnyValues::default();
+        for (k, val) in fields {
+            v = v.with_component::<rerun::components::Text>(*k, [val.as_str()]);
+        }
+        // As with `log`: a failure shows in `finish`.
+        let _ = self.rec.send_property(name, &v);
+    }
+
     /// An observer of one cell's evaluation, for [`lmbope::eval::trained::evaluate_run`].
     pub fn cell<'a>(&'a self, cell: &'a str) -> CellObserver<'a> {
         CellObserver { rec: self, cell }

@@ -11,8 +11,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 use lmbope::eval::trained::EvalObserver;
 use lmbope::eval::{EpisodeResult, StepInfo};
 use lmbope::experiment::{
-    Cell, CellSink, ExperimentEvent, ExperimentFile, FigureKind, Shard, report, run_experiment,
-    slurm_script,
+    Cell, CellResult, CellSink, ExperimentEvent, ExperimentFile, FigureKind, Invocation,
+    RunOptions, Shard, report, run_experiment, slurm_script,
 };
 use lmbope::planner::StepReport;
 use lmbope_viz::{FigureView, Layout, Recorder};
@@ -26,6 +26,25 @@ pub enum ExperimentCommand {
     Report(ReportArgs),
     /// Prints a Slurm array script that runs the experiment in shards.
     Slurm(SlurmArgs),
+    /// Prints the keys (config, data, extrinsic files, evaluation, code version) that differ
+    /// between the finished cells of two output folders, cells matched by id.
+    Diff(DiffArgs),
+}
+
+/// Arguments of `experiment diff`.
+#[derive(Args)]
+pub struct DiffArgs {
+    /// The first output folder.
+    a: PathBuf,
+    /// The second output folder.
+    b: PathBuf,
+    /// Every cell with its own differing keys (default: each key once, with the number of
+    /// cells it differs in).
+    #[arg(long)]
+    cells: bool,
+    /// Compare the host and command line too.
+    #[arg(long)]
+    invocation: bool,
 }
 
 /// Arguments of `experiment run`.
@@ -48,6 +67,10 @@ pub struct RunArgs {
     /// No Rerun recordings of the cells.
     #[arg(long)]
     no_record: bool,
+    /// Run again the finished cells whose inputs (config, data, extrinsic files, evaluation
+    /// settings) no longer match the file; without it such a folder is refused.
+    #[arg(long)]
+    rerun_changed: bool,
 }
 
 /// Arguments of `experiment report`.
@@ -78,6 +101,7 @@ pub fn run(cmd: ExperimentCommand) -> Result<()> {
     match cmd {
         ExperimentCommand::Run(a) => run_cells(a),
         ExperimentCommand::Report(a) => make_report(a),
+        ExperimentCommand::Diff(a) => diff(a),
         ExperimentCommand::Slurm(a) => {
             let exp = ExperimentFile::read(&a.file).map_err(anyhow::Error::msg)?;
             let out = a.out.unwrap_or_else(|| default_out(&exp));
@@ -85,6 +109,42 @@ pub fn run(cmd: ExperimentCommand) -> Result<()> {
             Ok(())
         }
     }
+}
+
+fn diff(a: DiffArgs) -> Result<()> {
+    let d = lmbope::experiment::diff::diff_outputs(&a.a, &a.b, a.invocation)?;
+    let (same, differ): (Vec<_>, Vec<_>) = d.cells.iter().partition(|(_, k)| k.is_empty());
+    println!(
+        "{} cells finished in both: {} the same, {} differ; {} only in {}, {} only in {}",
+        d.cells.len(),
+        same.len(),
+        differ.len(),
+        d.only_a.len(),
+        a.a.display(),
+        d.only_b.len(),
+        a.b.display()
+    );
+    if a.cells {
+        for (id, keys) in &differ {
+            println!("{id}:");
+            for k in keys {
+                println!("  {k}");
+            }
+        }
+    } else {
+        for (key, n, example) in d.keys() {
+            println!(
+                "  {key} ({n} cells), e.g. {}",
+                example.split_once(": ").map_or(example.as_str(), |x| x.1)
+            );
+        }
+    }
+    for (side, ids) in [(&a.a, &d.only_a), (&a.b, &d.only_b)] {
+        for id in ids {
+            println!("only in {}: {id}", side.display());
+        }
+    }
+    Ok(())
 }
 
 fn default_out(exp: &ExperimentFile) -> PathBuf {
@@ -138,7 +198,8 @@ impl CellSink for RerunSink {
         }
     }
 
-    fn finished(&self, cell: &Cell, _dir: &Path) {
+    fn finished(&self, result: &CellResult, _dir: &Path) {
+        let cell = &result.cell;
         let rec = self
             .open
             .lock()
@@ -146,6 +207,22 @@ impl CellSink for RerunSink {
             .remove(&cell.id);
         if let Some(rec) = rec {
             rec.log_pca(&cell.id);
+            if let Some(p) = &result.provenance {
+                rec.log_properties("provenance", &p.fields());
+            }
+            if let Some(i) = &result.inputs {
+                let json = |v: serde_json::Result<String>| v.unwrap_or_default();
+                rec.log_properties(
+                    "inputs",
+                    &[
+                        ("key", i.key.clone()),
+                        ("config", json(serde_json::to_string(&i.config))),
+                        ("dataset", json(serde_json::to_string(&i.dataset))),
+                        ("extrinsic", json(serde_json::to_string(&i.extrinsic))),
+                        ("eval", json(serde_json::to_string(&i.eval))),
+                    ],
+                );
+            }
             match Arc::try_unwrap(rec) {
                 Ok(r) => {
                     if let Err(e) = r.finish() {
@@ -173,19 +250,32 @@ fn run_cells(a: RunArgs) -> Result<()> {
     let out = a.out.clone().unwrap_or_else(|| default_out(&exp));
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     // The file travels with its results, so `report OUT` needs nothing else; every shard
-    // writes the same bytes, through a temporary name of its own.
+    // writes the same bytes, through a temporary name of its own. It is written once the
+    // finished cells are known to match it, so a refused rerun leaves the old copy.
     let copy = out.join("experiment.toml");
     let tmp = out.join(format!("experiment.toml.{}.partial", shard.index));
-    let mut text = std::fs::read_to_string(&a.file)?;
+    let text = std::fs::read_to_string(&a.file)
+        .with_context(|| format!("reading {}", a.file.display()))?;
     let base = a.file.parent().unwrap_or(Path::new("."));
     let abs_base = std::fs::canonicalize(base).unwrap_or_else(|_| base.to_path_buf());
-    text = format!(
+    let text = format!(
         "# copied from {} (paths relative to {})\n{text}",
         a.file.display(),
         abs_base.display()
     );
-    std::fs::write(&tmp, text)?;
-    std::fs::rename(&tmp, &copy)?;
+    let mut copy_error: Option<anyhow::Error> = None;
+    let opts = RunOptions {
+        rerun_changed: a.rerun_changed,
+        invocation: Invocation {
+            git_commit: env!("LMBOPE_GIT_COMMIT").into(),
+            git_dirty: match env!("LMBOPE_GIT_DIRTY") {
+                "true" => Some(true),
+                "false" => Some(false),
+                _ => None,
+            },
+            command_line: std::env::args().collect(),
+        },
+    };
     let sink = RerunSink {
         app: format!("lmbope-{}", exp.name),
         open: Mutex::new(HashMap::new()),
@@ -201,7 +291,20 @@ fn run_cells(a: RunArgs) -> Result<()> {
     }
     bar.set_prefix("cells");
     let mut episodes = 0usize;
-    let results = run_experiment(&exp, base, &out, shard, sink_ref, &mut |e| match e {
+    let results = run_experiment(&exp, base, &out, shard, &opts, sink_ref, &mut |e| match e {
+        ExperimentEvent::InputsChecked { rerun } => {
+            for c in rerun {
+                bar.println(format!(
+                    "{}: changed, run again ({})",
+                    c.cell,
+                    c.changes.first().cloned().unwrap_or_default()
+                ));
+            }
+            let written = std::fs::write(&tmp, &text).and_then(|()| std::fs::rename(&tmp, &copy));
+            if let Err(e) = written {
+                copy_error = Some(anyhow::anyhow!("writing {}: {e}", copy.display()));
+            }
+        }
         ExperimentEvent::Cell { cell, .. } => {
             episodes = 0;
             bar.set_message(format!("{} (training, then evaluating)", cell.id));
@@ -231,6 +334,9 @@ fn run_cells(a: RunArgs) -> Result<()> {
         }
     })?;
     bar.finish_and_clear();
+    if let Some(e) = copy_error {
+        return Err(e);
+    }
     eprintln!(
         "{} cells run in this shard -> {} (merge with `lmbope experiment report {}`)",
         results.len(),
@@ -250,6 +356,15 @@ fn make_report(a: ReportArgs) -> Result<()> {
         .unwrap_or_else(|| a.out.join("experiment.toml"));
     let exp = ExperimentFile::read(&file).map_err(anyhow::Error::msg)?;
     let (rep, results) = report(&exp, &a.out).map_err(anyhow::Error::msg)?;
+    if !rep.stale.is_empty() {
+        eprintln!(
+            "lmbope: warning: {} finished cell(s) left out of the report, made with other \
+             settings than {} (listed in report.md):{}",
+            rep.stale.len(),
+            file.display(),
+            lmbope::experiment::inputs::describe_changed(&rep.stale, 3)
+        );
+    }
     lmbope::algo::checkpoint::write_atomic(&a.out.join("report.md"), rep.markdown.as_bytes())?;
     lmbope::algo::checkpoint::write_atomic(&a.out.join("report.csv"), rep.csv.as_bytes())?;
     let figure = exp.name.clone();
