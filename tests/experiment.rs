@@ -347,6 +347,13 @@ fn changed_cells_are_refused_rerun_on_request_and_diffed() {
                 && names.contains_key("/__properties/inputs"),
             "{e}"
         );
+        // Every stage's loss curve (streamed as it trained).
+        for stage in ["dynamics", "bc", "value"] {
+            for side in ["train", "validation"] {
+                let k = format!("/cells/{cell}/training/{stage}/{side}");
+                assert!(names.contains_key(&k), "{k}: {e}");
+            }
+        }
     }
     // A changed default: refused, naming cells and keys; nothing changes in the folder.
     let text = std::fs::read_to_string(&file).expect("file");

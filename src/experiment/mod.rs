@@ -86,6 +86,9 @@ pub struct RunOptions {
 pub trait CellSink: Sync {
     /// The observer of `cell`'s evaluation.
     fn observer<'a>(&'a self, cell: &'a Cell, dir: &Path) -> Box<dyn EvalObserver + 'a>;
+    /// An event of the cell's training (before its evaluation): epochs as they end, stages
+    /// found finished or taken from the cache.
+    fn on_train(&self, _cell: &Cell, _dir: &Path, _event: &crate::algo::train::TrainEvent<'_>) {}
     /// A cell finished, with its result (its observer is dropped before this call): the sink
     /// may record the result's provenance and inputs before it closes the recording.
     fn finished(&self, _result: &CellResult, _dir: &Path) {}
@@ -485,6 +488,7 @@ pub fn run_experiment(
             if let crate::algo::train::TrainEvent::Start { .. } = e {
                 trained = true;
             }
+            sink.on_train(cell, &dir, &e);
         })?;
         let train_secs = if trained {
             start.elapsed().as_secs_f64()

@@ -13,6 +13,7 @@
 //! | `cells/<cell>/ess/episode_<i>` | Scalars [step] | effective sample size of the MPPI weights |
 //! | `cells/<cell>/reward/episode_<i>`, `cells/<cell>/return/episode_<i>` | Scalars [step] | reward, running episode return |
 //! | `cells/<cell>/scores/return`, `.../normalized_score` | Scalars [episode] | per episode |
+//! | `cells/<cell>/training/<stage>/{train,validation}` | Scalars [train_<stage>] | loss per epoch (FQE: per logged gradient step), streamed while the stage trains |
 //! | `cells/<cell>/pca/latent`, `cells/<cell>/pca/observation` | Points2D (static) | visited states, red where the extrinsic arm's rollouts had the higher mean return |
 //! | `figures/<figure>/<series>/{mean,upper,lower}` | Scalars [swept value] | score against the swept value (on a sequence timeline named after the swept key), mean +- spread over seeds |
 //! | `figures/<figure>/heatmap` | Boxes2D (static) | one labelled cell per (row, column) |
@@ -148,6 +149,7 @@ fn blueprint(layout: &Layout) -> rerun::blueprint::Blueprint {
                 series("episode return", "return"),
                 series("reward", "reward"),
                 series("MPPI effective sample size", "ess"),
+                series("training losses (timeline train_<stage>)", "training"),
                 map("PCA of latent states", "pca/latent"),
                 map("PCA of observations", "pca/observation"),
             ])
@@ -218,6 +220,21 @@ impl Recorder {
     /// An observer of one cell's evaluation, for [`lmbope::eval::trained::evaluate_run`].
     pub fn cell<'a>(&'a self, cell: &'a str) -> CellObserver<'a> {
         CellObserver { rec: self, cell }
+    }
+
+    /// One loss-curve entry of training stage `stage` of `cell`, on the stage's own timeline
+    /// `train_<stage>` (epochs; gradient steps for FQE).
+    pub fn log_training(&self, cell: &str, stage: &str, step: usize, train: f64, validation: f64) {
+        // Only the stage's timeline: this thread may hold other timelines' times.
+        self.rec.reset_time();
+        let Ok(timeline) = rerun::TimelineName::try_new(format!("train_{stage}")) else {
+            return;
+        };
+        self.rec.set_time_sequence(timeline, step as i64);
+        let base = format!("cells/{cell}/training/{stage}");
+        self.scalar(format!("{base}/train"), train);
+        self.scalar(format!("{base}/validation"), validation);
+        self.rec.reset_time();
     }
 
     /// One step of episode `episode` of `cell`.

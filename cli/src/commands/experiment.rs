@@ -8,6 +8,7 @@ use std::sync::{Arc, Mutex};
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
+use lmbope::algo::train::TrainEvent;
 use lmbope::eval::trained::EvalObserver;
 use lmbope::eval::{EpisodeResult, StepInfo};
 use lmbope::experiment::{
@@ -172,8 +173,13 @@ impl EvalObserver for CellObserver {
     }
 }
 
-impl CellSink for RerunSink {
-    fn observer<'a>(&'a self, cell: &'a Cell, dir: &Path) -> Box<dyn EvalObserver + 'a> {
+impl RerunSink {
+    /// The cell's open recording, created at its first use (training, or evaluation).
+    fn recorder(&self, cell: &Cell, dir: &Path) -> Option<Arc<Recorder>> {
+        let mut open = self.open.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(r) = open.get(&cell.id) {
+            return Some(r.clone());
+        }
         let layout = Layout {
             figures: vec![],
             tables: vec![],
@@ -182,19 +188,53 @@ impl CellSink for RerunSink {
         match Recorder::create(&dir.join("recording.rrd"), &self.app, &layout) {
             Ok(r) => {
                 let rec = Arc::new(r);
-                self.open
-                    .lock()
-                    .unwrap_or_else(|p| p.into_inner())
-                    .insert(cell.id.clone(), rec.clone());
-                Box::new(CellObserver {
-                    rec,
-                    cell: cell.id.clone(),
-                })
+                open.insert(cell.id.clone(), rec.clone());
+                Some(rec)
             }
             Err(e) => {
                 eprintln!("lmbope: warning: no recording for {}: {e}", cell.id);
-                Box::new(lmbope::eval::trained::NoObserver)
+                None
             }
+        }
+    }
+}
+
+impl CellSink for RerunSink {
+    fn on_train(&self, cell: &Cell, dir: &Path, event: &TrainEvent<'_>) {
+        let Some(rec) = self.recorder(cell, dir) else {
+            return;
+        };
+        match event {
+            TrainEvent::Epoch { stage, loss } => {
+                rec.log_training(&cell.id, stage, loss.epoch, loss.train, loss.validation)
+            }
+            // Stages not trained now: their stored curve, so every recording has them all.
+            TrainEvent::Cached { stage } | TrainEvent::Done { stage, secs: None } => {
+                let csv = dir.join("run/curves").join(format!("{stage}.csv"));
+                for line in std::fs::read_to_string(csv)
+                    .unwrap_or_default()
+                    .lines()
+                    .skip(1)
+                {
+                    let v: Vec<&str> = line.split(',').collect();
+                    if let [step, train, val] = v[..]
+                        && let (Ok(s), Ok(t), Ok(va)) = (step.parse(), train.parse(), val.parse())
+                    {
+                        rec.log_training(&cell.id, stage, s, t, va);
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+
+    fn observer<'a>(&'a self, cell: &'a Cell, dir: &Path) -> Box<dyn EvalObserver + 'a> {
+        match self.recorder(cell, dir) {
+            Some(rec) => Box::new(CellObserver {
+                rec,
+                cell: cell.id.clone(),
+            }),
+            None => Box::new(lmbope::eval::trained::NoObserver),
         }
     }
 
