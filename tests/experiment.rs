@@ -440,3 +440,69 @@ fn copy_dir(from: &Path, to: &Path) {
         }
     }
 }
+
+/// Issue 11, comparison: two versions of an experiment in one recording (scores side by side,
+/// the per-step mean and spread of the planner's signals over episodes and seeds), the groups
+/// without a counterpart named, and folders that cannot be aligned refused.
+#[test]
+fn versions_of_an_experiment_compare_in_one_recording() {
+    let t = tempfile::tempdir().expect("tmp");
+    let d = t.path();
+    let file = tiny_experiment(d);
+    let text = std::fs::read_to_string(&file).expect("file");
+    let (a, b, c) = (d.join("v1"), d.join("v2"), d.join("other"));
+    lmbope_ok(&["experiment", "run", s(&file), "--out", s(&a), "--no-record"]);
+    let v2 = d.join("v2.toml");
+    std::fs::write(
+        &v2,
+        text.replace("values = [0.5, 1.0]", "values = [1.0, 2.0]"),
+    )
+    .expect("write");
+    lmbope_ok(&["experiment", "run", s(&v2), "--out", s(&b), "--no-record"]);
+    let rrd = d.join("cmp.rrd");
+    let md = lmbope_ok(&["experiment", "compare", s(&a), s(&b), "--out", s(&rrd)]);
+    assert!(md.contains("| group | v1 | v2 |"), "{md}");
+    assert!(md.contains("hmr / mbop = 1.0 | "), "{md}");
+    assert!(
+        md.contains("No counterpart") && md.contains("hmr / mbop = 2.0"),
+        "{md}"
+    );
+    assert!(d.join("cmp.md").exists());
+    if let Some(e) = entities(&rrd) {
+        let names = e["entities"].as_object().expect("entities");
+        for k in [
+            "/summary/score/v1/mean",
+            "/summary/score/v2/upper",
+            "/summary/p_t/v1/hmr_l-mbop-e_1.0/mean",
+            "/summary/ess/v2/hmr_mbop_2.0/lower",
+            "/summary/arm_return/extrinsic_0/v1/hmr_l-mbop-e_0.5/mean",
+            "/tables/comparison",
+        ] {
+            assert!(names.contains_key(k), "{k}: {e}");
+        }
+        assert_eq!(e["blueprint"], true);
+    }
+    // The same bands in one folder's report, beside the cells' per-episode lines.
+    lmbope_ok(&["experiment", "report", s(&a)]);
+    if let Some(e) = entities(&a.join("report.rrd")) {
+        let names = e["entities"].as_object().expect("entities");
+        assert!(names.contains_key("/summary/p_t/hmr_mbop_0.5/mean"), "{e}");
+    }
+    // Another experiment over other datasets cannot be aligned with these.
+    let other = d.join("other.toml");
+    std::fs::write(
+        &other,
+        text.replace("name = \"hmr\"", "name = \"elsewhere\""),
+    )
+    .expect("write");
+    lmbope_ok(&[
+        "experiment",
+        "run",
+        s(&other),
+        "--out",
+        s(&c),
+        "--no-record",
+    ]);
+    let e = crate::util::lmbope_err(&["experiment", "compare", s(&a), s(&c), "--out", s(&rrd)]);
+    assert!(e.contains("cannot align") && e.contains("other"), "{e}");
+}

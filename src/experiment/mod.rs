@@ -12,6 +12,7 @@ mod file;
 pub mod inputs;
 pub mod provenance;
 mod report;
+pub mod step_stats;
 
 pub use file::{
     DatasetEntry, EvalSection, ExperimentFile, ExtrinsicEntry, FigureKind, Sweep, Variant,
@@ -71,6 +72,10 @@ pub struct CellResult {
     /// What produced it (None in results written before provenance was recorded).
     #[serde(default)]
     pub provenance: Option<Provenance>,
+    /// The planner's signals per step over the episodes (None without a planner, or in
+    /// results written before they were recorded).
+    #[serde(default)]
+    pub step_stats: Option<step_stats::StepStats>,
 }
 
 /// How `run_experiment` treats finished cells, and what it records of its caller.
@@ -167,11 +172,12 @@ pub enum ExperimentError {
     },
 }
 
-/// Collects p_t of the second half of every episode, and forwards everything.
+/// Keeps every episode's planning reports (p_t, ESS, arm returns by step), and forwards
+/// everything.
 struct PtCollector<'a> {
     inner: &'a dyn EvalObserver,
     on_episode: &'a (dyn Fn(&EpisodeResult) + Sync),
-    per_episode: std::sync::Mutex<HashMap<usize, Vec<f64>>>,
+    per_episode: std::sync::Mutex<HashMap<usize, Vec<step_stats::StepSignals>>>,
 }
 
 impl EvalObserver for PtCollector<'_> {
@@ -182,7 +188,7 @@ impl EvalObserver for PtCollector<'_> {
                 .unwrap_or_else(|p| p.into_inner())
                 .entry(episode)
                 .or_default()
-                .push(r.p_bc);
+                .push(step_stats::StepSignals::of(step.step, r));
         }
         self.inner.on_step(episode, step, report);
     }
@@ -194,6 +200,7 @@ impl EvalObserver for PtCollector<'_> {
 }
 
 impl PtCollector<'_> {
+    /// Mean p_t over the second half of each episode's steps, averaged over episodes.
     fn converged(&self) -> Option<f64> {
         let m = self.per_episode.lock().unwrap_or_else(|p| p.into_inner());
         let tails: Vec<f64> = m
@@ -201,10 +208,25 @@ impl PtCollector<'_> {
             .filter(|v| !v.is_empty())
             .map(|v| {
                 let tail = &v[v.len() / 2..];
-                tail.iter().sum::<f64>() / tail.len() as f64
+                tail.iter().map(|s| s.p_t).sum::<f64>() / tail.len() as f64
             })
             .collect();
         (!tails.is_empty()).then(|| tails.iter().sum::<f64>() / tails.len() as f64)
+    }
+
+    /// The per-step moments, summed in episode order (the same bits whatever thread ran
+    /// which episode).
+    fn step_stats(&self) -> Option<step_stats::StepStats> {
+        let m = self.per_episode.lock().unwrap_or_else(|p| p.into_inner());
+        let mut episodes: Vec<&usize> = m.keys().collect();
+        episodes.sort();
+        let mut s = step_stats::StepStats::default();
+        for e in episodes {
+            for signals in &m[e] {
+                s.add_signals(signals);
+            }
+        }
+        (!s.signals.is_empty()).then_some(s)
     }
 }
 
@@ -507,7 +529,7 @@ pub fn run_experiment(
             log_dir: None,
             memory_limit_mb: exp.eval.memory_limit_mb,
         };
-        let (summary, converged_p_t) = {
+        let (summary, converged_p_t, step_stats) = {
             let obs = sink.observer(cell, &dir);
             let (tx, rx) = std::sync::mpsc::channel::<EpisodeResult>();
             let tx = std::sync::Mutex::new(tx);
@@ -522,7 +544,7 @@ pub fn run_experiment(
             for r in rx.try_iter() {
                 on_event(ExperimentEvent::Episode(&r));
             }
-            (summary, collector.converged())
+            (summary, collector.converged(), collector.step_stats())
         };
         let result = CellResult {
             cell: cell.clone(),
@@ -531,6 +553,7 @@ pub fn run_experiment(
             train_secs,
             provenance: Some(Provenance::of(&opts.invocation, started, cell.seed)),
             inputs: Some(inputs),
+            step_stats,
         };
         sink.finished(&result, &dir);
         let json = serde_json::to_string_pretty(&result).map_err(|e| ExperimentError::Io {

@@ -78,6 +78,9 @@ pub struct Layout {
     pub tables: Vec<String>,
     /// Cells whose planner time series and PCA maps get views.
     pub cells: Vec<String>,
+    /// Summary views, (title, entity origin), in one tab: the per-step mean and spread of
+    /// planner signals over episodes and seeds, overlaid across groups or experiments.
+    pub summaries: Vec<(String, String)>,
 }
 
 /// States of one cell kept for its PCA maps.
@@ -126,6 +129,24 @@ fn blueprint(layout: &Layout) -> rerun::blueprint::Blueprint {
     );
     if !first.is_empty() {
         tabs.push(Grid::new(first).with_name("results").into());
+    }
+    if !layout.summaries.is_empty() {
+        let views: Vec<ContainerLike> = layout
+            .summaries
+            .iter()
+            .map(|(title, origin)| {
+                ContainerLike::from(
+                    TimeSeriesView::new(title.as_str())
+                        .with_origin(origin.as_str())
+                        .with_contents(["$origin/**"]),
+                )
+            })
+            .collect();
+        tabs.push(
+            Grid::new(views)
+                .with_name("mean ± spread over episodes and seeds")
+                .into(),
+        );
     }
     for c in &layout.cells {
         let series = |title: &str, sub: &str| {
@@ -329,8 +350,26 @@ impl Recorder {
         points: &[(i64, f64, f64)],
         color: [u8; 3],
     ) {
+        self.log_band(
+            &format!("figures/{figure}/{series}"),
+            timeline,
+            series,
+            points,
+            color,
+        );
+    }
+
+    /// A band under `base`: `base/mean` with thin lines `base/upper` and `base/lower` at mean
+    /// +- spread, at the points (x, mean, spread) of the sequence timeline `timeline`.
+    pub fn log_band(
+        &self,
+        base: &str,
+        timeline: &str,
+        series: &str,
+        points: &[(i64, f64, f64)],
+        color: [u8; 3],
+    ) {
         let c = rerun::Color::from_rgb(color[0], color[1], color[2]);
-        let base = format!("figures/{figure}/{series}");
         for (part, width, name) in [
             ("mean", 2.5f32, series.to_string()),
             ("upper", 0.8, format!("{series} + spread")),

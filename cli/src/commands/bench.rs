@@ -542,6 +542,7 @@ fn record(a: RecordArgs) -> Result<()> {
             figures: vec![],
             tables: vec![],
             cells: vec!["bench".into()],
+            summaries: vec![],
         };
         let rec = lmbope_viz::Recorder::create(
             &dir.join(format!("bench_{r}.rrd")),

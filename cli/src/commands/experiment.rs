@@ -30,6 +30,21 @@ pub enum ExperimentCommand {
     /// Prints the keys (config, data, extrinsic files, evaluation, code version) that differ
     /// between the finished cells of two output folders, cells matched by id.
     Diff(DiffArgs),
+    /// Writes one recording that overlays several output folders (versions of an experiment,
+    /// or experiments over other extrinsic qualities): scores side by side, and the per-step
+    /// mean and spread of p_t, each arm's return and ESS of every (dataset, variant, value).
+    Compare(CompareArgs),
+}
+
+/// Arguments of `experiment compare`.
+#[derive(Args)]
+pub struct CompareArgs {
+    /// Output folders of `experiment run` (two or more).
+    #[arg(required = true, num_args = 2..)]
+    outs: Vec<PathBuf>,
+    /// The recording to write (`.rrd`); a markdown table goes beside it (`.md`).
+    #[arg(long)]
+    out: PathBuf,
 }
 
 /// Arguments of `experiment diff`.
@@ -103,6 +118,7 @@ pub fn run(cmd: ExperimentCommand) -> Result<()> {
         ExperimentCommand::Run(a) => run_cells(a),
         ExperimentCommand::Report(a) => make_report(a),
         ExperimentCommand::Diff(a) => diff(a),
+        ExperimentCommand::Compare(a) => compare(a),
         ExperimentCommand::Slurm(a) => {
             let exp = ExperimentFile::read(&a.file).map_err(anyhow::Error::msg)?;
             let out = a.out.unwrap_or_else(|| default_out(&exp));
@@ -148,6 +164,167 @@ fn diff(a: DiffArgs) -> Result<()> {
     Ok(())
 }
 
+/// A group's key across folders: (dataset, variant, swept value).
+type GroupKey = (String, String, Option<String>);
+
+fn compare(a: CompareArgs) -> Result<()> {
+    // Each folder with its label (its name, or its path where two names clash).
+    let names: Vec<String> = a
+        .outs
+        .iter()
+        .map(|o| {
+            o.file_name()
+                .map_or(o.display().to_string(), |n| n.to_string_lossy().into())
+        })
+        .collect();
+    let mut folders = Vec::new();
+    for (o, name) in a.outs.iter().zip(&names) {
+        let file = o.join("experiment.toml");
+        let exp = ExperimentFile::read(&file).map_err(anyhow::Error::msg)?;
+        let (rep, results) = report(&exp, o).map_err(anyhow::Error::msg)?;
+        if !rep.stale.is_empty() {
+            eprintln!(
+                "lmbope: warning: {}: {} stale cell(s) left out (see `experiment report`)",
+                o.display(),
+                rep.stale.len()
+            );
+        }
+        let label = if names.iter().filter(|n| *n == name).count() > 1 {
+            o.display().to_string()
+        } else {
+            name.clone()
+        };
+        folders.push((label, rep, results));
+    }
+    let key = |g: &lmbope::experiment::Group| -> GroupKey {
+        (g.dataset.clone(), g.variant.clone(), g.sweep_value.clone())
+    };
+    let mut keys: Vec<GroupKey> = Vec::new();
+    for (_, rep, _) in &folders {
+        for g in &rep.groups {
+            if !keys.contains(&key(g)) {
+                keys.push(key(g));
+            }
+        }
+    }
+    let shared: Vec<&GroupKey> = keys
+        .iter()
+        .filter(|k| {
+            folders
+                .iter()
+                .filter(|(_, r, _)| r.groups.iter().any(|g| &key(g) == *k))
+                .count()
+                > 1
+        })
+        .collect();
+    if shared.is_empty() {
+        anyhow::bail!(
+            "cannot align {}: no (dataset, variant, swept value) has finished cells in two of \
+             them; compare versions of one experiment, or experiments over the same datasets \
+             and variants",
+            a.outs
+                .iter()
+                .map(|o| o.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    let mut md = format!(
+        "# Comparison\n\nNormalised score, mean ± spread over seeds (episodes); group index \
+         in brackets (the x of `summary/score`).\n\n| group | {} |\n|---{}|\n",
+        folders
+            .iter()
+            .map(|f| f.0.as_str())
+            .collect::<Vec<_>>()
+            .join(" | "),
+        "|---".repeat(folders.len())
+    );
+    let mut lonely = Vec::new();
+    for (i, k) in keys.iter().enumerate() {
+        let value = k.2.as_ref().map_or(String::new(), |v| format!(" = {v}"));
+        md.push_str(&format!("| [{i}] {} / {}{value} |", k.0, k.1));
+        let mut found = 0;
+        for (_, rep, _) in &folders {
+            match rep.groups.iter().find(|g| &key(g) == k) {
+                Some(g) => {
+                    found += 1;
+                    md.push_str(&format!(
+                        " {:.1} ± {:.1} ({}) |",
+                        g.score_mean, g.score_spread, g.episodes
+                    ));
+                }
+                None => md.push_str(" - |"),
+            }
+        }
+        md.push('\n');
+        if found < 2 {
+            lonely.push(format!("[{i}] {} / {}{value}", k.0, k.1));
+        }
+    }
+    if !lonely.is_empty() {
+        md.push_str(&format!(
+            "\nNo counterpart in another folder: {}.\n",
+            lonely.join("; ")
+        ));
+    }
+    let mut views = vec![(
+        "score by group (timeline group)".to_string(),
+        "summary/score".to_string(),
+    )];
+    views.extend(summary_views());
+    let layout = Layout {
+        figures: vec![],
+        tables: vec!["comparison".into()],
+        cells: vec![],
+        summaries: views,
+    };
+    let rec = Recorder::create(&a.out, "lmbope-compare", &layout)?;
+    rec.log_table("comparison", &md);
+    for (fi, (label, rep, results)) in folders.iter().enumerate() {
+        let color = PALETTE[fi % PALETTE.len()];
+        let safe: String = label
+            .chars()
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || "-_.".contains(c) {
+                    c
+                } else {
+                    '_'
+                }
+            })
+            .collect();
+        let scores: Vec<SeriesPoint> = rep
+            .groups
+            .iter()
+            .filter_map(|g| {
+                let i = keys.iter().position(|k| *k == key(g))?;
+                Some((i as i64, g.score_mean, g.score_spread))
+            })
+            .collect();
+        rec.log_band(
+            &format!("summary/score/{safe}"),
+            "group",
+            label,
+            &scores,
+            color,
+        );
+        for g in &rep.groups {
+            let stats = group_step_stats(results, g);
+            log_step_bands(&rec, &stats, &format!("{safe}/{}", group_label(g)), color);
+        }
+    }
+    let path = rec.finish()?;
+    let md_path = a.out.with_extension("md");
+    lmbope::algo::checkpoint::write_atomic(&md_path, md.as_bytes())?;
+    print!("{md}");
+    eprintln!(
+        "{} folders -> {}, {}",
+        folders.len(),
+        path.display(),
+        md_path.display()
+    );
+    Ok(())
+}
+
 fn default_out(exp: &ExperimentFile) -> PathBuf {
     PathBuf::from("runs").join(&exp.name)
 }
@@ -184,6 +361,7 @@ impl RerunSink {
             figures: vec![],
             tables: vec![],
             cells: vec![cell.id.clone()],
+            summaries: vec![],
         };
         match Recorder::create(&dir.join("recording.rrd"), &self.app, &layout) {
             Ok(r) => {
@@ -389,6 +567,90 @@ fn run_cells(a: RunArgs) -> Result<()> {
 /// (swept value's position on the figure's axis, mean score, spread over seeds).
 type SeriesPoint = (i64, f64, f64);
 
+/// Line colours of series, in order.
+const PALETTE: [[u8; 3]; 6] = [
+    [220, 40, 40],
+    [40, 90, 220],
+    [40, 160, 60],
+    [200, 140, 20],
+    [140, 60, 180],
+    [20, 160, 160],
+];
+
+/// The summary tab's views: one per planner signal.
+fn summary_views() -> Vec<(String, String)> {
+    vec![
+        ("p_t (timeline step)".into(), "summary/p_t".into()),
+        (
+            "mean rollout return per arm (timeline step)".into(),
+            "summary/arm_return".into(),
+        ),
+        (
+            "MPPI effective sample size (timeline step)".into(),
+            "summary/ess".into(),
+        ),
+    ]
+}
+
+/// A group's name in entity paths: `dataset_variant[_value]`, path-safe.
+fn group_label(g: &lmbope::experiment::Group) -> String {
+    let mut s = format!("{}_{}", g.dataset, g.variant);
+    if let Some(v) = &g.sweep_value {
+        s.push('_');
+        s.push_str(v);
+    }
+    s.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || "-_.".contains(c) {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
+}
+
+/// The merged per-step moments of a group's cells.
+fn group_step_stats(
+    results: &[CellResult],
+    g: &lmbope::experiment::Group,
+) -> lmbope::experiment::step_stats::StepStats {
+    let mut s = lmbope::experiment::step_stats::StepStats::default();
+    for r in results.iter().filter(|r| {
+        r.cell.dataset == g.dataset
+            && r.cell.variant == g.variant
+            && r.cell.sweep_value == g.sweep_value
+    }) {
+        if let Some(x) = &r.step_stats {
+            s.merge(x);
+        }
+    }
+    s
+}
+
+/// `summary/<signal>/<label>/{mean,upper,lower}` on the timeline `step` for every signal.
+fn log_step_bands(
+    rec: &Recorder,
+    stats: &lmbope::experiment::step_stats::StepStats,
+    label: &str,
+    color: [u8; 3],
+) {
+    for (signal, m) in &stats.signals {
+        let pts: Vec<SeriesPoint> = m
+            .mean_std()
+            .into_iter()
+            .map(|(s, mean, sd)| (s as i64, mean, sd))
+            .collect();
+        rec.log_band(
+            &format!("summary/{signal}/{label}"),
+            "step",
+            label,
+            &pts,
+            color,
+        );
+    }
+}
+
 fn make_report(a: ReportArgs) -> Result<()> {
     let file = a
         .file
@@ -430,6 +692,7 @@ fn make_report(a: ReportArgs) -> Result<()> {
         },
         tables: vec!["results".into()],
         cells: recordings.iter().map(|(id, _)| id.clone()).collect(),
+        summaries: summary_views(),
     };
     let rec = Recorder::create(
         &a.out.join("report.rrd"),
@@ -437,14 +700,6 @@ fn make_report(a: ReportArgs) -> Result<()> {
         &layout,
     )?;
     rec.log_table("results", &rep.markdown);
-    let palette = [
-        [220, 40, 40],
-        [40, 90, 220],
-        [40, 160, 60],
-        [200, 140, 20],
-        [140, 60, 180],
-        [20, 160, 160],
-    ];
     match exp.figure {
         FigureKind::Table => {}
         FigureKind::ScoreVsParameter => {
@@ -464,7 +719,7 @@ fn make_report(a: ReportArgs) -> Result<()> {
             }
             for (i, (name, mut pts)) in series.into_iter().enumerate() {
                 pts.sort_by_key(|p| p.0);
-                rec.log_series(&figure, &axis, &name, &pts, palette[i % palette.len()]);
+                rec.log_series(&figure, &axis, &name, &pts, PALETTE[i % PALETTE.len()]);
             }
         }
         FigureKind::PtHeatmap => {
@@ -490,6 +745,11 @@ fn make_report(a: ReportArgs) -> Result<()> {
                 .collect();
             rec.log_heatmap(&figure, &rows, &cols, &values);
         }
+    }
+    // Per-step mean and spread over episodes and seeds, one band per group.
+    for (i, g) in rep.groups.iter().enumerate() {
+        let stats = group_step_stats(&results, g);
+        log_step_bands(&rec, &stats, &group_label(g), PALETTE[i % PALETTE.len()]);
     }
     // The cells' own recordings (planner series, per-episode scores, PCA maps) go into the
     // report too, so that one file holds the whole experiment.
