@@ -33,11 +33,12 @@ test: deps $(FIXTURES) $(RRD_PY)
 	$(CARGO) test --workspace --doc
 	HDF5_USE_FILE_LOCKING=FALSE LMBOPE_RRD_PYTHON=$(abspath $(RRD_PY)) $(CARGO) test --workspace --all-targets
 
-## rrd-venv: rerun-sdk 0.36.3 (the rerun crate's version) for the recording read-back test
+## rrd-venv: rerun-sdk 0.36.3 (the rerun crate's version) for the recording read-back test, and
+## playwright (its driver only: the browser is Debian's chromium) for the web viewer test
 rrd-venv: $(RRD_PY)
 $(RRD_PY):
 	$(PYTHON) -m venv $(RRD_VENV)
-	$(RRD_PY) -m pip install -q rerun-sdk==0.36.3
+	$(RRD_PY) -m pip install -q rerun-sdk==0.36.3 playwright==1.66.0
 
 ## lint: clippy with warnings as errors
 lint: deps

@@ -8,3 +8,4 @@ mod generate;
 mod parity;
 mod train;
 mod util;
+mod view;

@@ -37,6 +37,9 @@ enum Command {
     Experiment(commands::experiment::ExperimentCommand),
     /// The small embedded demo: a short random-policy episode on every task.
     Demo(commands::demo::DemoArgs),
+    /// Serves a recording (or an experiment folder) in Rerun's web viewer over HTTP, for a
+    /// browser on another machine (bound to 127.0.0.1 unless --bind says otherwise).
+    View(commands::view::ViewArgs),
 }
 
 fn main() {
@@ -50,6 +53,7 @@ fn main() {
         Command::ModelReport(a) => commands::model_report::run(a),
         Command::Experiment(c) => commands::experiment::run(c),
         Command::Demo(a) => commands::demo::run(a),
+        Command::View(a) => commands::view::run(a),
     };
     if let Err(e) = result {
         eprintln!("lmbope: error: {e:#}");

@@ -445,8 +445,15 @@ impl Recorder {
         let mut copied = 0;
         for msg in re_log_encoding::DecoderApp::decode_lazy(std::io::BufReader::new(file)) {
             let msg = msg.map_err(|e| err(path, e))?;
+            // A cell's recording properties (its provenance and inputs) stay in the cell's
+            // recording: they would pass for the report's own.
+            let is_property = |data: &re_chunk::external::re_log_types::ArrowMsg| {
+                re_chunk::Chunk::from_arrow_msg(data)
+                    .is_ok_and(|c| c.entity_path().to_string().starts_with("/__properties"))
+            };
             if let LogMsg::ArrowMsg(id, data) = msg
                 && id.kind() == rerun::StoreKind::Recording
+                && !is_property(&data)
             {
                 self.rec.record_msg(LogMsg::ArrowMsg(store.clone(), data));
                 copied += 1;
@@ -462,6 +469,20 @@ impl Recorder {
         std::fs::rename(&self.partial, &self.path).map_err(|e| err(&self.path, e))?;
         Ok(self.path)
     }
+}
+
+/// How far a recording reads: its messages, and what stopped the decoder early when the file
+/// is truncated or still being written (None: it reads to its end).
+pub fn recording_extent(path: &Path) -> Result<(usize, Option<String>), VizError> {
+    let file = std::fs::File::open(path).map_err(|e| err(path, e))?;
+    let mut n = 0;
+    for msg in re_log_encoding::DecoderApp::decode_lazy(std::io::BufReader::new(file)) {
+        match msg {
+            Ok(_) => n += 1,
+            Err(e) => return Ok((n, Some(e.to_string()))),
+        }
+    }
+    Ok((n, None))
 }
 
 /// The entity name of arm `k`.

@@ -7,3 +7,4 @@ pub mod experiment;
 pub mod model_report;
 pub mod task;
 pub mod train;
+pub mod view;

@@ -1,0 +1,173 @@
+//! `lmbope view PATH`: serves recordings in Rerun's web viewer from this machine, so that a
+//! user without a desktop here opens them in a local browser (through `ssh -L`). Two HTTP
+//! servers: the viewer's own files (`re_web_viewer_server`, which ships the built viewer), and
+//! the recordings at `/recording/<i>.rrd`, read from disk at each request, so a recording still
+//! being written shows as far as it goes. The viewer's URL names each recording (`?url=`).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+
+/// Arguments of `view`.
+#[derive(Args)]
+pub struct ViewArgs {
+    /// A recording (`.rrd`, or a `.rrd.partial` still being written), or an experiment's output
+    /// folder (its report.rrd, else every cell's recording).
+    path: PathBuf,
+    /// Port of the viewer; the recordings are served on the next one.
+    #[arg(long, default_value_t = 9090)]
+    port: u16,
+    /// Address to listen on: 127.0.0.1 keeps the servers to this machine (reach them with
+    /// `ssh -L 9090:127.0.0.1:9090 -L 9091:127.0.0.1:9091 HOST`); 0.0.0.0 opens them to the
+    /// network.
+    #[arg(long, default_value = "127.0.0.1")]
+    bind: String,
+    /// Print the URL and exit once the servers listen (for scripts and tests: they stop with
+    /// the process, so this is only useful with `--serve-secs`).
+    #[arg(long)]
+    serve_secs: Option<u64>,
+}
+
+/// The recordings of `path`: the file itself, or a folder's report.rrd, else its cells'.
+fn recordings(path: &Path) -> Result<Vec<PathBuf>> {
+    if path.is_file() {
+        return Ok(vec![path.to_path_buf()]);
+    }
+    if !path.is_dir() {
+        bail!("{}: no such recording or folder", path.display());
+    }
+    for name in ["report.rrd", "report.rrd.partial"] {
+        if path.join(name).is_file() {
+            return Ok(vec![path.join(name)]);
+        }
+    }
+    let mut found = Vec::new();
+    let cells = path.join("cells");
+    if let Ok(entries) = std::fs::read_dir(&cells) {
+        for e in entries.flatten() {
+            for name in ["recording.rrd", "recording.rrd.partial"] {
+                let p = e.path().join(name);
+                if p.is_file() {
+                    found.push(p);
+                    break;
+                }
+            }
+        }
+    }
+    found.sort();
+    if found.is_empty() {
+        bail!(
+            "{}: no report.rrd and no cells/*/recording.rrd in this folder",
+            path.display()
+        );
+    }
+    Ok(found)
+}
+
+/// Percent-encodes a URL for a query value.
+fn encode(s: &str) -> String {
+    s.bytes()
+        .map(|b| match b {
+            b'A'..=b'Z' | b'a'..=b'z' | b'0'..=b'9' | b'-' | b'_' | b'.' | b'~' => {
+                (b as char).to_string()
+            }
+            _ => format!("%{b:02X}"),
+        })
+        .collect()
+}
+
+/// Runs `view`.
+pub fn run(a: ViewArgs) -> Result<()> {
+    let files = recordings(&a.path)?;
+    for f in &files {
+        let (n, stop) = lmbope_viz::recording_extent(f)?;
+        let partial = f.extension().is_some_and(|e| e == "partial");
+        if stop.is_some() || partial {
+            eprintln!(
+                "note: {} is still being written or was cut short ({n} messages read{}): the \
+                 viewer shows what is there; reload the page for more",
+                f.display(),
+                stop.map_or(String::new(), |why| format!(", then: {why}"))
+            );
+        }
+    }
+    let data_port = a
+        .port
+        .checked_add(1)
+        .context("--port: the recordings need the next port too; choose a lower one")?;
+    let bind: std::net::IpAddr = a
+        .bind
+        .parse()
+        .with_context(|| format!("--bind '{}': not an IP address", a.bind))?;
+    let data = tiny_http::Server::http((bind, data_port)).map_err(|e| {
+        anyhow::anyhow!(
+            "{bind}:{data_port} (the recordings' port, --port {} + 1): {e}; is it in use? \
+             choose another --port",
+            a.port
+        )
+    })?;
+    let viewer = re_web_viewer_server::WebViewerServer::new(
+        &a.bind,
+        re_web_viewer_server::WebViewerServerPort(a.port),
+    )
+    .map_err(|e| {
+        anyhow::anyhow!(
+            "{bind}:{} (the viewer's port): {e}; is it in use? choose another --port",
+            a.port
+        )
+    })?;
+    let host = if bind.is_unspecified() {
+        "127.0.0.1".to_string()
+    } else {
+        bind.to_string()
+    };
+    let query: Vec<String> = (0..files.len())
+        .map(|i| {
+            format!(
+                "url={}",
+                encode(&format!("http://{host}:{data_port}/recording/{i}.rrd"))
+            )
+        })
+        .collect();
+    println!("{}/?{}", viewer.server_url(), query.join("&"));
+    eprintln!(
+        "serving {} recording(s) of {} (Ctrl-C stops; from another machine: ssh -L {p}:127.0.0.1:{p} -L {d}:127.0.0.1:{d} THIS_HOST)",
+        files.len(),
+        a.path.display(),
+        p = a.port,
+        d = data_port
+    );
+    let deadline = a
+        .serve_secs
+        .map(|s| std::time::Instant::now() + std::time::Duration::from_secs(s));
+    loop {
+        if deadline.is_some_and(|d| std::time::Instant::now() >= d) {
+            return Ok(());
+        }
+        let Some(req) = data.recv_timeout(std::time::Duration::from_millis(200))? else {
+            continue;
+        };
+        let url = req.url().to_string();
+        let index = url
+            .strip_prefix("/recording/")
+            .and_then(|s| s.strip_suffix(".rrd"))
+            .and_then(|s| s.parse::<usize>().ok());
+        let cors = tiny_http::Header::from_bytes(&b"Access-Control-Allow-Origin"[..], &b"*"[..])
+            .map_err(|()| anyhow::anyhow!("header"))?;
+        let response = match index.and_then(|i| files.get(i)) {
+            // Read at each request: a recording still being written serves what is there.
+            Some(f) => match std::fs::read(f) {
+                Ok(bytes) => tiny_http::Response::from_data(bytes).with_header(cors),
+                Err(e) => tiny_http::Response::from_string(format!("{}: {e}", f.display()))
+                    .with_status_code(500)
+                    .with_header(cors),
+            },
+            None => tiny_http::Response::from_string(format!("no recording at {url}"))
+                .with_status_code(404)
+                .with_header(cors),
+        };
+        // A browser that went away mid-transfer is no reason to stop serving.
+        let _ = req.respond(response);
+    }
+}
