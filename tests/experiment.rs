@@ -451,7 +451,21 @@ fn versions_of_an_experiment_compare_in_one_recording() {
     let file = tiny_experiment(d);
     let text = std::fs::read_to_string(&file).expect("file");
     let (a, b, c) = (d.join("v1"), d.join("v2"), d.join("other"));
-    lmbope_ok(&["experiment", "run", s(&file), "--out", s(&a), "--no-record"]);
+    // Run with an evaluation override: the folder's copy of the file carries it, so its
+    // report takes the cells as they ran (not as stale against the file's `[eval]`).
+    lmbope_ok(&[
+        "experiment",
+        "run",
+        s(&file),
+        "--out",
+        s(&a),
+        "--no-record",
+        "--episodes",
+        "1",
+    ]);
+    let rep = crate::util::lmbope(&["experiment", "report", s(&a)]);
+    let warn = String::from_utf8_lossy(&rep.stderr);
+    assert!(rep.status.success() && !warn.contains("left out"), "{warn}");
     let v2 = d.join("v2.toml");
     std::fs::write(
         &v2,
@@ -483,7 +497,6 @@ fn versions_of_an_experiment_compare_in_one_recording() {
         assert_eq!(e["blueprint"], true);
     }
     // The same bands in one folder's report, beside the cells' per-episode lines.
-    lmbope_ok(&["experiment", "report", s(&a)]);
     if let Some(e) = entities(&a.join("report.rrd")) {
         let names = e["entities"].as_object().expect("entities");
         assert!(names.contains_key("/summary/p_t/hmr_mbop_0.5/mean"), "{e}");

@@ -474,8 +474,40 @@ fn run_cells(a: RunArgs) -> Result<()> {
     let tmp = out.join(format!("experiment.toml.{}.partial", shard.index));
     let text = std::fs::read_to_string(&a.file)
         .with_context(|| format!("reading {}", a.file.display()))?;
-    let base = a.file.parent().unwrap_or(Path::new("."));
+    let base = a
+        .file
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
     let abs_base = std::fs::canonicalize(base).unwrap_or_else(|_| base.to_path_buf());
+    // Evaluation overrides of the command line are part of what the results depend on: the
+    // copy carries them, so that `report OUT` judges the cells by what they ran with.
+    let text = if a.episodes.is_some() || a.max_steps.is_some() {
+        let mut table: toml::Table = text
+            .parse()
+            .with_context(|| format!("{}: not valid TOML", a.file.display()))?;
+        let eval = table
+            .entry("eval")
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        if let toml::Value::Table(e) = eval {
+            if let Some(n) = a.episodes {
+                e.insert("episodes".into(), toml::Value::Integer(n as i64));
+            }
+            if let Some(n) = a.max_steps {
+                e.insert("max_steps".into(), toml::Value::Integer(n as i64));
+            }
+        }
+        format!(
+            "# [eval] as run: {}{}\n{}",
+            a.episodes
+                .map_or(String::new(), |n| format!("--episodes {n} ")),
+            a.max_steps
+                .map_or(String::new(), |n| format!("--max-steps {n}")),
+            toml::to_string(&table)?
+        )
+    } else {
+        text
+    };
     let text = format!(
         "# copied from {} (paths relative to {})\n{text}",
         a.file.display(),
