@@ -151,6 +151,18 @@ impl Checker {
         }
     }
 
+    /// The settings every gradient-trained model shares: `learning_rate` > 0, `batch_size` >= 1
+    /// and `validation_fraction` in (0, 1).
+    pub fn optimiser(&mut self, learning_rate: f64, batch_size: usize, validation_fraction: f64) {
+        self.real("learning_rate", learning_rate, Real::Above(0.0));
+        self.count("batch_size", batch_size, 1);
+        self.real(
+            "validation_fraction",
+            validation_fraction,
+            Real::Open(0.0, 1.0),
+        );
+    }
+
     /// A setting that is invalid for a reason other than its range.
     pub fn other(&mut self, name: &str, value: String, expected: &str) {
         self.refuse(name, value, expected.to_string());

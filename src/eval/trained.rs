@@ -43,14 +43,32 @@ pub struct EvalConfig {
     pub memory_limit_mb: u64,
 }
 
+/// The ranges of the evaluation's counts, shared by [`EvalConfig`] and an experiment's
+/// `[eval]`: episodes, threads and max steps >= 1, a memory limit >= 1 MiB.
+pub fn check_eval_counts(
+    c: &mut Checker,
+    episodes: usize,
+    threads: usize,
+    max_steps: Option<usize>,
+    memory_limit_mb: u64,
+) {
+    c.count("episodes", episodes, 1);
+    c.count("threads", threads, 1);
+    if let Some(m) = max_steps {
+        c.count("max_steps", m, 1);
+    }
+    c.count("memory_limit_mb", memory_limit_mb as usize, 1);
+}
+
 impl Validate for EvalConfig {
     fn check(&self, c: &mut Checker) {
-        c.count("episodes", self.episodes, 1);
-        c.count("threads", self.threads, 1);
-        if let Some(m) = self.max_steps {
-            c.count("max_steps", m, 1);
-        }
-        c.count("memory_limit_mb", self.memory_limit_mb as usize, 1);
+        check_eval_counts(
+            c,
+            self.episodes,
+            self.threads,
+            self.max_steps,
+            self.memory_limit_mb,
+        );
         if let Some(p) = &self.planner {
             c.section("planner", p);
         }

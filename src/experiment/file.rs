@@ -134,12 +134,13 @@ pub struct EvalSection {
 
 impl Validate for EvalSection {
     fn check(&self, c: &mut Checker) {
-        c.count("episodes", self.episodes, 1);
-        c.count("threads", self.threads, 1);
-        if let Some(m) = self.max_steps {
-            c.count("max_steps", m, 1);
-        }
-        c.count("memory_limit_mb", self.memory_limit_mb as usize, 1);
+        crate::eval::trained::check_eval_counts(
+            c,
+            self.episodes,
+            self.threads,
+            self.max_steps,
+            self.memory_limit_mb,
+        );
     }
 }
 
@@ -207,7 +208,9 @@ fn value_text(v: &toml::Value) -> String {
     }
 }
 
-fn sanitize(s: &str) -> String {
+/// `s` with every character but ASCII letters, digits, `-`, `_` and `.` replaced by `_`: a
+/// name safe in paths and entity paths.
+pub fn path_safe(s: &str) -> String {
     s.chars()
         .map(|c| {
             if c.is_ascii_alphanumeric() || "-_.".contains(c) {
@@ -352,7 +355,7 @@ impl ExperimentFile {
                         };
                         cells.push(Cell {
                             index: cells.len(),
-                            id: sanitize(&id),
+                            id: path_safe(&id),
                             dataset: d.name.clone(),
                             variant: v.name.clone(),
                             algo: v.algo,

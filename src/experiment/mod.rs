@@ -16,6 +16,7 @@ pub mod step_stats;
 
 pub use file::{
     DatasetEntry, EvalSection, ExperimentFile, ExtrinsicEntry, FigureKind, Sweep, Variant,
+    path_safe,
 };
 pub use report::{Group, Report, report};
 

@@ -45,13 +45,11 @@ pub struct FitConfig {
 impl Validate for FitConfig {
     fn check(&self, c: &mut Checker) {
         c.layers("hidden", &self.hidden);
-        c.real("learning_rate", self.learning_rate, Real::Above(0.0));
-        c.count("batch_size", self.batch_size, 1);
         c.count("max_epochs", self.max_epochs, 1);
-        c.real(
-            "validation_fraction",
+        c.optimiser(
+            self.learning_rate,
+            self.batch_size,
             self.validation_fraction,
-            Real::Open(0.0, 1.0),
         );
         c.real("nll_beta", self.nll_beta, Real::Closed(0.0, 1.0));
     }

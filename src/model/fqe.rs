@@ -69,8 +69,6 @@ impl Validate for FqeConfig {
     fn check(&self, c: &mut Checker) {
         c.layers("hidden", &self.hidden);
         c.real("gamma", self.gamma, Real::ClosedOpen(0.0, 1.0));
-        c.real("learning_rate", self.learning_rate, Real::Above(0.0));
-        c.count("batch_size", self.batch_size, 1);
         c.count("max_steps", self.max_steps, 1);
         c.real(
             "target_residual",
@@ -78,10 +76,10 @@ impl Validate for FqeConfig {
             Real::Open(0.0, 1.0),
         );
         c.real("tau", self.tau, Real::OpenClosed(0.0, 1.0));
-        c.real(
-            "validation_fraction",
+        c.optimiser(
+            self.learning_rate,
+            self.batch_size,
             self.validation_fraction,
-            Real::Open(0.0, 1.0),
         );
         c.count("log_every", self.log_every, 1);
     }

@@ -61,13 +61,11 @@ impl Validate for LatentConfig {
         c.count("heads", self.heads, 1);
         c.real("reward_weight", self.reward_weight, Real::AtLeast(0.0));
         c.real("recon_weight", self.recon_weight, Real::AtLeast(0.0));
-        c.real("learning_rate", self.learning_rate, Real::Above(0.0));
-        c.count("batch_size", self.batch_size, 1);
         c.count("max_epochs", self.max_epochs, 1);
-        c.real(
-            "validation_fraction",
+        c.optimiser(
+            self.learning_rate,
+            self.batch_size,
             self.validation_fraction,
-            Real::Open(0.0, 1.0),
         );
     }
 }

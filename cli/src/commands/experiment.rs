@@ -282,16 +282,7 @@ fn compare(a: CompareArgs) -> Result<()> {
     rec.log_table("comparison", &md);
     for (fi, (label, rep, results)) in folders.iter().enumerate() {
         let color = PALETTE[fi % PALETTE.len()];
-        let safe: String = label
-            .chars()
-            .map(|c| {
-                if c.is_ascii_alphanumeric() || "-_.".contains(c) {
-                    c
-                } else {
-                    '_'
-                }
-            })
-            .collect();
+        let safe = lmbope::experiment::path_safe(label);
         let scores: Vec<SeriesPoint> = rep
             .groups
             .iter()
@@ -631,15 +622,7 @@ fn group_label(g: &lmbope::experiment::Group) -> String {
         s.push('_');
         s.push_str(v);
     }
-    s.chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || "-_.".contains(c) {
-                c
-            } else {
-                '_'
-            }
-        })
-        .collect()
+    lmbope::experiment::path_safe(&s)
 }
 
 /// The merged per-step moments of a group's cells.
