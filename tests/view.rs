@@ -157,6 +157,28 @@ max_steps = 20
     ]);
     assert!(e.contains("in use") && e.contains(&port.to_string()), "{e}");
     browser_check(&url, d);
+    // Ctrl-C: the servers close and the process exits 0.
+    let mut served = served;
+    let pid = served.0.id().to_string();
+    assert!(
+        Command::new("kill")
+            .args(["-INT", &pid])
+            .status()
+            .expect("kill")
+            .success()
+    );
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+    let status = loop {
+        if let Some(st) = served.0.try_wait().expect("wait") {
+            break st;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "view did not stop on SIGINT"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    };
+    assert!(status.success(), "{status:?}");
     drop(served);
     // A recording cut short (a killed run's .partial): served as far as it goes, with a note.
     let bytes = std::fs::read(out.join("report.rrd")).expect("report");

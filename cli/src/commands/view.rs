@@ -23,8 +23,8 @@ pub struct ViewArgs {
     /// network.
     #[arg(long, default_value = "127.0.0.1")]
     bind: String,
-    /// Print the URL and exit once the servers listen (for scripts and tests: they stop with
-    /// the process, so this is only useful with `--serve-secs`).
+    /// Serve for this many seconds, then exit 0 (for scripts and tests); default: until
+    /// Ctrl-C.
     #[arg(long)]
     serve_secs: Option<u64>,
 }
@@ -141,7 +141,17 @@ pub fn run(a: ViewArgs) -> Result<()> {
     let deadline = a
         .serve_secs
         .map(|s| std::time::Instant::now() + std::time::Duration::from_secs(s));
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        ctrlc::set_handler(move || stop.store(true, std::sync::atomic::Ordering::SeqCst))
+            .context("installing the Ctrl-C handler")?;
+    }
     loop {
+        if stop.load(std::sync::atomic::Ordering::SeqCst) {
+            eprintln!("stopped");
+            return Ok(());
+        }
         if deadline.is_some_and(|d| std::time::Instant::now() >= d) {
             return Ok(());
         }
