@@ -118,6 +118,10 @@ pub fn run(a: ViewArgs) -> Result<()> {
         )
     })?;
     let host = if bind.is_unspecified() {
+        eprintln!(
+            "note: listening on every address; a browser on another machine needs this \
+             machine's address in place of 127.0.0.1, in both places of the URL"
+        );
         "127.0.0.1".to_string()
     } else {
         bind.to_string()
