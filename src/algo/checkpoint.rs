@@ -171,12 +171,6 @@ pub fn verify_tensors(
     Ok(())
 }
 
-/// The keys whose values differ between two manifests, as `key: OLD -> NEW` (dotted JSON
-/// paths, `config.planner.kappa`).
-pub fn differing_keys(old: &RunManifest, new: &RunManifest) -> Vec<String> {
-    crate::diff::differing_keys(old, new)
-}
-
 impl RunManifest {
     /// `DIR/run.json`.
     pub fn path(dir: &Path) -> PathBuf {

@@ -343,7 +343,7 @@ pub fn train_run(
     if RunManifest::path(dir).exists() {
         let old = RunManifest::read(dir)?;
         if old != manifest {
-            let differ = super::checkpoint::differing_keys(&old, &manifest);
+            let differ = crate::diff::differing_keys(&old, &manifest);
             return Err(RunError::Mismatch {
                 file: RunManifest::path(dir).display().to_string(),
                 detail: format!(

@@ -269,27 +269,61 @@ pub fn result_path(out: &Path, cell: &Cell) -> PathBuf {
     out.join("cells").join(&cell.id).join("result.json")
 }
 
-/// A cell's dataset: the named one, subsampled when the sweep is over `dataset.size`.
-fn cell_dataset<'d>(
-    exp: &ExperimentFile,
-    cell: &Cell,
-    datasets: &'d HashMap<String, Dataset>,
-    sized: &'d mut Option<Dataset>,
-) -> Result<&'d Dataset, ExperimentError> {
-    let ds = datasets
-        .get(&cell.dataset)
-        .ok_or_else(|| ExperimentError::File(format!("no dataset '{}'", cell.dataset)))?;
+/// The size a cell's dataset is cut to (a sweep over `dataset.size`), or None.
+fn size_of(exp: &ExperimentFile, cell: &Cell) -> Result<Option<usize>, ExperimentError> {
     match (&exp.sweep, &cell.sweep_value) {
-        (Some(s), Some(v)) if s.key == "dataset.size" => {
-            let n: usize = v.parse().map_err(|_| {
-                ExperimentError::File(format!(
-                    "{}: sweep value '{v}' of dataset.size is not a number",
-                    exp.name
-                ))
-            })?;
-            Ok(sized.insert(ds.subsample(n, exp.data_seed)))
+        (Some(s), Some(v)) if s.key == "dataset.size" => v.parse().map(Some).map_err(|_| {
+            ExperimentError::File(format!(
+                "{}: sweep value '{v}' of dataset.size is not a number",
+                exp.name
+            ))
+        }),
+        _ => Ok(None),
+    }
+}
+
+/// The datasets the cells train on, each made once: the named ones, and their cuts for a sweep
+/// over `dataset.size`; with each one's transition count and fingerprint.
+struct CellData {
+    named: HashMap<String, Dataset>,
+    cut: HashMap<(String, usize), Dataset>,
+    prints: HashMap<(String, Option<usize>), (usize, String)>,
+}
+
+impl CellData {
+    fn new(
+        exp: &ExperimentFile,
+        cells: &[Cell],
+        named: HashMap<String, Dataset>,
+    ) -> Result<Self, ExperimentError> {
+        let mut d = Self {
+            named,
+            cut: HashMap::new(),
+            prints: HashMap::new(),
+        };
+        for c in cells {
+            let size = size_of(exp, c)?;
+            if let Some(n) = size
+                && !d.cut.contains_key(&(c.dataset.clone(), n))
+            {
+                let cut = d.get(&c.dataset, None)?.subsample(n, exp.data_seed);
+                d.cut.insert((c.dataset.clone(), n), cut);
+            }
+            if !d.prints.contains_key(&(c.dataset.clone(), size)) {
+                let t = d.get(&c.dataset, size)?.transitions();
+                let print = (t.len(), crate::algo::train::data_fingerprint(&t));
+                d.prints.insert((c.dataset.clone(), size), print);
+            }
         }
-        _ => Ok(ds),
+        Ok(d)
+    }
+
+    fn get(&self, name: &str, size: Option<usize>) -> Result<&Dataset, ExperimentError> {
+        let ds = match size {
+            Some(n) => self.cut.get(&(name.to_string(), n)),
+            None => self.named.get(name),
+        };
+        ds.ok_or_else(|| ExperimentError::File(format!("no dataset '{name}'")))
     }
 }
 
@@ -352,15 +386,15 @@ pub fn run_experiment(
         let pol = ExtrinsicPolicy::load(&p).map_err(ExperimentError::File)?;
         extrinsic.insert(e.name.clone(), pol);
     }
-    // Fingerprints of the data (per dataset and size) and actors, for the cells' inputs.
-    let mut data_prints: HashMap<(String, Option<String>), (usize, String)> = HashMap::new();
+    let data = CellData::new(exp, &cells, datasets)?;
+    // Fingerprints of the actors, for the cells' inputs.
     let actor_print =
         |p: &ExtrinsicPolicy| format!("{:016x}", crate::algo::train::fnv1a(&p.fingerprint()));
     let mut all_inputs: Vec<CellInputs> = Vec::new();
     for c in &cells {
         let cfg = exp.config_of(c).map_err(ExperimentError::File)?;
-        let mut sized = None;
-        let ds = cell_dataset(exp, c, &datasets, &mut sized)?;
+        let size = size_of(exp, c)?;
+        let ds = data.get(&c.dataset, size)?;
         if c.algo != Algo::Bc {
             let sizes = cfg.plan_sizes(c.algo, ds.obs_dim(), ds.act_dim());
             let at_once = exp.eval.threads.min(exp.eval.episodes);
@@ -368,17 +402,11 @@ pub fn run_experiment(
                 .check_memory(&sizes, at_once, exp.eval.memory_limit_mb)
                 .map_err(|e| ExperimentError::File(format!("{} (cell {}): {e}", exp.name, c.id)))?;
         }
-        let size_key = match &exp.sweep {
-            Some(s) if s.key == "dataset.size" => c.sweep_value.clone(),
-            _ => None,
-        };
-        let (transitions, fingerprint) = data_prints
-            .entry((c.dataset.clone(), size_key))
-            .or_insert_with(|| {
-                let t = ds.transitions();
-                (t.len(), crate::algo::train::data_fingerprint(&t))
-            })
-            .clone();
+        let (transitions, fingerprint) = data
+            .prints
+            .get(&(c.dataset.clone(), size))
+            .cloned()
+            .ok_or_else(|| ExperimentError::File(format!("no dataset '{}'", c.dataset)))?;
         let entry = exp
             .datasets
             .iter()
@@ -483,8 +511,7 @@ pub fn run_experiment(
             .iter()
             .find(|d| d.name == cell.dataset)
             .ok_or_else(|| ExperimentError::File(format!("no dataset '{}'", cell.dataset)))?;
-        let mut sized = None;
-        let ds = cell_dataset(exp, cell, &datasets, &mut sized)?;
+        let ds = data.get(&cell.dataset, size_of(exp, cell)?)?;
         let ext_names = exp.extrinsic_of(cell);
         let input = TrainInput {
             dataset: ds,
@@ -504,7 +531,6 @@ pub fn run_experiment(
             cache: Some(out.join("cache")),
             memory_limit_mb: exp.eval.memory_limit_mb,
         };
-        crate::algo::train::validate(&input).map_err(ExperimentError::File)?;
         let start = std::time::Instant::now();
         let mut trained = false;
         train_run(&input, &dir.join("run"), &mut |e| {

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
-use lmbope::algo::train::{TrainEvent, TrainInput, train_run, validate};
+use lmbope::algo::train::{TrainEvent, TrainInput, train_run};
 use lmbope::algo::{ALGOS, Algo, TrainConfig};
 use lmbope::policy::ExtrinsicPolicy;
 use lmbope::task::{RewardOverride, spec};
@@ -118,7 +118,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
         cache: a.cache.clone(),
         memory_limit_mb: a.memory_limit_mb,
     };
-    validate(&input).map_err(anyhow::Error::msg)?;
+    // train_run checks the inputs (`validate`) before it writes anything.
     let start = std::time::Instant::now();
     let mut bar: Option<ProgressBar> = None;
     let quiet = a.quiet;
