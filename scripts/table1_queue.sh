@@ -1,0 +1,70 @@
+#!/usr/bin/env bash
+# Dev tool: runs experiments/table1.toml one (dataset, training seed) at a time, all six
+# variants of that pair together (they share the pair's stages through the cache), in the order
+# the README's claims need them, and keeps every finished cell's result.json in the repository
+# (experiments/results/table1/), so that the table grows across machines that lose runs/.
+#
+#   scripts/table1_queue.sh restore            # committed results -> runs/table1 (skipped cells)
+#   scripts/table1_queue.sh run LANE [LANES]   # run the pairs p with p % LANES == LANE
+#   scripts/table1_queue.sh save               # runs/table1 results -> experiments/results/table1
+#
+# LMBOPE (default: target/debug/lmbope) names the binary; copy it elsewhere first if you will
+# rebuild while the queue runs. Each lane is resumable: a killed cell starts again, a finished
+# one is skipped.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+OUT=${OUT:-runs/table1}
+KEEP=experiments/results/table1
+BIN=${LMBOPE:-target/debug/lmbope}
+VARIANTS=(bc mbop mopp l-mbop mbop-e l-mbop-e)
+# Claim order: where planning can matter first (medium-replay, medium-expert), then random,
+# walker2d, and medium (where every variant ties) last.
+PAIRS=()
+for seed in 0 1 2; do
+  for ds in hopper-medium-replay hopper-medium-expert; do PAIRS+=("$ds:$seed"); done
+done
+for seed in 0 1 2; do
+  for ds in hopper-random walker2d-medium-expert walker2d-medium-replay walker2d-random; do
+    PAIRS+=("$ds:$seed")
+  done
+done
+for seed in 0 1 2; do
+  for ds in hopper-medium walker2d-medium; do PAIRS+=("$ds:$seed"); done
+done
+
+copy_results() { # from to: every cells/*/result.json of $1 that $2 lacks or holds older
+  local from=$1 to=$2 f rel
+  [ -d "$from/cells" ] || return 0
+  for f in "$from"/cells/*/result.json; do
+    [ -e "$f" ] || continue
+    rel=${f#"$from"/}
+    if [ ! -e "$to/$rel" ] || ! cmp -s "$f" "$to/$rel"; then
+      mkdir -p "$(dirname "$to/$rel")"
+      cp "$f" "$to/$rel.tmp" && mv "$to/$rel.tmp" "$to/$rel"
+      echo "kept $rel"
+    fi
+  done
+}
+
+case "${1:-}" in
+  restore) copy_results "$KEEP" "$OUT" ;;
+  save) copy_results "$OUT" "$KEEP" ;;
+  run)
+    lane=${2:?lane}
+    lanes=${3:-1}
+    for i in "${!PAIRS[@]}"; do
+      [ $((i % lanes)) -eq "$lane" ] || continue
+      ds=${PAIRS[$i]%:*}
+      seed=${PAIRS[$i]#*:}
+      only=()
+      for v in "${VARIANTS[@]}"; do only+=(--only "${ds}__${v}__seed${seed}"); done
+      echo "== $(date -u +%FT%TZ) $ds seed $seed"
+      nice -n 19 "$BIN" experiment run experiments/table1.toml --out "$OUT" "${only[@]}"
+      copy_results "$OUT" "$KEEP"
+    done
+    ;;
+  *)
+    sed -n 2,14p "$0"
+    exit 2
+    ;;
+esac
