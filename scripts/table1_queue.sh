@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
-# Dev tool: runs experiments/table1.toml one (dataset, training seed) at a time, all six
-# variants of that pair together (they share the pair's stages through the cache), in the order
-# the README's claims need them, and keeps every finished cell's result.json in the repository
-# (experiments/results/table1/), so that the table grows across machines that lose runs/.
+# Dev tool: runs experiments/$EXP.toml (EXP: table1, the default, or table1_halfcheetah) one
+# (dataset, training seed) at a time, all six variants of that pair together (they share the
+# pair's stages through the cache), in the order the README's claims need them, and keeps every
+# finished cell's result.json in the repository (experiments/results/$EXP/), so that the table
+# grows across machines that lose runs/. Both tables share the cache runs/table1/cache.
 #
 #   scripts/table1_queue.sh restore            # committed results -> runs/table1 (skipped cells)
 #   scripts/table1_queue.sh run LANE [LANES]   # run the pairs p with p % LANES == LANE
@@ -13,23 +14,26 @@
 # one is skipped.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-OUT=${OUT:-runs/table1}
-KEEP=experiments/results/table1
+EXP=${EXP:-table1}
+OUT=${OUT:-runs/$EXP}
+KEEP=experiments/results/$EXP
 BIN=${LMBOPE:-target/debug/lmbope}
 VARIANTS=(bc mbop mopp l-mbop mbop-e l-mbop-e)
 # Claim order: where planning can matter first (medium-replay, medium-expert), then random,
 # walker2d, and medium (where every variant ties) last.
+case "$EXP" in
+  table1) GROUPS_=("hopper-medium-replay hopper-medium-expert"
+    "hopper-random walker2d-medium-expert walker2d-medium-replay walker2d-random"
+    "hopper-medium walker2d-medium") ;;
+  table1_halfcheetah) GROUPS_=("halfcheetah-medium-replay halfcheetah-medium-expert"
+    "halfcheetah-random" "halfcheetah-medium") ;;
+  *) echo "unknown EXP '$EXP'" >&2; exit 2 ;;
+esac
 PAIRS=()
-for seed in 0 1 2; do
-  for ds in hopper-medium-replay hopper-medium-expert; do PAIRS+=("$ds:$seed"); done
-done
-for seed in 0 1 2; do
-  for ds in hopper-random walker2d-medium-expert walker2d-medium-replay walker2d-random; do
-    PAIRS+=("$ds:$seed")
+for group in "${GROUPS_[@]}"; do
+  for seed in 0 1 2; do
+    for ds in $group; do PAIRS+=("$ds:$seed"); done
   done
-done
-for seed in 0 1 2; do
-  for ds in hopper-medium walker2d-medium; do PAIRS+=("$ds:$seed"); done
 done
 
 copy_results() { # from to: every cells/*/result.json of $1 that $2 lacks or holds older
@@ -59,7 +63,8 @@ case "${1:-}" in
       only=()
       for v in "${VARIANTS[@]}"; do only+=(--only "${ds}__${v}__seed${seed}"); done
       echo "== $(date -u +%FT%TZ) $ds seed $seed"
-      nice -n 19 "$BIN" experiment run experiments/table1.toml --out "$OUT" "${only[@]}"
+      nice -n 19 "$BIN" experiment run "experiments/$EXP.toml" --out "$OUT" \
+        --cache runs/table1/cache "${only[@]}"
       copy_results "$OUT" "$KEEP"
     done
     ;;

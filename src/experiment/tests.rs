@@ -133,48 +133,26 @@ fn extrinsic_sweeps_give_each_cell_one_policy() {
 
 #[test]
 fn every_shipped_experiment_file_parses_into_valid_cells() {
-    let files = [
-        ("demo.toml", include_str!("../../experiments/demo.toml")),
-        ("table1.toml", include_str!("../../experiments/table1.toml")),
-        (
-            "fig2a_latent_dim.toml",
-            include_str!("../../experiments/fig2a_latent_dim.toml"),
-        ),
-        (
-            "fig2b_dataset_size.toml",
-            include_str!("../../experiments/fig2b_dataset_size.toml"),
-        ),
-        (
-            "fig3a_pt_heatmap.toml",
-            include_str!("../../experiments/fig3a_pt_heatmap.toml"),
-        ),
-        (
-            "fig3b_extrinsic_quality.toml",
-            include_str!("../../experiments/fig3b_extrinsic_quality.toml"),
-        ),
-        (
-            "fig3c_sigma_m.toml",
-            include_str!("../../experiments/fig3c_sigma_m.toml"),
-        ),
-        (
-            "fig4_pca.toml",
-            include_str!("../../experiments/fig4_pca.toml"),
-        ),
-        (
-            "fig4c_hopper_jump.toml",
-            include_str!("../../experiments/fig4c_hopper_jump.toml"),
-        ),
-        (
-            "nh_ablation.toml",
-            include_str!("../../experiments/nh_ablation.toml"),
-        ),
-        (
-            "component_swap.toml",
-            include_str!("../../experiments/component_swap.toml"),
-        ),
-    ];
-    for (name, text) in files {
-        let e = ExperimentFile::parse(text, name).expect("parses");
+    // Read from the folder, so that a new file cannot be left out of the check. The `[sac]` /
+    // `[generate]` files and the train config are read by other commands.
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments");
+    let mut names: Vec<String> = std::fs::read_dir(&dir)
+        .expect("experiments/")
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter(|n| {
+            n.ends_with(".toml") && !n.starts_with("generate_") && n != "planner_defaults.toml"
+        })
+        .collect();
+    names.sort();
+    for expected in ["demo.toml", "table1.toml", "table1_halfcheetah.toml"] {
+        assert!(
+            names.iter().any(|n| n == expected),
+            "{expected} in {names:?}"
+        );
+    }
+    for name in &names {
+        let text = std::fs::read_to_string(dir.join(name)).expect("readable");
+        let e = ExperimentFile::parse(&text, name).unwrap_or_else(|err| panic!("{name}: {err}"));
         let cells = e.cells();
         assert!(!cells.is_empty(), "{name}");
         for c in &cells {
