@@ -50,8 +50,9 @@ def d3rlpy_bc(path, task, steps, episodes, seed):
     return scores
 
 
-def ours(path, run, episodes, binary, config):
-    cmd = [binary, "train", "--dataset", str(path), "--algo", "bc", "--out", str(run), "--quiet"]
+def ours(path, run, episodes, binary, config, seed):
+    cmd = [binary, "train", "--dataset", str(path), "--algo", "bc", "--out", str(run), "--quiet",
+           "--seed", str(seed)]
     if config:
         cmd += ["--config", config]
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
@@ -68,15 +69,16 @@ def main():
     p.add_argument("--bin", default="target/debug/lmbope")
     p.add_argument("--steps", type=int, default=20000)
     p.add_argument("--episodes", type=int, default=10)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="training seed of both")
+    p.add_argument("--skip-d3rlpy", action="store_true", help="ours only")
     a = p.parse_args()
     path = pathlib.Path(a.dataset)
     task = path.parent.name
     mean = lambda v: float(np.mean(v)) if v else float("nan")
     std = lambda v: float(np.std(v)) if v else float("nan")
-    d = d3rlpy_bc(path, task, a.steps, a.episodes, a.seed)
-    o = ours(path, a.ours, a.episodes, a.bin, a.config)
-    print(json.dumps({"dataset": str(path), "episodes": a.episodes,
+    d = [] if a.skip_d3rlpy else d3rlpy_bc(path, task, a.steps, a.episodes, a.seed)
+    o = ours(path, a.ours, a.episodes, a.bin, a.config, a.seed)
+    print(json.dumps({"dataset": str(path), "episodes": a.episodes, "seed": a.seed,
                       "d3rlpy_bc": [round(mean(d), 1), round(std(d), 1)],
                       "lmbope_bc": [round(mean(o), 1), round(std(o), 1)]}))
 

@@ -7,7 +7,8 @@
 #
 #   scripts/table1_queue.sh restore            # committed results -> runs/table1 (skipped cells)
 #   scripts/table1_queue.sh run LANE [LANES]   # run the pairs p with p % LANES == LANE
-#   scripts/table1_queue.sh save               # runs/table1 results -> experiments/results/table1
+#   scripts/table1_queue.sh save               # runs/table1 results -> experiments/results/table1,
+#                                              # with the table over them (report.md, report.csv)
 #
 # LMBOPE (default: target/debug/lmbope) names the binary; copy it elsewhere first if you will
 # rebuild while the queue runs. Each lane is resumable: a killed cell starts again, a finished
@@ -50,9 +51,14 @@ copy_results() { # from to: every cells/*/result.json of $1 that $2 lacks or hol
   done
 }
 
+save() { # the results, then the table over them (report.md, report.csv; report.rrd is ignored)
+  copy_results "$OUT" "$KEEP"
+  "$BIN" experiment report "$KEEP" --file "experiments/$EXP.toml" > /dev/null
+}
+
 case "${1:-}" in
   restore) copy_results "$KEEP" "$OUT" ;;
-  save) copy_results "$OUT" "$KEEP" ;;
+  save) save ;;
   run)
     lane=${2:?lane}
     lanes=${3:-1}
@@ -65,7 +71,7 @@ case "${1:-}" in
       echo "== $(date -u +%FT%TZ) $ds seed $seed"
       nice -n 19 "$BIN" experiment run "experiments/$EXP.toml" --out "$OUT" \
         --cache runs/table1/cache "${only[@]}"
-      copy_results "$OUT" "$KEEP"
+      save
     done
     ;;
   *)
