@@ -192,9 +192,23 @@ fn experiment_runs_resumes_shards_and_records() {
     assert!(
         csv.lines()
             .next()
-            .is_some_and(|h| h.ends_with(",ess_fraction")),
+            .is_some_and(|h| h.ends_with(",ess_fraction,train_secs,eval_secs")),
         "{csv}"
     );
+    // Each group's wall times: every group evaluated, and the run trained (cells that differ
+    // from a trained one only in planning settings train nothing).
+    let (mut trained, mut groups) = (0.0, 0);
+    for row in csv.lines().skip(1) {
+        let secs: Vec<f64> = row
+            .rsplit(',')
+            .take(2)
+            .map(|x| x.parse().expect("seconds"))
+            .collect();
+        assert!(secs[0] > 0.0, "evaluated: {row}");
+        trained += secs[1];
+        groups += 1;
+    }
+    assert!(groups == 4 && trained > 0.0, "{csv}");
     assert!(full.join("report.csv").exists() && full.join("report.md").exists());
     let script = lmbope_ok(&[
         "experiment",

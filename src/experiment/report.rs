@@ -31,6 +31,13 @@ pub struct Group {
     pub ess_fraction: Option<f64>,
     /// Episodes in all.
     pub episodes: usize,
+    /// Seconds the group's cells spent training, summed (a stage taken from the cache counts
+    /// nothing, so the sum over groups is the grid's training time).
+    #[serde(default)]
+    pub train_secs: f64,
+    /// Seconds the group's cells spent in their evaluation episodes, summed.
+    #[serde(default)]
+    pub eval_secs: f64,
 }
 
 /// What `experiment report` produces.
@@ -42,6 +49,12 @@ pub struct Report {
     pub finished: usize,
     /// Cells in the grid.
     pub cells: usize,
+    /// Seconds of training of the finished cells in the table, summed.
+    #[serde(default)]
+    pub train_secs: f64,
+    /// Seconds of evaluation of the finished cells in the table, summed.
+    #[serde(default)]
+    pub eval_secs: f64,
     /// Markdown table.
     pub markdown: String,
     /// CSV (one row per group).
@@ -167,6 +180,8 @@ pub fn report(exp: &ExperimentFile, out: &Path) -> Result<(Report, Vec<CellResul
             converged_p_t: (!pts.is_empty()).then(|| mean_std(&pts).0),
             ess_fraction: (!ess.is_empty()).then(|| mean_std(&ess).0),
             episodes: rs.iter().map(|r| r.summary.episodes.len()).sum(),
+            train_secs: rs.iter().map(|r| r.train_secs).sum(),
+            eval_secs: rs.iter().map(|r| r.summary.wall_secs).sum(),
         });
     }
     let variants: Vec<String> = exp.variants().into_iter().map(|v| v.name).collect();
@@ -244,11 +259,11 @@ pub fn report(exp: &ExperimentFile, out: &Path) -> Result<(Report, Vec<CellResul
         md.push('\n');
     }
     let mut csv = String::from(
-        "dataset,variant,sweep_key,sweep_value,seeds,episodes,score_mean,score_spread,converged_p_t,ess_fraction\n",
+        "dataset,variant,sweep_key,sweep_value,seeds,episodes,score_mean,score_spread,converged_p_t,ess_fraction,train_secs,eval_secs\n",
     );
     for g in &groups {
         csv.push_str(&format!(
-            "{},{},{},{},{},{},{:.4},{:.4},{},{}\n",
+            "{},{},{},{},{},{},{:.4},{:.4},{},{},{:.3},{:.3}\n",
             g.dataset,
             g.variant,
             sweep_key.clone().unwrap_or_default(),
@@ -258,14 +273,20 @@ pub fn report(exp: &ExperimentFile, out: &Path) -> Result<(Report, Vec<CellResul
             g.score_mean,
             g.score_spread,
             g.converged_p_t.map_or(String::new(), |p| format!("{p:.4}")),
-            g.ess_fraction.map_or(String::new(), |e| format!("{e:.4}"))
+            g.ess_fraction.map_or(String::new(), |e| format!("{e:.4}")),
+            g.train_secs,
+            g.eval_secs
         ));
     }
+    let train_secs = groups.iter().map(|g| g.train_secs).sum();
+    let eval_secs = groups.iter().map(|g| g.eval_secs).sum();
     Ok((
         Report {
             groups,
             finished: results.len(),
             cells: cells.len(),
+            train_secs,
+            eval_secs,
             markdown: md,
             csv,
             stale,

@@ -794,5 +794,13 @@ fn make_report(a: ReportArgs) -> Result<()> {
         a.out.join("report.csv").display(),
         path.display()
     );
+    // Wall times vary from run to run, so they stay out of the table (and the CSV has them
+    // per group).
+    eprintln!(
+        "their wall time: training {:.2} h, evaluation {:.2} h (a stage taken from the cache \
+         counts nothing; per group in report.csv)",
+        rep.train_secs / 3600.0,
+        rep.eval_secs / 3600.0
+    );
     Ok(())
 }
