@@ -60,6 +60,11 @@ case "${1:-}" in
   restore) copy_results "$KEEP" "$OUT" ;;
   save) save ;;
   run)
+    # With the kernel's autogroup scheduling a process started in its own session (setsid,
+    # nohup from another terminal) competes as a group with everything else, and its nice value
+    # counts only inside the group: lower the group's own weight too, or the lanes take half of
+    # the machine from a build.
+    echo 19 > /proc/self/autogroup 2>/dev/null || true
     lane=${2:?lane}
     lanes=${3:-1}
     for i in "${!PAIRS[@]}"; do
