@@ -32,25 +32,21 @@ seed = 0
 size = 1000
 seed = 0
 EOF
+# One JSON line per window of stdin's rows, without the first window (the random warm-up).
+windows() { # impl round
+  python3 -c '
+import json, sys
+rows = [json.loads(l) for l in sys.stdin if l.startswith("{")]
+for row in rows[1:]:
+    print(json.dumps({"impl": sys.argv[1], "task": sys.argv[2], "round": int(sys.argv[3]),
+                      "step": row["step"], "steps_per_sec": round(row["steps_per_sec"], 1)}))
+' "$1" "$task" "$2"
+}
 for r in $(seq 1 "$rounds"); do
   rm -rf "$tmp/gen"
   "$bin" data generate --task "$task" --out "$tmp/gen" --steps "$total" --eval-every "$window" \
     --config "$tmp/speed.toml" > /dev/null
-  python3 - "$tmp/gen/sac/eval.jsonl" "$task" "$r" <<'EOF'
-import json, sys
-rows = [json.loads(l) for l in open(sys.argv[1])]
-# The first window holds the random warm-up; report the learning windows only.
-for row in rows[1:]:
-    print(json.dumps({"impl": "lmbope", "task": sys.argv[2], "round": int(sys.argv[3]),
-                      "step": row["step"], "steps_per_sec": round(row["steps_per_sec"], 1)}))
-EOF
+  windows lmbope "$r" < "$tmp/gen/sac/eval.jsonl"
   OMP_NUM_THREADS=2 "$py" scripts/sb3_sac_speed.py "$total" "$window" 1000 "$env_id" |
-    python3 -c '
-import json, sys
-for line in sys.stdin:
-    row = json.loads(line)
-    if row["step"] <= 1000 + int(sys.argv[2]) - 1: continue
-    print(json.dumps({"impl": "sb3", "task": sys.argv[1], "round": int(sys.argv[3]),
-                      "step": row["step"], "steps_per_sec": round(row["steps_per_sec"], 1)}))
-' "$task" "$window" "$r"
+    windows sb3 "$r"
 done

@@ -49,12 +49,6 @@ pub struct Report {
     pub finished: usize,
     /// Cells in the grid.
     pub cells: usize,
-    /// Seconds of training of the finished cells in the table, summed.
-    #[serde(default)]
-    pub train_secs: f64,
-    /// Seconds of evaluation of the finished cells in the table, summed.
-    #[serde(default)]
-    pub eval_secs: f64,
     /// Markdown table.
     pub markdown: String,
     /// CSV (one row per group).
@@ -62,6 +56,18 @@ pub struct Report {
     /// Finished cells left out of the table because their stored inputs differ from what the
     /// file makes of them (or were never recorded), with what differs.
     pub stale: Vec<ChangedCell>,
+}
+
+impl Report {
+    /// Seconds of training of the finished cells in the table, summed over the groups.
+    pub fn train_secs(&self) -> f64 {
+        self.groups.iter().map(|g| g.train_secs).sum()
+    }
+
+    /// Seconds of evaluation of the finished cells in the table, summed over the groups.
+    pub fn eval_secs(&self) -> f64 {
+        self.groups.iter().map(|g| g.eval_secs).sum()
+    }
 }
 
 /// What differs between a result's stored inputs and the file's cell, as far as the file
@@ -278,15 +284,11 @@ pub fn report(exp: &ExperimentFile, out: &Path) -> Result<(Report, Vec<CellResul
             g.eval_secs
         ));
     }
-    let train_secs = groups.iter().map(|g| g.train_secs).sum();
-    let eval_secs = groups.iter().map(|g| g.eval_secs).sum();
     Ok((
         Report {
             groups,
             finished: results.len(),
             cells: cells.len(),
-            train_secs,
-            eval_secs,
             markdown: md,
             csv,
             stale,

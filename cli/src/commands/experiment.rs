@@ -799,8 +799,8 @@ fn make_report(a: ReportArgs) -> Result<()> {
     eprintln!(
         "their wall time: training {:.2} h, evaluation {:.2} h (a stage taken from the cache \
          counts nothing; per group in report.csv)",
-        rep.train_secs / 3600.0,
-        rep.eval_secs / 3600.0
+        rep.train_secs() / 3600.0,
+        rep.eval_secs() / 3600.0
     );
     Ok(())
 }
