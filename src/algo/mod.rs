@@ -296,6 +296,13 @@ impl Validate for TrainConfig {
                     "false: only [bc] squashes its mean",
                 );
             }
+            if fit.raw_inputs {
+                c.other(
+                    &format!("{section}.raw_inputs"),
+                    "true".into(),
+                    "false: only [bc] reads raw observations",
+                );
+            }
         }
     }
 }

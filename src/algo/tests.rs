@@ -173,6 +173,56 @@ fn every_variant_trains_saves_loads_and_plans_deterministically() {
     assert!(e.contains("another run"), "{e}");
 }
 
+/// `bc.raw_inputs`: a standardised BC cannot see a constant shift of an observation column
+/// (the column's mean moves with it); one fitted on raw observations does.
+#[test]
+fn a_raw_input_bc_sees_the_shift_that_standardisation_removes() {
+    let ds = hopper_random(4, 30);
+    let shift = 50.0f32;
+    let mut shifted = Dataset::new(ds.obs_dim(), ds.act_dim(), ds.meta.clone());
+    for i in 0..ds.num_episodes() {
+        let mut data = ds.episode_data(i);
+        for row in data.observations.chunks_mut(ds.obs_dim()) {
+            row[0] += shift;
+        }
+        shifted.push_episode(data, "shifted").expect("episode");
+    }
+    let root = tempfile::tempdir().expect("tmp");
+    let bc_of = |ds: &Dataset, raw: bool, name: &str| {
+        let mut inp = input(ds, Algo::Bc);
+        inp.config.bc.raw_inputs = raw;
+        let dir = root.path().join(name);
+        let m = train_run(&inp, &dir, &mut |_| {}).expect("trains");
+        Component::read(&dir, "bc", &m)
+            .expect("reads")
+            .net(&component_path(&dir, "bc"), "bc")
+            .expect("bc net")
+    };
+    let x = ds.episode(0).observations[..3 * ds.obs_dim()].to_vec();
+    let mut x_shifted = x.clone();
+    for row in x_shifted.chunks_mut(ds.obs_dim()) {
+        row[0] += shift;
+    }
+    let gap = |raw: bool| {
+        let a = bc_of(&ds, raw, &format!("plain-{raw}"))
+            .forward(&x, 3)
+            .expect("forward");
+        let b = bc_of(&shifted, raw, &format!("shifted-{raw}"))
+            .forward(&x_shifted, 3)
+            .expect("forward");
+        a.iter()
+            .zip(&b)
+            .map(|(u, v)| (u - v).abs())
+            .fold(0.0f32, f32::max)
+    };
+    let (standardised, raw) = (gap(false), gap(true));
+    assert!(
+        standardised < 1e-3,
+        "standardised BC moved by {standardised}"
+    );
+    assert!(raw > 1e-2, "raw-input BC moved only by {raw}");
+}
+
 #[test]
 fn a_fixed_std_bc_fits_its_mean_by_mse_and_outputs_the_set_log_sigma() {
     let ds = hopper_random(4, 30);
@@ -229,6 +279,7 @@ fn keys_added_later_leave_default_configs_as_they_were() {
         "prune_min_kept",
         "bc_critic",
         "bc_heads",
+        "raw_inputs",
     ] {
         assert!(!json.contains(key), "{key} in {json}");
     }
@@ -393,6 +444,11 @@ fn inputs_that_do_not_fit_are_refused_before_training() {
     let mut bc = input(&ds, Algo::Bc);
     bc.config.bc_critic = Some(BcCritic::Fqe);
     assert!(validate(&bc).expect_err("no critic").contains("bc_critic"));
+    // A latent variant's BC reads z: raw observations would be silently ignored.
+    let mut latent = input(&ds, Algo::LMbop);
+    latent.config.bc.raw_inputs = true;
+    let e = validate(&latent).expect_err("reads z");
+    assert!(e.contains("bc.raw_inputs") && e.contains("l-mbop"), "{e}");
     let e = validate(&inp).expect_err("dims");
     assert!(e.contains("walker.safetensors") && e.contains("17"), "{e}");
     inp.extrinsic.clear();
@@ -440,7 +496,7 @@ fn runs_share_stages_through_the_cache() {
 /// name with its range, from a config file (where `train` used to accept it, or panic later).
 #[test]
 fn every_setting_outside_its_range_is_refused_by_key() {
-    let table: [(&str, &str, &str); 29] = [
+    let table: [(&str, &str, &str); 30] = [
         ("[planner]\nkappa = nan", "planner.kappa", "finite"),
         ("[planner]\nkappa = inf", "planner.kappa", "finite"),
         ("[planner]\nkappa = -1.0", "planner.kappa", ">= 0"),
@@ -496,6 +552,11 @@ fn every_setting_outside_its_range_is_refused_by_key() {
         (
             "[ensemble.fit]\nfixed_std = 0.2",
             "ensemble.fit.fixed_std",
+            "only [bc]",
+        ),
+        (
+            "[value.fit]\nraw_inputs = true",
+            "value.fit.raw_inputs",
             "only [bc]",
         ),
         (

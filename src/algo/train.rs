@@ -135,6 +135,12 @@ pub fn validate(input: &TrainInput<'_>) -> Result<(), String> {
                 .into(),
         );
     }
+    if input.algo.latent() && input.config.bc.raw_inputs {
+        return Err(format!(
+            "bc.raw_inputs = true: the {} variant's BC reads latent states, not observations",
+            input.algo
+        ));
+    }
     if input.algo == Algo::Bc && input.config.bc_critic.is_some() {
         return Err(
             "bc_critic needs a planner to use the critic; the bc variant acts with the BC alone"
@@ -579,10 +585,13 @@ pub fn train_run(
     // head 0 the one-head BC itself, head h stored as `bc_h`.
     let heads = cfg.bc_head_count();
     stage("bc", cfg.bc.max_epochs * heads, on_event, &mut |tick| {
+        // `raw_inputs` (refused with a latent): the observations as they are, nothing folded.
+        let raw = cfg.bc.raw_inputs;
+        let base = if raw { &t.obs } else { &x };
         let (bx, bd) = if uses_prev {
-            (concat(&x, x_dim, &previous_actions(&t), a), x_dim + a)
+            (concat(base, x_dim, &previous_actions(&t), a), x_dim + a)
         } else {
-            (x.clone(), x_dim)
+            (base.clone(), x_dim)
         };
         let loss = match cfg.bc.fixed_std {
             Some(_) if cfg.bc.squash_mean => FitLoss::SquashedMse,
@@ -618,7 +627,9 @@ pub fn train_run(
                     net.tanh_outputs = a;
                 }
             }
-            fold(&mut net);
+            if !raw {
+                fold(&mut net);
+            }
             c.push_net(&super::checkpoint::bc_head_prefix(h), &net);
             curve.extend(f.curve);
         }

@@ -55,6 +55,11 @@ pub struct FitConfig {
     /// Default false.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub squash_mean: bool,
+    /// BC only, variants that plan in observation space: the BC reads raw observations
+    /// instead of standardised ones (d3rlpy's BC does by default). The latent variants refuse
+    /// it: their BC reads z. Default false.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub raw_inputs: bool,
 }
 
 impl Validate for FitConfig {
@@ -93,6 +98,7 @@ impl Default for FitConfig {
             nll_beta: 0.0,
             fixed_std: None,
             squash_mean: false,
+            raw_inputs: false,
         }
     }
 }
