@@ -383,6 +383,11 @@ path = "{data}/sac-medium.safetensors"
         "{kept}"
     );
     assert_eq!(kept["task"], "hopper");
+    // On the BC cells' reference returns, so that the pick compares like with like.
+    assert_eq!(
+        kept["score_reference"],
+        read("hmr__bc__seed0")["summary"]["score_reference"]
+    );
     let near = kept["score"].as_f64().expect("score");
     let expected = if (bc_mean - 500.0).abs() < (bc_mean - near).abs() {
         "far"

@@ -56,6 +56,11 @@ pub struct RunManifest {
     pub extrinsic: Vec<String>,
     /// The resolved configuration.
     pub config: TrainConfig,
+    /// The dataset's own reference returns (its Minari metadata), when it carries them:
+    /// evaluations in a DeepMind Control task normalise with them
+    /// ([`crate::task::TaskSpec::score_reference`]) and report the other normalisation too.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dataset_reference: Option<crate::task::ReferenceScores>,
 }
 
 /// Errors of run directories.
@@ -472,6 +477,7 @@ mod tests {
             act_dim: 3,
             extrinsic: Vec::new(),
             config: TrainConfig::default(),
+            dataset_reference: None,
         }
     }
 

@@ -797,3 +797,48 @@ fn a_diverged_stage_is_an_error_not_a_file() {
     assert!(e.contains("stage bc") && e.contains("diverged"), "{e}");
     assert!(!component_path(root.path(), "bc").exists());
 }
+
+/// SPEC.md's normalisation: a DeepMind Control run trained on a dataset that carries its own
+/// reference returns (R_max: its expert's return) is scored by them and reports the task's
+/// (R_max 1000) beside; a gymnasium run keeps D4RL's constants and reports the dataset's beside.
+#[test]
+fn scores_use_the_dataset_reference_on_dmc_and_d4rl_constants_on_gymnasium() {
+    let root = tempfile::tempdir().expect("tmp");
+    let own = crate::task::ReferenceScores {
+        min: 0.0,
+        max: 400.0,
+        source: "the dataset's expert".into(),
+    };
+    for task_name in ["quadruped-walk", "hopper"] {
+        let mut task = crate::task::make(task_name).expect("task");
+        let spec = task.spec().clone();
+        let mut pol = UniformRandom::new(spec.action_low.clone(), spec.action_high.clone(), 0);
+        let mut ds =
+            crate::eval::record_episodes(&mut task, &mut pol, &[0, 1, 2], 20).expect("episodes");
+        ds.meta.reference_scores = Some(own.clone());
+        let mut inp = input(&ds, Algo::Bc);
+        inp.task = task_name.into();
+        let dir = root.path().join(task_name);
+        train_run(&inp, &dir, &mut |_| {}).expect("trains");
+        let run = LoadedRun::load(&dir).expect("loads");
+        assert_eq!(run.manifest.dataset_reference.as_ref(), Some(&own));
+        let s = evaluate_run(&run, &eval_cfg(), &NoObserver).expect("evaluates");
+        let (primary, other) = if task_name == "hopper" {
+            (&spec.reference_scores, &own)
+        } else {
+            (&own, &spec.reference_scores)
+        };
+        assert_eq!(s.score_reference, primary.source, "{task_name}");
+        for e in &s.episodes {
+            let want = primary.normalize(e.episode_return);
+            assert!((e.normalized_score - want).abs() < 1e-9, "{task_name}");
+        }
+        let o = s
+            .other_normalization
+            .as_ref()
+            .expect("the other normalisation");
+        assert_eq!(o.source, other.source, "{task_name}");
+        let want = other.normalize(s.mean_return);
+        assert!((o.mean_normalized_score - want).abs() < 1e-9, "{task_name}");
+    }
+}

@@ -170,6 +170,7 @@ pub fn manifest_of(input: &TrainInput<'_>) -> RunManifest {
         act_dim: input.dataset.act_dim(),
         extrinsic: input.extrinsic.iter().map(|(p, _)| p.clone()).collect(),
         config: input.config.clone(),
+        dataset_reference: input.dataset.meta.reference_scores.clone(),
     }
 }
 
@@ -376,7 +377,12 @@ pub fn train_run(
     // unreadable.
     validate(input).map_err(RunError::Named)?;
     if RunManifest::path(dir).exists() {
-        let old = RunManifest::read(dir)?;
+        let mut old = RunManifest::read(dir)?;
+        // A run made before manifests recorded the dataset's reference returns is the same run.
+        if old.dataset_reference.is_none() {
+            old.dataset_reference
+                .clone_from(&manifest.dataset_reference);
+        }
         if old != manifest {
             let differ = crate::diff::differing_keys(&old, &manifest);
             return Err(RunError::Mismatch {

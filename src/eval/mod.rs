@@ -12,7 +12,7 @@ use std::path::Path;
 use crate::dataset::DatasetError;
 use crate::dataset::episode_log::{EpisodeLogWriter, EpisodeSummary, StepLog};
 use crate::policy::Policy;
-use crate::task::{Task, TaskError};
+use crate::task::{ReferenceScores, Task, TaskError};
 
 /// The outcome of one episode.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -40,6 +40,34 @@ pub fn run_episode(
     max_steps: usize,
 ) -> Result<EpisodeResult, EvalError> {
     run_episode_logged(task, policy, seed, max_steps, None)
+}
+
+/// [`run_episode`], its score normalised with `reference` instead of the task's own (see
+/// [`crate::task::TaskSpec::score_reference`]).
+pub fn run_episode_scored(
+    task: &mut dyn Task,
+    policy: &mut dyn Policy,
+    seed: u64,
+    max_steps: usize,
+    reference: &ReferenceScores,
+) -> Result<EpisodeResult, EvalError> {
+    let opts = EpisodeOptions {
+        max_steps,
+        log: None,
+        reference: Some(reference),
+    };
+    run_episode_observed(task, policy, seed, &opts, &mut |_, _| {})
+}
+
+/// How [`run_episode_observed`] runs and scores an episode.
+#[derive(Debug, Clone, Copy)]
+pub struct EpisodeOptions<'a> {
+    /// Steps at most (the task's own time limit applies as well).
+    pub max_steps: usize,
+    /// Where to write the MCAP episode log, if anywhere.
+    pub log: Option<&'a Path>,
+    /// Reference returns of the normalised score; None: the task's own.
+    pub reference: Option<&'a ReferenceScores>,
 }
 
 /// Errors of a logged episode.
@@ -76,7 +104,12 @@ pub fn run_episode_logged(
     max_steps: usize,
     log: Option<&Path>,
 ) -> Result<EpisodeResult, EvalError> {
-    run_episode_observed(task, policy, seed, max_steps, log, &mut |_, _| {})
+    let opts = EpisodeOptions {
+        max_steps,
+        log,
+        reference: None,
+    };
+    run_episode_observed(task, policy, seed, &opts, &mut |_, _| {})
 }
 
 /// One executed step, as observers see it.
@@ -100,14 +133,14 @@ pub fn run_episode_observed<P: Policy + ?Sized>(
     task: &mut dyn Task,
     policy: &mut P,
     seed: u64,
-    max_steps: usize,
-    log: Option<&Path>,
+    opts: &EpisodeOptions<'_>,
     on_step: &mut dyn FnMut(&P, &StepInfo<'_>),
 ) -> Result<EpisodeResult, EvalError> {
+    let max_steps = opts.max_steps;
     let mut obs = task.reset(seed)?;
     policy.reset(seed);
     let spec = task.spec().clone();
-    let mut writer = match log {
+    let mut writer = match opts.log {
         Some(p) => Some(EpisodeLogWriter::create(
             p,
             &spec.name,
@@ -156,7 +189,10 @@ pub fn run_episode_observed<P: Policy + ?Sized>(
             break;
         }
     }
-    let normalized_score = spec.normalized_score(episode_return);
+    let normalized_score = opts
+        .reference
+        .unwrap_or(&spec.reference_scores)
+        .normalize(episode_return);
     if let Some(w) = writer {
         w.finish(&EpisodeSummary {
             task: spec.name.clone(),

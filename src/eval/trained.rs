@@ -7,7 +7,7 @@ use std::time::Instant;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::{EpisodeResult, EvalError, StepInfo, run_episode_observed};
+use super::{EpisodeOptions, EpisodeResult, EvalError, StepInfo, run_episode_observed};
 use crate::algo::agent::{BcPolicy, LoadedRun, PlanningPolicy};
 use crate::planner::PlannerConfig;
 use crate::planner::StepReport;
@@ -135,6 +135,10 @@ pub struct EvalSummary {
     pub std_normalized_score: f64,
     /// Where the scores' reference returns come from.
     pub score_reference: String,
+    /// The scores by the reference the ones above did not use, where the training dataset
+    /// carries reference returns of its own that differ from the task's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub other_normalization: Option<OtherNormalization>,
     /// Wall time of the evaluation.
     pub wall_secs: f64,
     /// Milliseconds of action choice (planning) per step, over all episodes.
@@ -144,6 +148,17 @@ pub struct EvalSummary {
     /// Every setting of the evaluation (empty in summaries written before it existed).
     #[serde(default)]
     pub settings: EvalSettings,
+}
+
+/// An evaluation's scores by a second reference (see [`EvalSummary::other_normalization`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OtherNormalization {
+    /// Where its reference returns come from.
+    pub source: String,
+    /// Mean normalised score.
+    pub mean_normalized_score: f64,
+    /// Standard deviation of the normalised scores.
+    pub std_normalized_score: f64,
 }
 
 /// Means over every planning step of an evaluation: whether MPPI weighted the rollouts or
@@ -240,6 +255,17 @@ pub fn evaluate_run(
         .map_err(|e| TaskError::Model(e.to_string()))?;
     let start = Instant::now();
     let max_steps = cfg.max_steps.unwrap_or(spec.max_episode_steps);
+    // The dataset's reference applies to its own reward, not a relabelled one.
+    let dataset_reference = run
+        .manifest
+        .dataset_reference
+        .as_ref()
+        .filter(|_| cfg.reward.is_none());
+    let reference = spec.score_reference(dataset_reference);
+    let other = [dataset_reference, Some(&spec.reference_scores)]
+        .into_iter()
+        .flatten()
+        .find(|r| (r.min, r.max) != (reference.min, reference.max));
     type Episode = (EpisodeResult, (f64, f64, usize));
     let results: Vec<Result<Episode, EvalError>> = pool.install(|| {
         (0..cfg.episodes)
@@ -252,6 +278,11 @@ pub fn evaluate_run(
                     .log_dir
                     .as_ref()
                     .map(|d| d.join(format!("episode_{i:04}.mcap")));
+                let opts = EpisodeOptions {
+                    max_steps,
+                    log: log.as_deref(),
+                    reference: Some(reference),
+                };
                 let plan_reward = cfg.reward.filter(|_| cfg.reward_in_rollouts);
                 // Sums of ESS and p_t over the episode's planning steps, and their count.
                 let mut sums = (0.0f64, 0.0f64, 0usize);
@@ -262,8 +293,7 @@ pub fn evaluate_run(
                             &mut task,
                             &mut policy,
                             seed,
-                            max_steps,
-                            log.as_deref(),
+                            &opts,
                             &mut |p: &PlanningPolicy<'_>, s| {
                                 if let Some(r) = &p.last {
                                     sums.0 += r.effective_sample_size;
@@ -284,8 +314,7 @@ pub fn evaluate_run(
                             &mut task,
                             &mut policy,
                             seed,
-                            max_steps,
-                            log.as_deref(),
+                            &opts,
                             &mut |_: &BcPolicy, s| observer.on_step(i, s, None),
                         )?
                     }
@@ -325,7 +354,16 @@ pub fn evaluate_run(
         std_return,
         mean_normalized_score,
         std_normalized_score,
-        score_reference: spec.reference_scores.source.clone(),
+        score_reference: reference.source.clone(),
+        other_normalization: other.map(|r| {
+            let (mean_normalized_score, std_normalized_score) =
+                mean_std(&returns.iter().map(|&g| r.normalize(g)).collect::<Vec<_>>());
+            OtherNormalization {
+                source: r.source.clone(),
+                mean_normalized_score,
+                std_normalized_score,
+            }
+        }),
         wall_secs: start.elapsed().as_secs_f64(),
         planning_ms_per_step: 1e3 * act / steps.max(1) as f64,
         planning,

@@ -30,6 +30,10 @@ pub struct ExtrinsicScore {
     pub seed: u64,
     /// Step limit, when the file sets one.
     pub max_steps: Option<usize>,
+    /// Where the scores' reference returns come from (the BC cells' own, so that the pick
+    /// compares like with like; empty in files kept before it was recorded).
+    #[serde(default)]
+    pub score_reference: String,
     /// Mean normalised score over the episodes.
     pub score: f64,
     /// Each episode's normalised score.
@@ -71,6 +75,9 @@ pub struct ScoreRequest<'a> {
     pub fingerprint: &'a str,
     /// The task to run it in.
     pub task: &'a str,
+    /// The reference returns of its scores: those of the dataset's cells
+    /// ([`crate::task::TaskSpec::score_reference`]).
+    pub reference: &'a crate::task::ReferenceScores,
 }
 
 /// The kept score of the request when it was measured with the same policy, task and
@@ -84,6 +91,7 @@ pub fn ensure_score(
         && kept.path == req.path
         && kept.fingerprint == req.fingerprint
         && kept.task == req.task
+        && kept.score_reference == req.reference.source
         && (kept.episodes, kept.seed, kept.max_steps) == (eval.episodes, eval.seed, eval.max_steps)
     {
         return Ok(kept);
@@ -112,9 +120,14 @@ pub fn ensure_score(
     let max_steps = eval.max_steps.unwrap_or(spec.max_episode_steps);
     let mut episode_scores = Vec::with_capacity(eval.episodes);
     for i in 0..eval.episodes {
-        let r =
-            crate::eval::run_episode(&mut task, policy.as_mut(), eval.seed + i as u64, max_steps)
-                .map_err(|e| what(e.to_string()))?;
+        let r = crate::eval::run_episode_scored(
+            &mut task,
+            policy.as_mut(),
+            eval.seed + i as u64,
+            max_steps,
+            req.reference,
+        )
+        .map_err(|e| what(e.to_string()))?;
         episode_scores.push(r.normalized_score);
     }
     let score = ExtrinsicScore {
@@ -125,6 +138,7 @@ pub fn ensure_score(
         episodes: eval.episodes,
         seed: eval.seed,
         max_steps: eval.max_steps,
+        score_reference: req.reference.source.clone(),
         score: episode_scores.iter().sum::<f64>() / episode_scores.len().max(1) as f64,
         episode_scores,
     };

@@ -525,13 +525,14 @@ fn measure_unscored(
     if unscored.is_empty() {
         return Ok(());
     }
+    // The dataset decides the task (when the entry names none) and the scores' reference.
+    let ds = exp.load_dataset(d, base)?;
     let task = match &d.task {
         Some(t) => t.clone(),
-        None => {
-            let ds = exp.load_dataset(d, base)?;
-            exp.task_of(d, &ds).map_err(ExperimentError::File)?
-        }
+        None => exp.task_of(d, &ds).map_err(ExperimentError::File)?,
     };
+    let spec = crate::task::spec(&task).map_err(|e| ExperimentError::File(e.to_string()))?;
+    let reference = spec.score_reference(ds.meta.reference_scores.as_ref());
     for e in unscored {
         let policy = ExtrinsicPolicy::load(&base.join(&e.path)).map_err(ExperimentError::File)?;
         let fingerprint = actor_print(&policy);
@@ -541,6 +542,7 @@ fn measure_unscored(
             policy: &policy,
             fingerprint: &fingerprint,
             task: &task,
+            reference,
         };
         extrinsic_score::ensure_score(out, &req, &exp.eval)?;
     }

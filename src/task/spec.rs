@@ -155,6 +155,20 @@ impl TaskSpec {
     pub fn normalized_score(&self, episode_return: f64) -> f64 {
         self.reference_scores.normalize(episode_return)
     }
+
+    /// The reference returns scores are normalised with, given the training dataset's own
+    /// (`dataset`, from its Minari metadata), by SPEC.md: a DeepMind Control task uses the
+    /// dataset's (R_max its expert's return; the paper's "100 = the expert policy") when it
+    /// has them, 1000 otherwise; a gymnasium task always uses D4RL's constants.
+    pub fn score_reference<'a>(
+        &'a self,
+        dataset: Option<&'a ReferenceScores>,
+    ) -> &'a ReferenceScores {
+        match (self.family, dataset) {
+            (TaskFamily::DmControl, Some(d)) => d,
+            _ => &self.reference_scores,
+        }
+    }
 }
 
 /// The spec of task `name`, building its model once to read the sizes.
