@@ -29,7 +29,9 @@ pub struct GenerateConfig {
     /// Transitions per dataset (random, medium, expert; medium-expert has twice as many).
     /// Default 1000000, as D4RL.
     pub size: usize,
-    /// medium = first actor reaching this fraction of the expert's return. Default 1/3.
+    /// medium = first actor reaching this fraction of the way to the expert's return, from 0
+    /// (gymnasium; the worst evaluation if negative) or from the random policy's return (DMC).
+    /// Default 1/3.
     pub medium_fraction: f64,
     /// low = first actor reaching this fraction. Default 1/6.
     pub low_fraction: f64,
@@ -191,7 +193,7 @@ pub fn generate<B: burn::tensor::backend::AutodiffBackend>(
         )));
     }
     let spec = crate::task::spec(task)?;
-    let mut actors = choose_actors(&evals, g, out)?;
+    let mut actors = choose_actors(&evals, g, return_floor(&spec, &evals), out)?;
     measure_actors(task, &mut actors, file.sac.eval_episodes, out)?;
     let expert_return = actors
         .iter()
@@ -309,34 +311,57 @@ pub fn generate<B: burn::tensor::backend::AutodiffBackend>(
 }
 
 /// The four actors from the learning curve; copied to `OUT/policies/sac-QUALITY.safetensors`.
-fn choose_actors(
-    evals: &[EvalRecord],
+/// The return the quality fractions are measured from. Gymnasium: 0, or the worst evaluation
+/// where returns go negative early on (D4RL's rule; its reference minimum is near 0 there). A
+/// DeepMind Control task: the uniform random policy's mean return (its reference minimum;
+/// returns are never negative there, and an evaluation below it is noise): a random policy
+/// already returns ~100 in quadruped-walk, so a third of the raw return would make "medium" a
+/// random-level policy; from the random return, the fractions are those of the normalised
+/// score the tables use.
+fn return_floor(spec: &crate::task::TaskSpec, evals: &[EvalRecord]) -> f64 {
+    let worst = evals
+        .iter()
+        .map(|e| e.mean_return)
+        .fold(f64::INFINITY, f64::min);
+    match spec.family {
+        TaskFamily::Gymnasium => worst.min(0.0),
+        TaskFamily::DmControl => spec.reference_scores.min,
+    }
+}
+
+/// The evaluation each kept actor comes from: low, medium and medium-expert the first to reach
+/// their fraction of the way from `floor` to the best evaluation, expert the best.
+fn pick_evaluations<'a>(
+    evals: &'a [EvalRecord],
     g: &GenerateConfig,
-    out: &Path,
-) -> Result<Vec<ActorChoice>, GenerateError> {
+    floor: f64,
+) -> Result<[(&'static str, &'a EvalRecord); 4], GenerateError> {
     let best = evals
         .iter()
         .max_by(|a, b| a.mean_return.total_cmp(&b.mean_return))
         .ok_or_else(|| GenerateError::Other("no evaluation".into()))?;
     let first_reaching = |f: f64| {
-        // Returns can be negative early on; measure the fraction from the worst evaluation.
-        let worst = evals
-            .iter()
-            .map(|e| e.mean_return)
-            .fold(f64::INFINITY, f64::min)
-            .min(0.0);
-        let target = worst + f * (best.mean_return - worst);
+        let target = floor + f * (best.mean_return - floor);
         evals
             .iter()
             .find(|e| e.mean_return >= target)
             .unwrap_or(best)
     };
-    let picks = [
+    Ok([
         ("low", first_reaching(g.low_fraction)),
         ("medium", first_reaching(g.medium_fraction)),
         ("medium-expert", first_reaching(g.medium_expert_fraction)),
         ("expert", best),
-    ];
+    ])
+}
+
+fn choose_actors(
+    evals: &[EvalRecord],
+    g: &GenerateConfig,
+    floor: f64,
+    out: &Path,
+) -> Result<Vec<ActorChoice>, GenerateError> {
+    let picks = pick_evaluations(evals, g, floor)?;
     std::fs::create_dir_all(out.join("policies"))
         .map_err(|e| GenerateError::Other(e.to_string()))?;
     let mut chosen = Vec::new();
@@ -556,4 +581,61 @@ fn replay_until(
         )));
     }
     Ok(ds)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// quadruped-walk's first evaluations (every 10k steps, seed 0 of this machine's run).
+    fn curve() -> Vec<EvalRecord> {
+        [
+            203.0, 127.0, 259.0, 127.0, 280.0, 225.0, 53.0, 262.0, 364.0, 277.0, 768.0,
+        ]
+        .iter()
+        .enumerate()
+        .map(|(i, &r)| EvalRecord {
+            step: 10_000 * (i + 1),
+            mean_return: r,
+            std_return: 0.0,
+            normalized_score: 0.0,
+            wall_secs: 0.0,
+            steps_per_sec: 0.0,
+            actor: format!("step_{i}"),
+        })
+        .collect()
+    }
+
+    #[test]
+    fn dmc_qualities_are_fractions_of_the_way_from_the_random_return() {
+        let evals = curve();
+        let g = GenerateConfig::default();
+        let steps = |task: &str| {
+            let spec = crate::task::spec(task).expect("spec");
+            pick_evaluations(&evals, &g, return_floor(&spec, &evals))
+                .expect("picks")
+                .map(|(q, e)| (q, e.step))
+        };
+        // From 0, a third of 768 (256) is reached by the early spike at 30k, whose policy
+        // the random-level 99.8 of quadruped-walk's random policy would hardly beat.
+        assert_eq!(
+            steps("hopper"),
+            [
+                ("low", 10_000),
+                ("medium", 30_000),
+                ("medium-expert", 110_000),
+                ("expert", 110_000)
+            ]
+        );
+        // From the random return: a third of the way is 322.5, first reached at 90k.
+        assert_eq!(
+            steps("quadruped-walk"),
+            [
+                ("low", 30_000),
+                ("medium", 90_000),
+                ("medium-expert", 110_000),
+                ("expert", 110_000)
+            ]
+        );
+    }
 }
