@@ -842,3 +842,42 @@ fn scores_use_the_dataset_reference_on_dmc_and_d4rl_constants_on_gymnasium() {
         assert!((o.mean_normalized_score - want).abs() < 1e-9, "{task_name}");
     }
 }
+
+/// A run whose run.json was written before manifests recorded the dataset's reference returns
+/// resumes as the same run; one that recorded other reference returns is another run.
+#[test]
+fn a_run_made_before_dataset_references_were_recorded_resumes() {
+    let mut ds = hopper_random(3, 20);
+    ds.meta.reference_scores = Some(crate::task::ReferenceScores {
+        min: 0.0,
+        max: 100.0,
+        source: "the dataset's".into(),
+    });
+    let root = tempfile::tempdir().expect("tmp");
+    let inp = input(&ds, Algo::Bc);
+    train_run(&inp, root.path(), &mut |_| {}).expect("trains");
+    let p = RunManifest::path(root.path());
+    let mut old: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&p).expect("read")).expect("json");
+    let recorded = old["dataset_reference"].take();
+    assert_eq!(recorded["source"], "the dataset's");
+    old.as_object_mut()
+        .expect("object")
+        .remove("dataset_reference");
+    std::fs::write(&p, old.to_string()).expect("write");
+    train_run(&inp, root.path(), &mut |_| {}).expect("the same run");
+    let run = LoadedRun::load(root.path()).expect("loads");
+    assert_eq!(
+        run.manifest.dataset_reference, ds.meta.reference_scores,
+        "recorded on resume"
+    );
+    let mut other = ds.clone();
+    other.meta.reference_scores.as_mut().expect("some").max = 200.0;
+    let e = train_run(&input(&other, Algo::Bc), root.path(), &mut |_| {})
+        .expect_err("another run")
+        .to_string();
+    assert!(
+        e.contains("another run") && e.contains("dataset_reference"),
+        "{e}"
+    );
+}

@@ -378,8 +378,10 @@ pub fn train_run(
     validate(input).map_err(RunError::Named)?;
     if RunManifest::path(dir).exists() {
         let mut old = RunManifest::read(dir)?;
-        // A run made before manifests recorded the dataset's reference returns is the same run.
-        if old.dataset_reference.is_none() {
+        // A run made before manifests recorded the dataset's reference returns is the same run;
+        // it records them now, for its evaluations.
+        let unrecorded = old.dataset_reference.is_none() && manifest.dataset_reference.is_some();
+        if unrecorded {
             old.dataset_reference
                 .clone_from(&manifest.dataset_reference);
         }
@@ -395,6 +397,9 @@ pub fn train_run(
                     differ.join("; ")
                 ),
             });
+        }
+        if unrecorded {
+            manifest.write(dir)?;
         }
     } else {
         std::fs::create_dir_all(dir).map_err(|e| RunError::Io {
