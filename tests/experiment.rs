@@ -237,15 +237,19 @@ fn experiment_runs_resumes_shards_and_records() {
     assert!(
         csv.lines()
             .next()
-            .is_some_and(|h| h.ends_with(",ess_fraction,train_secs,eval_secs")),
+            .is_some_and(|h| h.ends_with(",ess_fraction,train_secs,eval_secs,other_score_mean")),
         "{csv}"
     );
+    // The table says which reference returns its scores stand on (hopper data: D4RL's).
+    assert!(a.contains("Scores normalised with:\n\n- hmr: "), "{a}");
     // Each group's wall times: every group evaluated, and the run trained (cells that differ
     // from a trained one only in planning settings train nothing).
     let (mut trained, mut groups) = (0.0, 0);
     for row in csv.lines().skip(1) {
+        // The last column (other_score_mean) is empty on hopper data.
         let secs: Vec<f64> = row
             .rsplit(',')
+            .skip(1)
             .take(2)
             .map(|x| x.parse().expect("seconds"))
             .collect();

@@ -43,6 +43,10 @@ pub struct Group {
     /// (a stage is counted in the cell that trained it, never where the cache served it).
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub stage_secs: BTreeMap<String, f64>,
+    /// Mean over seeds of the score by the other reference (a DMC dataset's cells: the task's
+    /// R_max of 1000), where every cell reported one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub other_score_mean: Option<f64>,
 }
 
 /// What `experiment report` produces.
@@ -261,6 +265,15 @@ pub fn report(exp: &ExperimentFile, out: &Path) -> Result<(Report, Vec<CellResul
             .iter()
             .filter_map(|r| r.summary.planning.as_ref().map(|p| p.mean_ess_fraction))
             .collect();
+        let other: Option<Vec<f64>> = rs
+            .iter()
+            .map(|r| {
+                r.summary
+                    .other_normalization
+                    .as_ref()
+                    .map(|o| o.mean_normalized_score)
+            })
+            .collect();
         groups.push(Group {
             dataset: c.dataset.clone(),
             variant: c.variant.clone(),
@@ -279,6 +292,7 @@ pub fn report(exp: &ExperimentFile, out: &Path) -> Result<(Report, Vec<CellResul
                 }
                 m
             }),
+            other_score_mean: other.map(|v| mean_std(&v).0),
         });
     }
     let variants: Vec<String> = exp.variants().into_iter().map(|v| v.name).collect();
@@ -359,6 +373,34 @@ pub fn report(exp: &ExperimentFile, out: &Path) -> Result<(Report, Vec<CellResul
             ));
         }
     }
+    // Which reference returns the scores stand on, per dataset (a DMC dataset's own, with
+    // the task's beside them).
+    let mut references: Vec<(String, String)> = Vec::new();
+    for r in &results {
+        let s = &r.summary;
+        let text = match &s.other_normalization {
+            Some(o) => format!("{}; also by {} in report.csv", s.score_reference, o.source),
+            None => s.score_reference.clone(),
+        };
+        let entry = (r.cell.dataset.clone(), text);
+        if !references.contains(&entry) {
+            references.push(entry);
+        }
+    }
+    if !references.is_empty() {
+        md.push_str(
+            "
+Scores normalised with:
+
+",
+        );
+        for (d, text) in &references {
+            md.push_str(&format!(
+                "- {d}: {text}
+"
+            ));
+        }
+    }
     if !stale.is_empty() {
         md.push_str(&format!(
             "\n**{} finished cell(s) left out**: their results were made with other settings \
@@ -372,11 +414,11 @@ pub fn report(exp: &ExperimentFile, out: &Path) -> Result<(Report, Vec<CellResul
         md.push('\n');
     }
     let mut csv = String::from(
-        "dataset,variant,sweep_key,sweep_value,seeds,episodes,score_mean,score_spread,converged_p_t,ess_fraction,train_secs,eval_secs\n",
+        "dataset,variant,sweep_key,sweep_value,seeds,episodes,score_mean,score_spread,converged_p_t,ess_fraction,train_secs,eval_secs,other_score_mean\n",
     );
     for g in &groups {
         csv.push_str(&format!(
-            "{},{},{},{},{},{},{:.4},{:.4},{},{},{:.3},{:.3}\n",
+            "{},{},{},{},{},{},{:.4},{:.4},{},{},{:.3},{:.3},{}\n",
             g.dataset,
             g.variant,
             sweep_key.clone().unwrap_or_default(),
@@ -388,7 +430,9 @@ pub fn report(exp: &ExperimentFile, out: &Path) -> Result<(Report, Vec<CellResul
             g.converged_p_t.map_or(String::new(), |p| format!("{p:.4}")),
             g.ess_fraction.map_or(String::new(), |e| format!("{e:.4}")),
             g.train_secs,
-            g.eval_secs
+            g.eval_secs,
+            g.other_score_mean
+                .map_or(String::new(), |m| format!("{m:.4}"))
         ));
     }
     Ok((

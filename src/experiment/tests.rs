@@ -359,6 +359,7 @@ fn the_stage_minutes_table_has_rows_only_for_timed_datasets() {
         train_secs: 0.0,
         eval_secs: 0.0,
         stage_secs: stages.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
+        other_score_mean: None,
     };
     let report = Report {
         groups: vec![
