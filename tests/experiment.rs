@@ -389,7 +389,7 @@ path = "{data}/sac-medium.safetensors"
     assert_eq!(kept["task"], "hopper");
     // On the BC cells' reference returns, so that the pick compares like with like.
     assert_eq!(
-        kept["score_reference"],
+        kept["reference"]["source"],
         read("hmr__bc__seed0")["summary"]["score_reference"]
     );
     let near = kept["score"].as_f64().expect("score");

@@ -30,10 +30,12 @@ pub struct ExtrinsicScore {
     pub seed: u64,
     /// Step limit, when the file sets one.
     pub max_steps: Option<usize>,
-    /// Where the scores' reference returns come from (the BC cells' own, so that the pick
-    /// compares like with like; empty in files kept before it was recorded).
+    /// The reference returns of its scores: the BC cells' own, so that the pick compares like
+    /// with like (None in files kept before it was recorded). One kept score serves every
+    /// dataset that names the policy, so those datasets should share one reference (the
+    /// qualities of one generated task do); where they do not, each run measures again.
     #[serde(default)]
-    pub score_reference: String,
+    pub reference: Option<crate::task::ReferenceScores>,
     /// Mean normalised score over the episodes.
     pub score: f64,
     /// Each episode's normalised score.
@@ -91,7 +93,10 @@ pub fn ensure_score(
         && kept.path == req.path
         && kept.fingerprint == req.fingerprint
         && kept.task == req.task
-        && kept.score_reference == req.reference.source
+        && kept
+            .reference
+            .as_ref()
+            .is_some_and(|r| (r.min, r.max) == (req.reference.min, req.reference.max))
         && (kept.episodes, kept.seed, kept.max_steps) == (eval.episodes, eval.seed, eval.max_steps)
     {
         return Ok(kept);
@@ -138,7 +143,7 @@ pub fn ensure_score(
         episodes: eval.episodes,
         seed: eval.seed,
         max_steps: eval.max_steps,
-        score_reference: req.reference.source.clone(),
+        reference: Some(req.reference.clone()),
         score: episode_scores.iter().sum::<f64>() / episode_scores.len().max(1) as f64,
         episode_scores,
     };
