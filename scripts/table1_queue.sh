@@ -53,20 +53,28 @@ for group in ${GROUPS_[@]+"${GROUPS_[@]}"}; do
   done
 done
 
-copy_results() { # from to: every cells/*/result.json of $1 that $2 lacks or holds otherwise
+copy_results() { # from to: every cells/*/result.json of $1 that $2 lacks or holds otherwise,
+  # and the extrinsic candidates' measured scores (extrinsic/*.json: a report decides its
+  # extrinsic picks from them)
   # Written compact (half the size of the runner's indented JSON, so the kept table stays a few
   # MB), through a temporary name; a file whose content is already there is left alone.
   python3 - "$1" "$2" <<'PY'
 import json, os, sys
 src, dst = sys.argv[1], sys.argv[2]
 cells = os.path.join(src, "cells")
-for cell in sorted(os.listdir(cells)) if os.path.isdir(cells) else []:
-    f = os.path.join(cells, cell, "result.json")
+kept = [os.path.join("cells", c, "result.json")
+        for c in (sorted(os.listdir(cells)) if os.path.isdir(cells) else [])]
+scores = os.path.join(src, "extrinsic")
+kept += [os.path.join("extrinsic", n)
+         for n in (sorted(os.listdir(scores)) if os.path.isdir(scores) else [])
+         if n.endswith(".json")]
+for rel in kept:
+    f = os.path.join(src, rel)
     if not os.path.exists(f):
         continue
     with open(f) as fh:
         text = json.dumps(json.load(fh), separators=(",", ":")) + "\n"
-    out = os.path.join(dst, "cells", cell, "result.json")
+    out = os.path.join(dst, rel)
     if os.path.exists(out):
         with open(out) as fh:
             if fh.read() == text:
@@ -75,7 +83,7 @@ for cell in sorted(os.listdir(cells)) if os.path.isdir(cells) else []:
     with open(out + ".tmp", "w") as fh:
         fh.write(text)
     os.replace(out + ".tmp", out)
-    print(f"kept cells/{cell}/result.json")
+    print(f"kept {rel}")
 PY
 }
 
