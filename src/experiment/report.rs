@@ -388,17 +388,9 @@ pub fn report(exp: &ExperimentFile, out: &Path) -> Result<(Report, Vec<CellResul
         }
     }
     if !references.is_empty() {
-        md.push_str(
-            "
-Scores normalised with:
-
-",
-        );
+        md.push_str("\nScores normalised with:\n\n");
         for (d, text) in &references {
-            md.push_str(&format!(
-                "- {d}: {text}
-"
-            ));
+            md.push_str(&format!("- {d}: {text}\n"));
         }
     }
     if !stale.is_empty() {

@@ -310,7 +310,6 @@ pub fn generate<B: burn::tensor::backend::AutodiffBackend>(
     Ok(summary)
 }
 
-/// The four actors from the learning curve; copied to `OUT/policies/sac-QUALITY.safetensors`.
 /// The return the quality fractions are measured from. Gymnasium: 0, or the worst evaluation
 /// where returns go negative early on (D4RL's rule; its reference minimum is near 0 there). A
 /// DeepMind Control task: the uniform random policy's mean return (its reference minimum;
@@ -319,12 +318,8 @@ pub fn generate<B: burn::tensor::backend::AutodiffBackend>(
 /// random-level policy; from the random return, the fractions are those of the normalised
 /// score the tables use.
 fn return_floor(spec: &crate::task::TaskSpec, evals: &[EvalRecord]) -> f64 {
-    let worst = evals
-        .iter()
-        .map(|e| e.mean_return)
-        .fold(f64::INFINITY, f64::min);
     match spec.family {
-        TaskFamily::Gymnasium => worst.min(0.0),
+        TaskFamily::Gymnasium => evals.iter().map(|e| e.mean_return).fold(0.0, f64::min),
         TaskFamily::DmControl => spec.reference_scores.min,
     }
 }
@@ -355,6 +350,7 @@ fn pick_evaluations<'a>(
     ])
 }
 
+/// The four actors from the learning curve; copied to `OUT/policies/sac-QUALITY.safetensors`.
 fn choose_actors(
     evals: &[EvalRecord],
     g: &GenerateConfig,
