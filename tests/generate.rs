@@ -11,7 +11,7 @@ use lmbope::nn::{NamedTensor, TensorFile};
 use lmbope::policy::{SacActor, SacPolicy};
 use lmbope::task::make;
 
-use crate::util::{lmbope_ok, shared_data};
+use crate::util::{lmbope_err, lmbope_ok, shared_data};
 
 /// The reference SAC actors load, and acting with them in our hopper gives about the return
 /// their makers measured (gymnasium 1.4 / MuJoCo 4.0 there, 3.17 here).
@@ -118,6 +118,11 @@ fn write_config(dir: &Path) -> String {
 }
 
 fn check_outputs(out: &Path) {
+    check_outputs_made(out, true);
+}
+
+/// The actors, their logs and the five datasets; with `full_curve`, SAC's every evaluation.
+fn check_outputs_made(out: &Path, full_curve: bool) {
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary"))
             .expect("json");
@@ -154,6 +159,9 @@ fn check_outputs(out: &Path) {
         assert_eq!(ds.num_transitions(), want, "{q}");
         assert_eq!(ds.meta.task.as_deref(), Some("hopper"));
         assert!(ds.meta.reference_scores.is_some());
+    }
+    if !full_curve {
+        return;
     }
     let evals = std::fs::read_to_string(out.join("sac/eval.jsonl")).expect("evals");
     let steps: Vec<u64> = evals
@@ -216,6 +224,99 @@ fn a_killed_generate_resumes() {
     let printed = lmbope_ok(&args);
     assert!(printed.contains("summary:"), "{printed}");
     check_outputs(&out);
+}
+
+/// A generation's kept part (summary.json, generate.toml, policies/: what the repository keeps
+/// of a DMC run) remakes the same datasets in a new folder, training SAC again only up to the
+/// medium actor's step; other settings than the kept run's are refused.
+#[test]
+fn a_kept_generation_is_remade_as_it_was() {
+    let _hdf5 = crate::util::hdf5_guard();
+    let d = tempfile::tempdir().expect("tempdir");
+    let out = d.path().join("gen");
+    // Learning from step 100, so the medium actor (at 300 steps or later) and the replay up to
+    // it come from SAC's updates, whose arithmetic the remake must repeat.
+    let cfg = d.path().join("early.toml");
+    std::fs::write(&cfg, "[sac]\nhidden = [32, 32]\nbatch_size = 64\nlearning_starts = 100\neval_episodes = 2\n\n[generate]\ncollect_envs = 2\n")
+        .expect("config");
+    let cfg = cfg.display().to_string();
+    let mut args = generate_args(out.to_str().expect("utf-8"));
+    args.push(&cfg);
+    lmbope_ok(&args);
+    let kept = d.path().join("kept");
+    std::fs::create_dir_all(kept.join("policies")).expect("kept/");
+    for f in ["summary.json", "generate.toml"] {
+        std::fs::copy(out.join(f), kept.join(f)).expect("copy");
+    }
+    for q in ["low", "medium", "medium-expert", "expert"] {
+        let f = format!("policies/sac-{q}.safetensors");
+        std::fs::copy(out.join(&f), kept.join(&f)).expect("copy actor");
+    }
+    let remade = d.path().join("remade");
+    let remade_s = remade.to_str().expect("utf-8");
+    let kept_s = kept.to_str().expect("utf-8");
+    let printed = lmbope_ok(&[
+        "data", "generate", "--task", "hopper", "--out", remade_s, "--kept", kept_s,
+    ]);
+    assert!(printed.contains("every figure as kept"), "{printed}");
+    check_outputs_made(&remade, false);
+    let summary = |dir: &Path| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).expect("summary"))
+            .expect("json")
+    };
+    let (a, b) = (summary(&out), summary(&remade));
+    assert_eq!(a["datasets"].as_array().map(Vec::len), Some(5));
+    for (x, y) in a["datasets"]
+        .as_array()
+        .expect("datasets")
+        .iter()
+        .zip(b["datasets"].as_array().expect("datasets"))
+    {
+        for k in ["quality", "episodes", "transitions", "return_mean"] {
+            assert_eq!(x[k], y[k], "{k} of {}", x["quality"]);
+        }
+    }
+    assert_eq!(a["learning_curve"], b["learning_curve"]);
+    let medium_step = a["actors"]
+        .as_array()
+        .expect("actors")
+        .iter()
+        .find(|x| x["quality"] == "medium")
+        .expect("medium")["train_steps"]
+        .as_u64()
+        .expect("steps");
+    assert_eq!(
+        b["remade_from"]["sac_steps_retrained"].as_u64(),
+        Some(medium_step)
+    );
+    assert_eq!(b["remade_from"]["differences"], serde_json::json!([]));
+    // A remake with other settings would not be the kept datasets.
+    let other = d.path().join("other.toml");
+    std::fs::write(&other, "[sac]\nhidden = [16, 16]\n").expect("config");
+    let err = lmbope_err(&[
+        "data",
+        "generate",
+        "--task",
+        "hopper",
+        "--out",
+        d.path().join("other").to_str().expect("utf-8"),
+        "--kept",
+        kept_s,
+        "--config",
+        other.to_str().expect("utf-8"),
+    ]);
+    assert!(
+        err.contains("differ from") && err.contains("generate.toml"),
+        "{err}"
+    );
+    // The kept summary of another task is refused by name.
+    let err = lmbope_err(&[
+        "data", "generate", "--task", "walker2d", "--out", remade_s, "--kept", kept_s,
+    ]);
+    assert!(
+        err.contains("summary.json: task: expected walker2d"),
+        "{err}"
+    );
 }
 
 /// Every generate config in experiments/ parses with the documented keys.

@@ -9,6 +9,12 @@
 //!
 //! Every phase resumes: training from its checkpoint, and each output is written under a
 //! temporary name and skipped when it exists.
+//!
+//! [`remake`] rebuilds the datasets of a kept generation (its `summary.json`, `generate.toml`
+//! and `policies/`, small enough for the repository) on a machine that lost the run: the kept
+//! actors collect random, medium and expert again, and SAC is trained again only as far as the
+//! medium actor's step, whose replay is medium-replay. Everything is seeded, so the remade
+//! datasets are the kept ones; the summary lists every figure that came out otherwise.
 
 use std::path::{Path, PathBuf};
 
@@ -123,6 +129,22 @@ pub struct GenerateSummary {
     pub datasets: Vec<DatasetMade>,
     /// Reference scores written into the datasets.
     pub reference_scores: ReferenceScores,
+    /// Set when the datasets were remade from a kept generation ([`remake`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub remade_from: Option<RemadeFrom>,
+}
+
+/// Where a remade generation came from, and how closely it matches.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RemadeFrom {
+    /// The kept generation's folder.
+    pub kept: String,
+    /// SAC steps trained again (up to the medium actor, for medium-replay).
+    pub sac_steps_retrained: usize,
+    /// Every figure of the remake that differs from the kept summary's (evaluations on the
+    /// learning curve, actors' re-measured returns, datasets' sizes and returns, the reference
+    /// scores); empty when the remake is the kept generation.
+    pub differences: Vec<String>,
 }
 
 /// Errors of generation.
@@ -161,22 +183,7 @@ pub fn generate<B: burn::tensor::backend::AutodiffBackend>(
     device: &B::Device,
     on_event: &mut dyn FnMut(GenerateEvent),
 ) -> Result<GenerateSummary, GenerateError> {
-    let g = &file.generate;
-    if !(0.0 < g.low_fraction
-        && g.low_fraction <= g.medium_fraction
-        && g.medium_fraction <= g.medium_expert_fraction
-        && g.medium_expert_fraction <= 1.0)
-    {
-        return Err(GenerateError::Other(
-            "generate: expected 0 < low_fraction <= medium_fraction <= medium_expert_fraction <= 1"
-                .into(),
-        ));
-    }
-    if g.size == 0 || g.collect_envs == 0 {
-        return Err(GenerateError::Other(
-            "generate: size and collect_envs must be positive".into(),
-        ));
-    }
+    check_settings(&file.generate)?;
     let sac_dir = out.join("sac");
     let run = train_sac::<B>(task, &file.sac, &sac_dir, device, &mut |e| {
         on_event(GenerateEvent::Train(e))
@@ -193,21 +200,244 @@ pub fn generate<B: burn::tensor::backend::AutodiffBackend>(
         )));
     }
     let spec = crate::task::spec(task)?;
-    let mut actors = choose_actors(&evals, g, return_floor(&spec, &evals), out)?;
+    let mut actors = choose_actors(&evals, &file.generate, return_floor(&spec, &evals), out)?;
     measure_actors(task, &mut actors, file.sac.eval_episodes, out)?;
+    let summary = GenerateSummary {
+        task: task.to_string(),
+        sac_steps: file.sac.total_steps,
+        learning_curve: evals.iter().map(|e| (e.step, e.mean_return)).collect(),
+        reference_scores: reference_scores(task, &spec, &actors),
+        actors,
+        datasets: Vec::new(),
+        remade_from: None,
+    };
+    make_datasets(
+        task,
+        &file.generate,
+        &spec,
+        summary,
+        &sac_dir,
+        out,
+        on_event,
+    )
+}
+
+/// Remakes a kept generation into `out`: `kept/summary.json` names the actors
+/// (`kept/policies/sac-QUALITY.safetensors`) and the learning curve; `file` must hold the
+/// settings the kept run was made with (its `generate.toml`). SAC trains only up to the last
+/// checkpoint at or before the medium actor's step (medium-replay is its replay up to there);
+/// the rest is collection. Differences from the kept figures are listed in the summary's
+/// `remade_from`, not refused: a machine whose arithmetic differs gives a close, not an equal,
+/// replay.
+pub fn remake<B: burn::tensor::backend::AutodiffBackend>(
+    task: &str,
+    file: &GenerateFile,
+    kept: &Path,
+    out: &Path,
+    device: &B::Device,
+    on_event: &mut dyn FnMut(GenerateEvent),
+) -> Result<GenerateSummary, GenerateError> {
+    check_settings(&file.generate)?;
+    let kept_path = kept.join("summary.json");
+    let old: GenerateSummary = std::fs::read_to_string(&kept_path)
+        .map_err(|e| GenerateError::Other(format!("{}: {e}", kept_path.display())))
+        .and_then(|t| {
+            serde_json::from_str(&t).map_err(|e| {
+                GenerateError::Other(format!(
+                    "{}: expected a `data generate` summary: {e}",
+                    kept_path.display()
+                ))
+            })
+        })?;
+    if old.task != task {
+        return Err(GenerateError::Other(format!(
+            "{}: task: expected {task}, the kept generation is of {}",
+            kept_path.display(),
+            old.task
+        )));
+    }
+    let medium_step = old
+        .actors
+        .iter()
+        .find(|a| a.quality == "medium")
+        .map(|a| a.train_steps)
+        .ok_or_else(|| {
+            GenerateError::Other(format!(
+                "{}: actors: expected a medium actor",
+                kept_path.display()
+            ))
+        })?;
+    let mut sac = file.sac.clone();
+    sac.total_steps = medium_step / sac.checkpoint_every * sac.checkpoint_every;
+    let sac_dir = out.join("sac");
+    let run = train_sac::<B>(task, &sac, &sac_dir, device, &mut |e| {
+        on_event(GenerateEvent::Train(e))
+    })?;
+    let mut differences = Vec::new();
+    for e in run.evals.iter().filter(|e| e.step <= sac.total_steps) {
+        match old.learning_curve.iter().find(|(s, _)| *s == e.step) {
+            Some(&(_, r)) if same(r, e.mean_return) => {}
+            Some(&(_, r)) => differences.push(format!(
+                "evaluation at step {}: {} (kept {r})",
+                e.step, e.mean_return
+            )),
+            None => differences.push(format!(
+                "evaluation at step {}: not on the kept curve",
+                e.step
+            )),
+        }
+    }
+    std::fs::create_dir_all(out.join("policies"))
+        .map_err(|e| GenerateError::Other(e.to_string()))?;
+    let mut actors = Vec::new();
+    for a in &old.actors {
+        let from = kept
+            .join("policies")
+            .join(format!("sac-{}.safetensors", a.quality));
+        let actor = SacActor::load(&from)
+            .map_err(|e| GenerateError::Other(format!("{}: {e}", from.display())))?;
+        let file = out
+            .join("policies")
+            .join(format!("sac-{}.safetensors", a.quality));
+        actor
+            .save(&file)
+            .map_err(|e| GenerateError::Other(format!("{}: {e}", file.display())))?;
+        actors.push(ActorChoice {
+            file: file.display().to_string(),
+            measured_return: f64::NAN,
+            episode_logs: String::new(),
+            ..a.clone()
+        });
+    }
+    measure_actors(task, &mut actors, file.sac.eval_episodes, out)?;
+    for (a, k) in actors.iter().zip(&old.actors) {
+        if !same(a.measured_return, k.measured_return) {
+            differences.push(format!(
+                "actor {}: re-measured return {} (kept {})",
+                a.quality, a.measured_return, k.measured_return
+            ));
+        }
+    }
+    let spec = crate::task::spec(task)?;
+    let scores = reference_scores(task, &spec, &actors);
+    if scores.min != old.reference_scores.min || scores.max != old.reference_scores.max {
+        differences.push(format!(
+            "reference scores: [{}, {}] (kept [{}, {}])",
+            scores.min, scores.max, old.reference_scores.min, old.reference_scores.max
+        ));
+    }
+    let summary = GenerateSummary {
+        task: task.to_string(),
+        sac_steps: old.sac_steps,
+        learning_curve: old.learning_curve.clone(),
+        actors,
+        datasets: Vec::new(),
+        reference_scores: scores,
+        remade_from: None,
+    };
+    let mut summary = make_datasets(
+        task,
+        &file.generate,
+        &spec,
+        summary,
+        &sac_dir,
+        out,
+        on_event,
+    )?;
+    for d in &summary.datasets {
+        match old.datasets.iter().find(|k| k.quality == d.quality) {
+            Some(k)
+                if k.episodes == d.episodes
+                    && k.transitions == d.transitions
+                    && same(k.return_mean, d.return_mean) => {}
+            Some(k) => differences.push(format!(
+                "{}: {} episodes, {} transitions, return {} (kept {}, {}, {})",
+                d.quality,
+                d.episodes,
+                d.transitions,
+                d.return_mean,
+                k.episodes,
+                k.transitions,
+                k.return_mean
+            )),
+            None => differences.push(format!("{}: not in the kept summary", d.quality)),
+        }
+    }
+    summary.remade_from = Some(RemadeFrom {
+        kept: kept.display().to_string(),
+        sac_steps_retrained: sac.total_steps,
+        differences,
+    });
+    write_summary(&summary, out)?;
+    Ok(summary)
+}
+
+/// Equal up to the last digits JSON keeps (the kept summary is read back from text).
+fn same(a: f64, b: f64) -> bool {
+    (a - b).abs() <= 1e-9 * a.abs().max(b.abs()).max(1.0)
+}
+
+fn check_settings(g: &GenerateConfig) -> Result<(), GenerateError> {
+    if !(0.0 < g.low_fraction
+        && g.low_fraction <= g.medium_fraction
+        && g.medium_fraction <= g.medium_expert_fraction
+        && g.medium_expert_fraction <= 1.0)
+    {
+        return Err(GenerateError::Other(
+            "generate: expected 0 < low_fraction <= medium_fraction <= medium_expert_fraction <= 1"
+                .into(),
+        ));
+    }
+    if g.size == 0 || g.collect_envs == 0 {
+        return Err(GenerateError::Other(
+            "generate: size and collect_envs must be positive".into(),
+        ));
+    }
+    Ok(())
+}
+
+/// The datasets' reference scores: D4RL's on gymnasium; on DMC (SPEC: R_max = the dataset's
+/// expert return when it has one) the random policy's mean and the expert actor's return.
+fn reference_scores(
+    task: &str,
+    spec: &crate::task::TaskSpec,
+    actors: &[ActorChoice],
+) -> ReferenceScores {
     let expert_return = actors
         .iter()
         .find(|a| a.quality == "expert")
         .map_or(0.0, |a| a.eval_return);
-    let scores = match spec.family {
+    match spec.family {
         TaskFamily::Gymnasium => spec.reference_scores.clone(),
-        // SPEC: DMC R_max = the dataset's expert return when it has one.
         TaskFamily::DmControl => ReferenceScores {
             min: spec.reference_scores.min,
             max: expert_return,
             source: format!("{task}: uniform-random mean / this generation's expert return"),
         },
-    };
+    }
+}
+
+fn write_summary(summary: &GenerateSummary, out: &Path) -> Result<(), GenerateError> {
+    let p = out.join("summary.json");
+    let text =
+        serde_json::to_string_pretty(summary).map_err(|e| GenerateError::Other(e.to_string()))?;
+    crate::atomic_file::write(&p, text.as_bytes())
+        .map_err(|e| GenerateError::Other(format!("{}: {e}", p.display())))
+}
+
+/// The five datasets from `summary`'s actors and the SAC run in `sac_dir` (each kept when it
+/// exists), added to the summary, which is written to `out/summary.json`.
+fn make_datasets(
+    task: &str,
+    g: &GenerateConfig,
+    spec: &crate::task::TaskSpec,
+    mut summary: GenerateSummary,
+    sac_dir: &Path,
+    out: &Path,
+    on_event: &mut dyn FnMut(GenerateEvent),
+) -> Result<GenerateSummary, GenerateError> {
+    let scores = summary.reference_scores.clone();
+    let actors = &summary.actors;
     let mut made = Vec::new();
     let root = out.join("lmbope");
     let actor_of = |q: &str| -> Result<SacActor, GenerateError> {
@@ -250,7 +480,7 @@ pub fn generate<B: burn::tensor::backend::AutodiffBackend>(
                         .iter()
                         .find(|a| a.quality == "medium")
                         .map_or(0, |a| a.train_steps);
-                    replay_until(&sac_dir, task, step, spec.obs_dim, spec.act_dim)?
+                    replay_until(sac_dir, task, step, spec.obs_dim, spec.act_dim)?
                 }
                 _ => {
                     let mut m = read(
@@ -294,19 +524,8 @@ pub fn generate<B: burn::tensor::backend::AutodiffBackend>(
             normalized_return_mean: scores.normalize(info.return_mean),
         });
     }
-    let summary = GenerateSummary {
-        task: task.to_string(),
-        sac_steps: file.sac.total_steps,
-        learning_curve: evals.iter().map(|e| (e.step, e.mean_return)).collect(),
-        actors,
-        datasets: made,
-        reference_scores: scores,
-    };
-    let p = out.join("summary.json");
-    let text =
-        serde_json::to_string_pretty(&summary).map_err(|e| GenerateError::Other(e.to_string()))?;
-    crate::atomic_file::write(&p, text.as_bytes())
-        .map_err(|e| GenerateError::Other(format!("{}: {e}", p.display())))?;
+    summary.datasets = made;
+    write_summary(&summary, out)?;
     Ok(summary)
 }
 

@@ -46,6 +46,12 @@ pub struct GenerateArgs {
     /// Seed (overrides sac.seed and generate.seed).
     #[arg(long)]
     seed: Option<u64>,
+    /// Remake the datasets of a kept generation (a folder with its summary.json,
+    /// generate.toml and policies/, as in experiments/results/generated/TASK): its actors
+    /// instead of new picks, and SAC trained again only up to the medium actor's step (for
+    /// medium-replay). The settings are KEPT/generate.toml's; --config, if given, must agree.
+    #[arg(long, conflicts_with_all = ["steps", "size", "eval_every", "seed"])]
+    kept: Option<PathBuf>,
 }
 
 /// Arguments of `data info`.
@@ -192,21 +198,51 @@ fn convert(a: ConvertArgs) -> Result<()> {
 
 fn generate(a: GenerateArgs) -> Result<()> {
     use indicatif::{ProgressBar, ProgressStyle};
-    use lmbope::generate::{GenerateEvent, GenerateFile, generate};
+    use lmbope::generate::{GenerateConfig, GenerateEvent, GenerateFile, generate, remake};
     use lmbope::sac::TrainEvent;
     spec(&a.task)?;
-    let mut file: GenerateFile = match &a.config {
-        Some(p) => {
-            let text =
-                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            toml::from_str(&text).with_context(|| {
-                format!(
-                    "{}: expected sections [sac] and [generate] with known keys",
-                    p.display()
-                )
-            })?
+    let read_file = |p: &std::path::Path| -> Result<GenerateFile> {
+        let text =
+            std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+        toml::from_str(&text).with_context(|| {
+            format!(
+                "{}: expected sections [sac] and [generate] with known keys",
+                p.display()
+            )
+        })
+    };
+    let kept_file = match &a.kept {
+        Some(k) => Some(read_file(&k.join("generate.toml"))?),
+        None => None,
+    };
+    let mut file: GenerateFile = match (&a.config, &kept_file) {
+        (Some(p), kept) => {
+            let f = read_file(p)?;
+            if let Some(k) = kept {
+                // Thread counts and the step budget do not change what is made.
+                let same_generate = GenerateConfig {
+                    threads: 0,
+                    ..f.generate.clone()
+                } == GenerateConfig {
+                    threads: 0,
+                    ..k.generate.clone()
+                };
+                if !f.sac.continues(&k.sac) || !same_generate {
+                    anyhow::bail!(
+                        "{}: its [sac] or [generate] settings differ from {}'s, which made the kept datasets",
+                        p.display(),
+                        a.kept
+                            .as_ref()
+                            .map(|k| k.join("generate.toml"))
+                            .unwrap_or_default()
+                            .display()
+                    );
+                }
+            }
+            f
         }
-        None => GenerateFile::default(),
+        (None, Some(k)) => k.clone(),
+        (None, None) => GenerateFile::default(),
     };
     if let Some(s) = a.steps {
         file.sac.total_steps = s;
@@ -226,7 +262,9 @@ fn generate(a: GenerateArgs) -> Result<()> {
     file.sac.validate().map_err(anyhow::Error::msg)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let resolved = toml::to_string_pretty(&file)?;
-    std::fs::write(a.out.join("generate.toml"), resolved)?;
+    let resolved_path = a.out.join("generate.toml");
+    lmbope::atomic_file::write(&resolved_path, resolved.as_bytes())
+        .with_context(|| format!("writing {}", resolved_path.display()))?;
     let bar = ProgressBar::new(file.sac.total_steps as u64);
     bar.set_style(
         ProgressStyle::with_template("{prefix:>14} [{bar:30}] {pos}/{len} {msg} ({eta})")?
@@ -234,32 +272,37 @@ fn generate(a: GenerateArgs) -> Result<()> {
     );
     bar.set_prefix("SAC");
     let dev = Default::default();
-    let summary =
-        generate::<lmbope::nn::TrainBackend>(&a.task, &file, &a.out, &dev, &mut |e| match e {
-            GenerateEvent::Train(TrainEvent::Step(s)) => bar.set_position(s as u64),
-            GenerateEvent::Train(TrainEvent::Resumed(s)) => {
-                bar.println(format!("resumed SAC at step {s}"))
+    let mut on_event = |e: GenerateEvent| match e {
+        GenerateEvent::Train(TrainEvent::Step(s)) => bar.set_position(s as u64),
+        GenerateEvent::Train(TrainEvent::Resumed(s)) => {
+            bar.println(format!("resumed SAC at step {s}"))
+        }
+        GenerateEvent::Train(TrainEvent::Eval(r)) => {
+            bar.set_message(format!(
+                "eval {:.1} (score {:.1}, {:.0} steps/s)",
+                r.mean_return, r.normalized_score, r.steps_per_sec
+            ));
+            bar.println(format!(
+                "step {:>8}: deterministic return {:.1} +- {:.1}",
+                r.step, r.mean_return, r.std_return
+            ));
+        }
+        GenerateEvent::Collect(q, n, total) => {
+            if bar.prefix() != q {
+                bar.set_prefix(q);
+                bar.set_length(total as u64);
+                bar.set_message("");
             }
-            GenerateEvent::Train(TrainEvent::Eval(r)) => {
-                bar.set_message(format!(
-                    "eval {:.1} (score {:.1}, {:.0} steps/s)",
-                    r.mean_return, r.normalized_score, r.steps_per_sec
-                ));
-                bar.println(format!(
-                    "step {:>8}: deterministic return {:.1} +- {:.1}",
-                    r.step, r.mean_return, r.std_return
-                ));
-            }
-            GenerateEvent::Collect(q, n, total) => {
-                if bar.prefix() != q {
-                    bar.set_prefix(q);
-                    bar.set_length(total as u64);
-                    bar.set_message("");
-                }
-                bar.set_position(n as u64);
-            }
-            GenerateEvent::Skipped(q) => bar.println(format!("{q}: already made, kept")),
-        })?;
+            bar.set_position(n as u64);
+        }
+        GenerateEvent::Skipped(q) => bar.println(format!("{q}: already made, kept")),
+    };
+    let summary = match &a.kept {
+        Some(k) => {
+            remake::<lmbope::nn::TrainBackend>(&a.task, &file, k, &a.out, &dev, &mut on_event)?
+        }
+        None => generate::<lmbope::nn::TrainBackend>(&a.task, &file, &a.out, &dev, &mut on_event)?,
+    };
     bar.finish_and_clear();
     for act in &summary.actors {
         println!(
@@ -282,6 +325,22 @@ fn generate(a: GenerateArgs) -> Result<()> {
             d.normalized_return_mean,
             d.dataset_id
         );
+    }
+    if let Some(r) = &summary.remade_from {
+        if r.differences.is_empty() {
+            println!(
+                "remade from {} (SAC retrained to step {}): every figure as kept",
+                r.kept, r.sac_steps_retrained
+            );
+        } else {
+            println!(
+                "remade from {} (SAC retrained to step {}); differs from the kept figures in:",
+                r.kept, r.sac_steps_retrained
+            );
+            for d in &r.differences {
+                println!("  {d}");
+            }
+        }
     }
     println!("summary: {}", a.out.join("summary.json").display());
     Ok(())
