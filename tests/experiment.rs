@@ -242,6 +242,20 @@ fn experiment_runs_resumes_shards_and_records() {
     );
     // The table says which reference returns its scores stand on (hopper data: D4RL's).
     assert!(a.contains("Scores normalised with:\n\n- hmr: "), "{a}");
+    let range = "(0 = return -20.27, 100 = return 3234)";
+    assert!(a.contains(range), "D4RL's hopper returns named: {a}");
+    // Results written before the returns were recorded: the report solves them from two
+    // episodes (the score is linear in the return).
+    for (id, _) in &want {
+        let p = reuse.join("cells").join(id).join("result.json");
+        let mut r: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&p).expect("result")).expect("json");
+        let summary = r["summary"].as_object_mut().expect("summary");
+        assert!(summary.remove("score_range").is_some(), "{id}: recorded");
+        std::fs::write(&p, serde_json::to_string(&r).expect("json")).expect("write");
+    }
+    let old = lmbope_ok(&["experiment", "report", s(&reuse)]);
+    assert!(old.contains(range), "{old}");
     // Each group's wall times: every group evaluated, and the run trained (cells that differ
     // from a trained one only in planning settings train nothing).
     let (mut trained, mut groups) = (0.0, 0);

@@ -135,6 +135,10 @@ pub struct EvalSummary {
     pub std_normalized_score: f64,
     /// Where the scores' reference returns come from.
     pub score_reference: String,
+    /// Those returns, (min, max): the returns that score 0 and 100 (absent in summaries
+    /// written before they were recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub score_range: Option<(f64, f64)>,
     /// The scores by the reference the ones above did not use, where the training dataset
     /// carries reference returns of its own that differ from the task's.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -155,6 +159,9 @@ pub struct EvalSummary {
 pub struct OtherNormalization {
     /// Where its reference returns come from.
     pub source: String,
+    /// Those returns, (min, max) (absent in summaries written before they were recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub range: Option<(f64, f64)>,
     /// Mean normalised score.
     pub mean_normalized_score: f64,
     /// Standard deviation of the normalised scores.
@@ -355,11 +362,13 @@ pub fn evaluate_run(
         mean_normalized_score,
         std_normalized_score,
         score_reference: reference.source.clone(),
+        score_range: Some((reference.min, reference.max)),
         other_normalization: other.map(|r| {
             let (mean_normalized_score, std_normalized_score) =
                 mean_std(&returns.iter().map(|&g| r.normalize(g)).collect::<Vec<_>>());
             OtherNormalization {
                 source: r.source.clone(),
+                range: Some((r.min, r.max)),
                 mean_normalized_score,
                 std_normalized_score,
             }

@@ -378,9 +378,13 @@ pub fn report(exp: &ExperimentFile, out: &Path) -> Result<(Report, Vec<CellResul
     let mut references: Vec<(String, String)> = Vec::new();
     for r in &results {
         let s = &r.summary;
+        let primary = with_range(&s.score_reference, reference_range(s));
         let text = match &s.other_normalization {
-            Some(o) => format!("{}; also by {} in report.csv", s.score_reference, o.source),
-            None => s.score_reference.clone(),
+            Some(o) => format!(
+                "{primary}; also by {} in report.csv",
+                with_range(&o.source, o.range)
+            ),
+            None => primary,
         };
         let entry = (r.cell.dataset.clone(), text);
         if !references.contains(&entry) {
@@ -441,4 +445,45 @@ pub fn report(exp: &ExperimentFile, out: &Path) -> Result<(Report, Vec<CellResul
         },
         results,
     ))
+}
+
+/// The returns that score 0 and 100 in `s`: as recorded, or, in a summary written before they
+/// were, solved from two of its episodes with different returns (the score is linear in the
+/// return).
+fn reference_range(s: &crate::eval::trained::EvalSummary) -> Option<(f64, f64)> {
+    if s.score_range.is_some() {
+        return s.score_range;
+    }
+    let first = s.episodes.first()?;
+    let other = s
+        .episodes
+        .iter()
+        .find(|e| (e.episode_return - first.episode_return).abs() > 1e-6)?;
+    let slope = (other.normalized_score - first.normalized_score)
+        / (other.episode_return - first.episode_return);
+    if !slope.is_finite() || slope <= 0.0 {
+        return None;
+    }
+    let min = first.episode_return - first.normalized_score / slope;
+    Some((min, min + 100.0 / slope))
+}
+
+/// `source (0 = return MIN, 100 = return MAX)`, four significant digits.
+fn with_range(source: &str, range: Option<(f64, f64)>) -> String {
+    let sig = |x: f64| {
+        let digits = if x == 0.0 {
+            0
+        } else {
+            (3 - x.abs().log10().floor() as i32).max(0) as usize
+        };
+        format!("{x:.digits$}")
+    };
+    match range {
+        Some((lo, hi)) => format!(
+            "{source} (0 = return {}, 100 = return {})",
+            sig(lo),
+            sig(hi)
+        ),
+        None => source.to_string(),
+    }
 }
