@@ -21,8 +21,10 @@ pub use file::{
 };
 pub use report::{Group, Report, report};
 
+use std::cell::RefCell;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use std::rc::Rc;
 
 use serde::{Deserialize, Serialize};
 
@@ -298,10 +300,34 @@ fn size_of(exp: &ExperimentFile, cell: &Cell) -> Result<Option<usize>, Experimen
     }
 }
 
+/// The datasets a run reads, each once: the extrinsic pick's measurement and every batch of
+/// cells (a pick file runs up to three) share one read of an entry's files.
+#[derive(Default)]
+struct DatasetReads(RefCell<HashMap<String, Rc<Dataset>>>);
+
+impl DatasetReads {
+    /// Entry `d` of `exp`, read on the first call. Keyed by the entry's name, files and size,
+    /// so the pick-resolved copy of a file finds the original's reads.
+    fn get(
+        &self,
+        exp: &ExperimentFile,
+        d: &DatasetEntry,
+        base: &Path,
+    ) -> Result<Rc<Dataset>, ExperimentError> {
+        let key = format!("{}\u{0}{:?}\u{0}{:?}", d.name, d.paths, d.size);
+        if let Some(ds) = self.0.borrow().get(&key) {
+            return Ok(Rc::clone(ds));
+        }
+        let ds = Rc::new(exp.load_dataset(d, base)?);
+        self.0.borrow_mut().insert(key, Rc::clone(&ds));
+        Ok(ds)
+    }
+}
+
 /// The datasets the cells train on, each made once: the named ones, and their cuts for a sweep
 /// over `dataset.size`; with each one's transition count and fingerprint.
 struct CellData {
-    named: HashMap<String, Dataset>,
+    named: HashMap<String, Rc<Dataset>>,
     cut: HashMap<(String, usize), Dataset>,
     prints: HashMap<(String, Option<usize>), (usize, String)>,
 }
@@ -310,7 +336,7 @@ impl CellData {
     fn new(
         exp: &ExperimentFile,
         cells: &[Cell],
-        named: HashMap<String, Dataset>,
+        named: HashMap<String, Rc<Dataset>>,
     ) -> Result<Self, ExperimentError> {
         let mut d = Self {
             named,
@@ -337,7 +363,7 @@ impl CellData {
     fn get(&self, name: &str, size: Option<usize>) -> Result<&Dataset, ExperimentError> {
         let ds = match size {
             Some(n) => self.cut.get(&(name.to_string(), n)),
-            None => self.named.get(name),
+            None => self.named.get(name).map(|d| &**d),
         };
         ds.ok_or_else(|| ExperimentError::File(format!("no dataset '{name}'")))
     }
@@ -403,8 +429,9 @@ pub fn run_experiment(
                 .join(" or ")
         )));
     }
+    let reads = DatasetReads::default();
     if !exp.has_picks() {
-        return run_cells(exp, base, out, &cells, opts, sink, on_event);
+        return run_cells(exp, base, &reads, out, &cells, opts, sink, on_event);
     }
     // Candidates without a `score` are measured alone in their dataset's task, once.
     let picking: Vec<&DatasetEntry> = exp
@@ -418,7 +445,7 @@ pub fn run_experiment(
         })
         .collect();
     for d in &picking {
-        measure_unscored(exp, d, base, out)?;
+        measure_unscored(exp, d, base, &reads, out)?;
     }
     let resolve = || resolve_picks_in(exp, out);
     let waits = |picks: &ResolvedPicks, c: &Cell| {
@@ -431,7 +458,7 @@ pub fn run_experiment(
     let (waiting, mut ready): (Vec<Cell>, Vec<Cell>) =
         cells.into_iter().partition(|c| waits(&picks, c));
     ready.sort_by_key(|c| c.algo != Algo::Bc);
-    let mut results = run_cells(&picks.file, base, out, &ready, opts, sink, on_event)?;
+    let mut results = run_cells(&picks.file, base, &reads, out, &ready, opts, sink, on_event)?;
     if waiting.is_empty() {
         return Ok(results);
     }
@@ -451,7 +478,9 @@ pub fn run_experiment(
         })
         .collect();
     if !missing.is_empty() {
-        results.extend(run_cells(exp, base, out, &missing, opts, sink, on_event)?);
+        results.extend(run_cells(
+            exp, base, &reads, out, &missing, opts, sink, on_event,
+        )?);
     }
     let decided = resolve();
     if let Some((d, missing)) = decided
@@ -475,6 +504,7 @@ pub fn run_experiment(
     results.extend(run_cells(
         &decided.file,
         base,
+        &reads,
         out,
         &waiting,
         opts,
@@ -513,6 +543,7 @@ fn measure_unscored(
     exp: &ExperimentFile,
     d: &DatasetEntry,
     base: &Path,
+    reads: &DatasetReads,
     out: &Path,
 ) -> Result<(), ExperimentError> {
     let unscored: Vec<&ExtrinsicEntry> = d
@@ -526,7 +557,7 @@ fn measure_unscored(
         return Ok(());
     }
     // The dataset decides the task (when the entry names none) and the scores' reference.
-    let ds = exp.load_dataset(d, base)?;
+    let ds = reads.get(exp, d, base)?;
     let task = match &d.task {
         Some(t) => t.clone(),
         None => exp.task_of(d, &ds).map_err(ExperimentError::File)?,
@@ -550,9 +581,11 @@ fn measure_unscored(
 }
 
 /// Runs `cells` of a file whose extrinsic picks are decided for them (see [`run_experiment`]).
+#[allow(clippy::too_many_arguments)]
 fn run_cells(
     exp: &ExperimentFile,
     base: &Path,
+    reads: &DatasetReads,
     out: &Path,
     cells: &[Cell],
     opts: &RunOptions,
@@ -560,10 +593,10 @@ fn run_cells(
     on_event: &mut dyn FnMut(ExperimentEvent<'_>),
 ) -> Result<Vec<CellResult>, ExperimentError> {
     // Check every input before the first long step (the datasets of the cells to run).
-    let mut datasets: HashMap<String, Dataset> = HashMap::new();
+    let mut datasets: HashMap<String, Rc<Dataset>> = HashMap::new();
     for d in &exp.datasets {
         if cells.iter().any(|c| c.dataset == d.name) {
-            datasets.insert(d.name.clone(), exp.load_dataset(d, base)?);
+            datasets.insert(d.name.clone(), reads.get(exp, d, base)?);
         }
     }
     let mut extrinsic: HashMap<String, ExtrinsicPolicy> = HashMap::new();

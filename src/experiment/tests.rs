@@ -380,3 +380,33 @@ fn the_stage_minutes_table_has_rows_only_for_timed_datasets() {
     assert!(t.contains("| new | 2.0 | 5.0 | 7.0 |"), "{t}");
     assert!(!t.contains("| old |") && !t.contains("-0.0"), "{t}");
 }
+
+/// A run reads each dataset entry once: the second request is served without the file (the
+/// pick's measurement and up to three batches of cells ask for the same entry).
+#[test]
+fn a_run_reads_each_dataset_once() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    crate::dataset::write_d4rl(
+        &crate::dataset::tests::synthetic(&[3, 2]),
+        &dir.path().join("x.hdf5"),
+    )
+    .expect("write");
+    let exp = ExperimentFile::parse(FILE, "t.toml").expect("file");
+    let reads = DatasetReads::default();
+    let first = reads
+        .get(&exp, &exp.datasets[0], dir.path())
+        .expect("first read");
+    std::fs::remove_file(dir.path().join("x.hdf5")).expect("remove");
+    let again = reads
+        .get(&exp, &exp.datasets[0], dir.path())
+        .expect("served from the first read");
+    assert!(Rc::ptr_eq(&first, &again));
+    assert_eq!(again.num_transitions(), 5);
+    // Another entry (here: another size) is another read, and names the missing file.
+    let mut cut = exp.datasets[0].clone();
+    cut.size = Some(3);
+    let e = reads
+        .get(&exp, &cut, dir.path())
+        .expect_err("the file is gone");
+    assert!(e.to_string().contains("x.hdf5"), "{e}");
+}
