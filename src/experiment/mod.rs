@@ -165,6 +165,16 @@ pub enum ExperimentError {
     /// Reading a dataset failed.
     #[error(transparent)]
     Dataset(#[from] crate::dataset::DatasetError),
+    /// Reading one of the experiment file's dataset entries failed.
+    #[error("{experiment}: dataset '{entry}': {detail}")]
+    DatasetEntry {
+        /// The experiment's name.
+        experiment: String,
+        /// The entry's name.
+        entry: String,
+        /// What went wrong (in the message, so not also a source for the error chain).
+        detail: crate::dataset::DatasetError,
+    },
     /// Evaluation failed.
     #[error(transparent)]
     Eval(#[from] crate::eval::EvalError),
@@ -318,7 +328,12 @@ impl DatasetReads {
         if let Some(ds) = self.0.borrow().get(&key) {
             return Ok(Rc::clone(ds));
         }
-        let ds = Rc::new(exp.load_dataset(d, base)?);
+        let read = exp.load_dataset(d, base);
+        let ds = Rc::new(read.map_err(|detail| ExperimentError::DatasetEntry {
+            experiment: exp.name.clone(),
+            entry: d.name.clone(),
+            detail,
+        })?);
         self.0.borrow_mut().insert(key, Rc::clone(&ds));
         Ok(ds)
     }

@@ -408,5 +408,8 @@ fn a_run_reads_each_dataset_once() {
     let e = reads
         .get(&exp, &cut, dir.path())
         .expect_err("the file is gone");
-    assert!(e.to_string().contains("x.hdf5"), "{e}");
+    assert!(
+        e.to_string().starts_with("t: dataset 'd': ") && e.to_string().contains("x.hdf5"),
+        "{e}"
+    );
 }
