@@ -173,7 +173,7 @@ pub enum ExperimentError {
         /// The entry's name.
         entry: String,
         /// What went wrong (in the message, so not also a source for the error chain).
-        detail: crate::dataset::DatasetError,
+        detail: Box<crate::dataset::DatasetError>,
     },
     /// Evaluation failed.
     #[error(transparent)]
@@ -332,7 +332,7 @@ impl DatasetReads {
         let ds = Rc::new(read.map_err(|detail| ExperimentError::DatasetEntry {
             experiment: exp.name.clone(),
             entry: d.name.clone(),
-            detail,
+            detail: Box::new(detail),
         })?);
         self.0.borrow_mut().insert(key, Rc::clone(&ds));
         Ok(ds)
