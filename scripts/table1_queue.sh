@@ -8,7 +8,8 @@
 # and restored (save, restore), not queued.
 #
 #   scripts/table1_queue.sh restore            # committed results -> runs/$EXP (skipped cells)
-#   scripts/table1_queue.sh run LANE [LANES]   # run the pairs p with p % LANES == LANE
+#   scripts/table1_queue.sh run LANE [LANES]   # run the pairs p with p % LANES == LANE (the DMC
+#                                              # tables remake their data first if it is missing)
 #   scripts/table1_queue.sh save               # runs/$EXP results -> experiments/results/$EXP,
 #                                              # with the table over them (report.md, report.csv)
 #
@@ -109,6 +110,22 @@ case "${1:-}" in
     echo 19 > /proc/self/autogroup 2>/dev/null || true
     lane=${2:?lane}
     lanes=${3:-1}
+    # The DMC tables read data made on this machine (runs/gen/, ignored): a machine without it
+    # remakes it from the kept part first (`data generate --kept`), one lane at a time.
+    case "$EXP" in
+      table1_quadruped | table1_humanoid)
+        task=${EXP#table1_}-walk
+        mkdir -p runs/gen
+        (
+          flock 8
+          if [ ! -e "runs/gen/$task/summary.json" ]; then
+            echo "== $(date -u +%FT%TZ) remaking runs/gen/$task from experiments/results/generated/$task"
+            nice -n 19 "$BIN" data generate --task "$task" --out "runs/gen/$task" \
+              --kept "experiments/results/generated/$task"
+          fi
+        ) 8> "runs/gen/$task.lock"
+        ;;
+    esac
     for i in "${!PAIRS[@]}"; do
       [ $((i % lanes)) -eq "$lane" ] || continue
       ds=${PAIRS[$i]%:*}
