@@ -243,7 +243,7 @@ pub fn fit_mlp<B: AutodiffBackend>(
     device: &B::Device,
     on_epoch: &mut dyn FnMut(&EpochLoss),
 ) -> Fitted<B::InnerBackend> {
-    B::seed(device, seed);
+    let _draws = crate::nn::seeded_fit::<B>(device, seed);
     crate::nn::flush_denormals_on_this_thread();
     let out_dim = match loss {
         FitLoss::Mse | FitLoss::SquashedMse => data.y_dim,

@@ -205,7 +205,7 @@ pub fn fit_fqe<B: AutodiffBackend>(
     next_actions: &mut NextActions<'_>,
     on_log: &mut dyn FnMut(&EpochLoss),
 ) -> Result<Fqe<B::InnerBackend>, crate::nn::ShapeError> {
-    B::seed(device, seed);
+    let _draws = crate::nn::seeded_fit::<B>(device, seed);
     crate::nn::flush_denormals_on_this_thread();
     let q_scale = q_scale_of(data.rewards, cfg.gamma);
     let in_dim = data.x_dim + data.a_dim;

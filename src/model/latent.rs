@@ -257,7 +257,7 @@ pub fn train_latent<B: AutodiffBackend>(
     device: &B::Device,
     on_epoch: &mut dyn FnMut(usize, &LatentLoss, &LatentLoss),
 ) -> TrainedLatent<B::InnerBackend> {
-    B::seed(device, cfg.seed);
+    let _draws = crate::nn::seeded_fit::<B>(device, cfg.seed);
     crate::nn::flush_denormals_on_this_thread();
     let stats = ds.stats();
     let (os, rs) = (stats.observations, stats.rewards);

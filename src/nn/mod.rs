@@ -17,6 +17,21 @@ pub type TrainBackend = burn::backend::Autodiff<CpuBackend>;
 
 use burn::prelude::{Backend, Tensor, TensorData};
 
+/// Seeds burn's generator for a fit and holds it until the guard drops. burn draws initial
+/// weights from one generator per backend and process, which `Backend::seed` resets, and it
+/// draws them lazily, at a parameter's first use: two fits on two threads at once (tests run
+/// on threads; a library user may too) would interleave their draws, and a seeded fit would
+/// not repeat itself. Each fit holds the guard from its seed until it has trained, so fits in
+/// one process draw as they would alone (a single-threaded run is unchanged).
+pub fn seeded_fit<B: Backend>(device: &B::Device, seed: u64) -> std::sync::MutexGuard<'static, ()> {
+    static DRAWS: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let guard = DRAWS
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    B::seed(device, seed);
+    guard
+}
+
 /// A rows x cols tensor from row-major values.
 pub fn tensor2<B: Backend>(
     values: Vec<f32>,

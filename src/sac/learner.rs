@@ -88,13 +88,14 @@ impl<B: AutodiffBackend> SacLearner<B> {
     /// Fresh networks for the given sizes. burn draws the initial weights from the backend's
     /// generator, seeded here with `cfg.seed`.
     pub fn new(cfg: &SacConfig, obs_dim: usize, act_dim: usize, device: &B::Device) -> Self {
-        B::seed(device, cfg.seed);
+        let draws = crate::nn::seeded_fit::<B>(device, cfg.seed);
         let actor = ActorNet::new(obs_dim, &cfg.hidden, act_dim, device);
         let critics = Critics::new(obs_dim, &cfg.hidden, act_dim, device);
         // burn draws a parameter's initial values at its first use: use them all now, while
         // the generator holds this seed.
         let target = critics.valid();
         let _ = actor.valid();
+        drop(draws);
         let adam = AdamConfig::new();
         Self {
             actor,
