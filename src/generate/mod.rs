@@ -211,7 +211,7 @@ pub fn generate<B: burn::tensor::backend::AutodiffBackend>(
         datasets: Vec::new(),
         remade_from: None,
     };
-    make_datasets(
+    let summary = make_datasets(
         task,
         &file.generate,
         &spec,
@@ -219,7 +219,9 @@ pub fn generate<B: burn::tensor::backend::AutodiffBackend>(
         &sac_dir,
         out,
         on_event,
-    )
+    )?;
+    write_summary(&summary, out)?;
+    Ok(summary)
 }
 
 /// Remakes a kept generation into `out`: `kept/summary.json` names the actors
@@ -426,7 +428,7 @@ fn write_summary(summary: &GenerateSummary, out: &Path) -> Result<(), GenerateEr
 }
 
 /// The five datasets from `summary`'s actors and the SAC run in `sac_dir` (each kept when it
-/// exists), added to the summary, which is written to `out/summary.json`.
+/// exists), added to the summary; the caller writes it once it is complete.
 fn make_datasets(
     task: &str,
     g: &GenerateConfig,
@@ -525,7 +527,6 @@ fn make_datasets(
         });
     }
     summary.datasets = made;
-    write_summary(&summary, out)?;
     Ok(summary)
 }
 
