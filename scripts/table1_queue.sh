@@ -13,7 +13,8 @@
 #   scripts/table1_queue.sh save               # runs/$EXP results -> experiments/results/$EXP,
 #                                              # with the table over them (report.md, report.csv)
 #
-# ONLY_VARIANTS="a b" limits a run to those variants. LMBOPE (default: target/debug/lmbope)
+# ONLY_VARIANTS="a b" limits a run to those variants, SEEDS="0" to those training seeds (default
+# "0 1 2": seed 0 of every dataset first fills each row of a table once). LMBOPE (default: target/debug/lmbope)
 # names the binary; copy it elsewhere first if you will rebuild while the queue runs. Each lane
 # is resumable: a killed cell starts again, a finished one is skipped. Saves from several lanes
 # take turns (flock on runs/$EXP.save.lock).
@@ -47,9 +48,13 @@ esac
 # ONLY_VARIANTS="a b" in the environment runs only those variants of each pair (the cheap ones of
 # every seed first, say).
 if [ -n "${ONLY_VARIANTS:-}" ]; then read -r -a VARIANTS <<< "$ONLY_VARIANTS"; fi
+read -r -a SEEDS_ <<< "${SEEDS:-0 1 2}"
+for seed in "${SEEDS_[@]}"; do
+  [[ $seed =~ ^[0-9]+$ ]] || { echo "SEEDS: '$seed' is not a training seed (0, 1, 2, ...)" >&2; exit 2; }
+done
 PAIRS=()
 for group in ${GROUPS_[@]+"${GROUPS_[@]}"}; do
-  for seed in 0 1 2; do
+  for seed in "${SEEDS_[@]}"; do
     for ds in $group; do PAIRS+=("$ds:$seed"); done
   done
 done
