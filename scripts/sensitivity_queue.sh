@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Dev tool: the 3-seed sensitivity table of issue 13 for one (dataset, variant) of the Table I
 # grid. Re-evaluates the table's finished cells runs/table1/cells/DATASET__VARIANT__seed{0,1,2}
-# (those that exist) at one changed planning setting each, setting-major so that every setting
+# (those whose trained run is on this machine) at one changed planning setting each, setting-major so that every setting
 # gets its seeds before the next starts, then keeps the numbers in
 # experiments/results/sensitivity/DATASET__VARIANT.json (scripts/sensitivity_table.py).
 # Resumable: a finished setting of a run is kept (scripts/planning_sweep.sh).
@@ -15,9 +15,16 @@ episodes=${3:-10}
 runs=""
 for seed in 0 1 2; do
   cell=runs/table1/cells/${ds}__${variant}__seed$seed
-  [ -e "$cell/result.json" ] && runs="$runs $cell/run"
+  [ -e "$cell/result.json" ] || continue
+  # A cell restored from the repository (scripts/table1_queue.sh restore) keeps its result only:
+  # its trained run stayed on the machine that ran it.
+  if [ -e "$cell/run/run.json" ]; then
+    runs="$runs $cell/run"
+  else
+    echo "skipping $cell: no trained run on this machine (restored result only)" >&2
+  fi
 done
-[ -n "$runs" ] || { echo "no finished cell of ${ds}__${variant} in runs/table1 (scripts/table1_queue.sh restore?)" >&2; exit 2; }
+[ -n "$runs" ] || { echo "no finished cell of ${ds}__${variant} with its trained run in runs/table1" >&2; exit 2; }
 # The settings of the README's sensitivity table, cheapest first (N = 1000 costs ten steps).
 for s in "--kappa 1" "--kappa 10" "--return-scale raw --kappa 0.1" "--beta 0" "--beta 0.9" \
   "--sigma-m 0.5" "--sigma-m 2" "--k-q 10" "--horizon 5" "--horizon 20" "--rollouts 1000"; do

@@ -280,6 +280,7 @@ fn keys_added_later_leave_default_configs_as_they_were() {
         "bc_critic",
         "bc_heads",
         "raw_inputs",
+        "extrinsic_beta",
     ] {
         assert!(!json.contains(key), "{key} in {json}");
     }
@@ -287,6 +288,7 @@ fn keys_added_later_leave_default_configs_as_they_were() {
     c.bc.fixed_std = Some(0.2);
     c.planner.prune_threshold = Some(0.5);
     c.planner.prune_min_kept = 4;
+    c.planner.extrinsic_beta = Some(0.0);
     c.bc_critic = Some(BcCritic::TruncatedReturn);
     c.bc_heads = Some(3);
     let json = serde_json::to_string(&c).expect("json");
@@ -496,7 +498,7 @@ fn runs_share_stages_through_the_cache() {
 /// name with its range, from a config file (where `train` used to accept it, or panic later).
 #[test]
 fn every_setting_outside_its_range_is_refused_by_key() {
-    let table: [(&str, &str, &str); 30] = [
+    let table: [(&str, &str, &str); 31] = [
         ("[planner]\nkappa = nan", "planner.kappa", "finite"),
         ("[planner]\nkappa = inf", "planner.kappa", "finite"),
         ("[planner]\nkappa = -1.0", "planner.kappa", ">= 0"),
@@ -504,6 +506,11 @@ fn every_setting_outside_its_range_is_refused_by_key() {
         ("[planner]\nhorizon = 0", "planner.horizon", ">= 1"),
         ("[planner]\nbeta = 1.5", "planner.beta", "[0, 1]"),
         ("[planner]\nbeta = nan", "planner.beta", "[0, 1]"),
+        (
+            "[planner]\nextrinsic_beta = -0.1",
+            "planner.extrinsic_beta",
+            "[0, 1]",
+        ),
         (
             "[planner]\nprune_keep_fraction = 0.0",
             "planner.prune_keep_fraction",

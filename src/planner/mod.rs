@@ -231,6 +231,14 @@ pub struct PlannerConfig {
     pub return_scale: ReturnScale,
     /// Mixing with the previous plan, beta. Valid: [0, 1]. Default 0.5.
     pub beta: f64,
+    /// Mixing with the previous plan for the rollouts of the extrinsic arms (arm 1 on), when
+    /// it should differ from the BC arm's `beta`. None: `beta` for every arm, the paper's
+    /// Algorithm 1. A reactive extrinsic policy acts on the real s_t at h = 0, and the previous
+    /// plan's action for that step was proposed on the model's prediction of it: on walker2d
+    /// the -E planners lose most of their extrinsic policy's return to that mix (README,
+    /// "Mixing with the previous plan"). Valid: [0, 1]. Default None.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub extrinsic_beta: Option<f64>,
     /// Stop accumulating reward after the termination rule fires on a decoded state.
     /// Default true.
     pub stop_at_termination: bool,
@@ -267,6 +275,9 @@ impl Validate for PlannerConfig {
         c.count("horizon", self.horizon, 1);
         c.real("kappa", self.kappa, Real::AtLeast(0.0));
         c.real("beta", self.beta, Real::Closed(0.0, 1.0));
+        if let Some(b) = self.extrinsic_beta {
+            c.real("extrinsic_beta", b, Real::Closed(0.0, 1.0));
+        }
         if let Some(f) = self.prune_keep_fraction {
             c.real("prune_keep_fraction", f, Real::OpenClosed(0.0, 1.0));
         }
@@ -389,6 +400,7 @@ impl Default for PlannerConfig {
             kappa: KAPPA_DEFAULT,
             return_scale: ReturnScale::Spread,
             beta: 0.5,
+            extrinsic_beta: None,
             stop_at_termination: true,
             prune_keep_fraction: None,
             prune_threshold: None,
@@ -520,7 +532,14 @@ impl Planner<'_> {
         let mut returns = vec![0.0f64; n];
         let mut done = vec![false; n];
         let mut max_dis = vec![0.0f32; n];
-        let beta = self.cfg.beta as f32;
+        // Each rollout's mixing with the previous plan, by its arm (arm 0 is the BC arm).
+        let beta_of: Vec<f32> = arms_of
+            .iter()
+            .map(|&k| match (k, self.cfg.extrinsic_beta) {
+                (1.., Some(b)) => b as f32,
+                _ => self.cfg.beta as f32,
+            })
+            .collect();
         let needs_obs = self.needs_observations();
         // At h = 0 the arms act on the real s_t (Eq. 1), not on d(e(s_t)): the autoencoder's
         // error must not reach the executed action.
@@ -552,7 +571,7 @@ impl Planner<'_> {
             // A[n,h] = (1 - beta) a_h + beta T_prev[min(h + 1, H - 1)]
             let shifted = &state.prev_plan
                 [(h + 1).min(h_len - 1) * a_dim..((h + 1).min(h_len - 1) + 1) * a_dim];
-            for i in 0..n {
+            for (i, &beta) in beta_of.iter().enumerate() {
                 for j in 0..a_dim {
                     let v = (1.0 - beta) * step_actions[i * a_dim + j] + beta * shifted[j];
                     step_actions[i * a_dim + j] = v;

@@ -271,3 +271,58 @@ fn spread_scaled_kappa_concentrates_the_weights() {
     );
     assert!(spread < 16.0, "ESS {spread} of 64");
 }
+
+/// An arm that proposes one action everywhere.
+struct Constant(f32);
+
+impl ArmPolicy for Constant {
+    fn reads_observations(&self) -> bool {
+        false
+    }
+    fn propose(&self, rows: ArmRows<'_>, _rng: &mut Pcg64Mcg) -> Result<Vec<f32>, ShapeError> {
+        Ok(vec![self.0; rows.n()])
+    }
+    fn value(&self, rows: ArmRows<'_>, _rng: &mut Pcg64Mcg) -> Result<Vec<f32>, ShapeError> {
+        Ok(vec![0.0; rows.n()])
+    }
+}
+
+/// `extrinsic_beta` mixes only the extrinsic arm's rollouts with it; None keeps the paper's one
+/// beta for every arm. With kappa 0 the executed action is the plain mean of the rollouts'
+/// first actions: (1 - beta_k) c_k + beta_k T_prev[1] per rollout of arm k.
+#[test]
+fn the_extrinsic_arm_can_mix_less_with_the_previous_plan() {
+    let (model, bc, ext) = (Line, Constant(0.0), Constant(1.0));
+    let mut p = planner(&model, vec![&bc, &ext]);
+    p.cfg.kappa = 0.0;
+    p.cfg.beta = 0.5;
+    let first = |p: &Planner| {
+        let mut state = p.start_episode(4);
+        let r = p.plan(&[0.0], &mut state).expect("plan");
+        (r.action[0] as f64, 1.0 - r.p_bc)
+    };
+    let (paper, ext_share) = first(&p);
+    assert!(ext_share > 0.2 && ext_share < 0.8, "{ext_share}");
+    assert!(
+        (paper - 0.5 * ext_share).abs() < 1e-5,
+        "{paper} vs {ext_share}"
+    );
+    p.cfg.extrinsic_beta = Some(0.0);
+    let (unmixed, share) = first(&p);
+    assert_eq!(share, ext_share, "the same rollouts per arm");
+    assert!(
+        (unmixed - ext_share).abs() < 1e-5,
+        "{unmixed} vs {ext_share}"
+    );
+    // The BC arm still mixes: at the second step its rollouts start at beta T_prev[1].
+    let mut state = p.start_episode(4);
+    p.plan(&[0.0], &mut state).expect("plan");
+    let t1 = state.prev_plan[1] as f64;
+    let r = p.plan(&[0.0], &mut state).expect("plan");
+    let want = (1.0 - r.p_bc) * 1.0 + r.p_bc * 0.5 * t1;
+    assert!(
+        (r.action[0] as f64 - want).abs() < 1e-5,
+        "{:?} vs {want}",
+        r.action
+    );
+}

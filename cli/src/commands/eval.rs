@@ -64,6 +64,10 @@ pub struct EvalArgs {
     /// Mixing with the previous plan, beta, instead of the run's.
     #[arg(long)]
     beta: Option<f64>,
+    /// Mixing with the previous plan for the extrinsic arms' rollouts instead of the run's
+    /// (`planner.extrinsic_beta`; the BC arm keeps beta).
+    #[arg(long)]
+    extrinsic_beta: Option<f64>,
     /// BC proposal candidates K_Q instead of the run's.
     #[arg(long)]
     k_q: Option<usize>,
@@ -104,6 +108,9 @@ pub fn run(a: EvalArgs) -> Result<()> {
     }
     if let Some(b) = a.beta {
         planner.beta = b;
+    }
+    if let Some(b) = a.extrinsic_beta {
+        planner.extrinsic_beta = Some(b);
     }
     if let Some(n) = a.rollouts {
         planner.rollouts = n;
