@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Dev tool: runs experiments/$EXP.toml (EXP: table1, the default, table1_halfcheetah,
-# table1_quadruped, table1_humanoid or component_swap) one (dataset, training seed) at a time, every variant of that pair together
+# table1_quadruped, table1_humanoid, component_swap, critic_sensitivity or extrinsic_beta) one (dataset, training seed) at a time, every variant of that pair together
 # (they share the pair's stages through the cache), in the order the README's claims need
 # them, and keeps every finished cell's result.json in the repository
 # (experiments/results/$EXP/, compact JSON), so that the table grows across machines that lose
@@ -38,6 +38,9 @@ case "$EXP" in
   critic_sensitivity) GROUPS_=("hopper-medium-replay hopper-medium-expert")
     VARIANTS=(l-mbop-e fqe-gamma-0.98 fqe-gamma-0.995 fqe-residual-0.2 fqe-residual-0.01
       fqe-no-warm-start) ;;
+  extrinsic_beta) GROUPS_=("hopper-medium-replay hopper-medium-expert"
+    "hopper-random walker2d-random walker2d-medium-expert")
+    VARIANTS=(l-mbop-e l-mbop-e-xbeta0 mbop-e mbop-e-xbeta0) ;;
   component_swap) GROUPS_=("hopper-medium-replay hopper-medium-expert")
     VARIANTS=(mbop l-mbop mbop-fqe mbop-bc-s mbop-bc-s-fqe l-mbop-value l-mbop-bc-za
       l-mbop-bc-za-value l-mbop-latent15) ;;
