@@ -8,6 +8,8 @@ product or its tests). Each table stands between its markers, and only that text
       the paper's claims that each row supports so far.
   <!-- component-swap table: experiments/results/component_swap -->   ...   <!-- end -->
       The component-swap table (issue 13, item 7).
+  <!-- extrinsic-beta table: experiments/results/extrinsic_beta -->   ...   <!-- end -->
+      The -E planners with the extrinsic arm unmixed and with the paper's mix.
 
     python3 scripts/readme_tables.py            # rewrites README.md in place
     python3 scripts/readme_tables.py --print    # prints the tables instead
@@ -166,9 +168,52 @@ def component_swap():
     return "\n".join(out)
 
 
+def extrinsic_beta():
+    """The -E planners with the extrinsic arm unmixed (their presets) and with the paper's mix
+    (the -paper-mix variants), per dataset: seeds, mean ± spread, [ESS/N; p_t per seed]."""
+    by = groups("extrinsic_beta")
+    seeds = per_seed("extrinsic_beta")
+    p_t = collections.defaultdict(dict)
+    for f in glob.glob(os.path.join(RESULTS, "extrinsic_beta", "cells", "*", "result.json")):
+        r = json.load(open(f))
+        c = r["cell"]
+        p_t[(c["dataset"], c["variant"])][c["seed"]] = (r["summary"].get("planning") or {}).get("mean_p_t")
+    alone = {
+        "hopper-random": "sac-low, 16.9", "hopper-medium-replay": "sac-low, 16.9",
+        "hopper-medium-expert": "sac-medium, 31.9", "walker2d-random": "sac-medium, 23.1",
+        "walker2d-medium-replay": "sac-medium, 23.1",
+        "walker2d-medium-expert": "sac-medium-expert, 39.3",
+    }
+    variants = ["l-mbop-e-paper-mix", "l-mbop-e", "mbop-e-paper-mix", "mbop-e"]
+    out = [
+        "| dataset (extrinsic policy, alone) | L-MBOP-E, paper mix | L-MBOP-E, extrinsic arm unmixed "
+        "(the preset) | MBOP-E, paper mix | MBOP-E, extrinsic arm unmixed (the preset) |",
+        "|---|---|---|---|---|",
+    ]
+    for d, a in alone.items():
+        cells = []
+        for v in variants:
+            r = by.get((d, v))
+            if not r:
+                cells.append("-")
+                continue
+            got = seeds[(d, v)]
+            txt = " / ".join(f"{got[k]:.1f}" if k in got else "-" for k in range(3))
+            if int(r["seeds"]) > 1:
+                txt += f" = {float(r['score_mean']):.1f} ± {float(r['score_spread']):.1f}"
+            pts = " / ".join(
+                f"{p_t[(d, v)][k]:.2f}" for k in range(3) if p_t[(d, v)].get(k) is not None
+            )
+            txt += f" [{float(r['ess_fraction']):.2f}; {pts}]"
+            cells.append(txt)
+        out.append(f"| {d} ({a}) | " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
 TABLES = {
     "<!-- table1-20: experiments/results -->": table1_20,
     "<!-- component-swap table: experiments/results/component_swap -->": component_swap,
+    "<!-- extrinsic-beta table: experiments/results/extrinsic_beta -->": extrinsic_beta,
 }
 
 

@@ -6,7 +6,9 @@
 # experiments/results/sensitivity/DATASET__VARIANT.json (scripts/sensitivity_table.py).
 # Resumable: a finished setting of a run is kept (scripts/planning_sweep.sh).
 #   scripts/sensitivity_queue.sh hopper-medium-expert l-mbop-e [EPISODES]
-# LMBOPE_BIN names the binary (default target/debug/lmbope), LMBOPE_THREADS the episodes at once.
+# LMBOPE_BIN names the binary (default target/debug/lmbope), LMBOPE_THREADS the episodes at once,
+# CELLS the folder of the cells (default runs/table1/cells; e.g. runs/extrinsic_beta/cells, whose
+# -E cells are the table's and keep their trained runs on the machine that ran them).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ds=${1:?usage: scripts/sensitivity_queue.sh DATASET VARIANT [EPISODES]}
@@ -14,7 +16,7 @@ variant=${2:?variant}
 episodes=${3:-10}
 runs=""
 for seed in 0 1 2; do
-  cell=runs/table1/cells/${ds}__${variant}__seed$seed
+  cell=${CELLS:-runs/table1/cells}/${ds}__${variant}__seed$seed
   [ -e "$cell/result.json" ] || continue
   # A cell restored from the repository (scripts/table1_queue.sh restore) keeps its result only:
   # its trained run stayed on the machine that ran it.
@@ -24,10 +26,14 @@ for seed in 0 1 2; do
     echo "skipping $cell: no trained run on this machine (restored result only)" >&2
   fi
 done
-[ -n "$runs" ] || { echo "no finished cell of ${ds}__${variant} with its trained run in runs/table1" >&2; exit 2; }
-# The settings of the README's sensitivity table, cheapest first (N = 1000 costs ten steps).
-for s in "--kappa 1" "--kappa 10" "--return-scale raw --kappa 0.1" "--beta 0" "--beta 0.9" \
-  "--sigma-m 0.5" "--sigma-m 2" "--k-q 10" "--horizon 5" "--horizon 20" "--rollouts 1000"; do
+[ -n "$runs" ] || { echo "no finished cell of ${ds}__${variant} with its trained run in ${CELLS:-runs/table1/cells}" >&2; exit 2; }
+# The settings of the README's sensitivity table, cheapest first (N = 1000 costs ten steps);
+# the -E planners also with the paper's mix for their extrinsic arm.
+settings=("--kappa 1" "--kappa 10" "--return-scale raw --kappa 0.1" "--beta 0" "--beta 0.9"
+  "--sigma-m 0.5" "--sigma-m 2" "--k-q 10" "--horizon 5" "--horizon 20")
+case "$variant" in *-e) settings+=("--extrinsic-beta 0.5") ;; esac
+settings+=("--rollouts 1000")
+for s in "${settings[@]}"; do
   # shellcheck disable=SC2086
   scripts/planning_sweep.sh "$episodes" "$runs" "$s"
 done

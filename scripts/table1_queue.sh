@@ -39,8 +39,8 @@ case "$EXP" in
     VARIANTS=(l-mbop-e fqe-gamma-0.98 fqe-gamma-0.995 fqe-residual-0.2 fqe-residual-0.01
       fqe-no-warm-start) ;;
   extrinsic_beta) GROUPS_=("hopper-medium-replay hopper-medium-expert"
-    "hopper-random walker2d-random walker2d-medium-expert")
-    VARIANTS=(l-mbop-e l-mbop-e-xbeta0 mbop-e mbop-e-xbeta0) ;;
+    "hopper-random walker2d-random walker2d-medium-expert walker2d-medium-replay")
+    VARIANTS=(l-mbop-e l-mbop-e-paper-mix mbop-e mbop-e-paper-mix) ;;
   component_swap) GROUPS_=("hopper-medium-replay hopper-medium-expert")
     VARIANTS=(mbop l-mbop mbop-fqe mbop-bc-s mbop-bc-s-fqe l-mbop-value l-mbop-bc-za
       l-mbop-bc-za-value l-mbop-latent15) ;;
@@ -141,8 +141,10 @@ case "${1:-}" in
       only=()
       for v in "${VARIANTS[@]}"; do only+=(--only "${ds}__${v}__seed${seed}"); done
       echo "== $(date -u +%FT%TZ) $ds seed $seed"
+      # A kept cell whose inputs the file (or a preset) has changed since is measured again:
+      # the table is of the file as it is now (the kept copy is replaced at the save).
       nice -n 19 "$BIN" experiment run "experiments/$EXP.toml" --out "$OUT" \
-        --cache runs/table1/cache "${only[@]}"
+        --cache runs/table1/cache --rerun-changed "${only[@]}"
       save
     done
     ;;

@@ -311,7 +311,8 @@ impl TrainConfig {
     /// The defaults of `algo`: every variant but MOPP proposes plain BC samples (K_Q = 1, the
     /// tuned default); MOPP boosts sigma_M to 1.5, picks max-Q over K_Q = 10 with its FQE
     /// critic and prunes the 10% of rollouts with the highest ensemble disagreement; `bc` fits
-    /// its policy with the beta-NLL (beta 0.5).
+    /// its policy with the beta-NLL (beta 0.5); the -E planners' extrinsic arms do not mix
+    /// with the previous plan (`planner.extrinsic_beta = 0`; the BC arm keeps beta).
     pub fn preset(algo: Algo) -> Self {
         let mut c = Self::default();
         match algo {
@@ -325,7 +326,12 @@ impl TrainConfig {
             // likelihood, random 3.9 against 1.7, medium 33.0 against 32.5). The planners keep
             // the plain likelihood they were measured with.
             Algo::Bc => c.bc.nll_beta = 0.5,
-            Algo::Mbop | Algo::MbopE | Algo::LMbop | Algo::LMbopE => {}
+            // The paper mixes every arm's rollouts with the previous plan (Algorithm 1, line
+            // 11); mixed, a better extrinsic policy's return is mostly lost (README, "Mixing
+            // with the previous plan": walker2d-random L-MBOP-E 5.8 against 22.9 unmixed,
+            // 3 seeds; no loss where the BC arm leads). `extrinsic_beta = 0.5` is the paper's.
+            Algo::MbopE | Algo::LMbopE => c.planner.extrinsic_beta = Some(0.0),
+            Algo::Mbop | Algo::LMbop => {}
         }
         c
     }

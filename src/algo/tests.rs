@@ -888,3 +888,27 @@ fn a_run_made_before_dataset_references_were_recorded_resumes() {
         "{e}"
     );
 }
+
+/// The -E planners' extrinsic arms act unmixed with the previous plan by default; the
+/// planners without one keep the key absent (their configs, and the cache keys hashed from
+/// them, as before), and a config can still ask for the paper's mix.
+#[test]
+fn the_extrinsic_arm_is_unmixed_in_the_e_presets_only() {
+    for algo in [Algo::MbopE, Algo::LMbopE] {
+        assert_eq!(
+            TrainConfig::preset(algo).planner.extrinsic_beta,
+            Some(0.0),
+            "{algo}"
+        );
+        let paper = TrainConfig::from_toml(algo, "[planner]\nextrinsic_beta = 0.5\n", "x.toml")
+            .expect("config");
+        assert_eq!(paper.planner.extrinsic_beta, Some(0.5), "{algo}");
+    }
+    for algo in [Algo::Bc, Algo::Mbop, Algo::Mopp, Algo::LMbop] {
+        assert_eq!(
+            TrainConfig::preset(algo).planner.extrinsic_beta,
+            None,
+            "{algo}"
+        );
+    }
+}

@@ -65,7 +65,7 @@ pub struct CellInputs {
 }
 
 impl CellInputs {
-    /// The inputs with their key computed.
+    /// The inputs with their key computed, the config in its [`canonical_config`] form.
     pub fn new(
         config: TrainConfig,
         dataset: DatasetInputs,
@@ -73,7 +73,7 @@ impl CellInputs {
         eval: EvalInputs,
     ) -> Self {
         let mut c = Self {
-            config,
+            config: canonical_config(config),
             dataset,
             extrinsic,
             eval,
@@ -104,6 +104,16 @@ impl CellInputs {
     pub fn same_training(&self, now: &Self) -> bool {
         self.config == now.config && self.dataset == now.dataset && self.extrinsic == now.extrinsic
     }
+}
+
+/// A config as cell inputs hold it: an `extrinsic_beta` equal to `beta` is the same planner as
+/// none (every arm mixes alike) and is stored as absent, so that a cell that spells the paper's
+/// mix out matches one measured before the key existed.
+pub fn canonical_config(mut config: TrainConfig) -> TrainConfig {
+    if config.planner.extrinsic_beta == Some(config.planner.beta) {
+        config.planner.extrinsic_beta = None;
+    }
+    config
 }
 
 /// A finished cell that no longer matches the experiment file.

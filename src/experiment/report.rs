@@ -157,7 +157,7 @@ pub(crate) fn stale_keys(exp: &ExperimentFile, r: &CellResult) -> Vec<String> {
         return vec!["(the result was written before cells recorded their inputs)".into()];
     };
     let config = match exp.config_of(&r.cell) {
-        Ok(c) => c,
+        Ok(c) => super::inputs::canonical_config(c),
         Err(e) => return vec![format!("(the file makes no config of this cell: {e})")],
     };
     let paths = exp

@@ -413,3 +413,102 @@ fn a_run_reads_each_dataset_once() {
         "{e}"
     );
 }
+
+/// The -E presets unmix the extrinsic arm (`extrinsic_beta = 0`); a variant that spells the
+/// paper's mix out (`extrinsic_beta` equal to `beta`) gets the cell inputs of a config without
+/// the key, so the cells measured before the presets changed still match it, and the unmixed
+/// default does not.
+#[test]
+fn a_variant_spelling_the_paper_mix_out_matches_cells_measured_before_the_key() {
+    let inputs = |cfg: TrainConfig| {
+        CellInputs::new(
+            cfg,
+            DatasetInputs {
+                name: "d".into(),
+                paths: vec!["x.hdf5".into()],
+                transitions: 10,
+                fingerprint: "f".into(),
+            },
+            Vec::new(),
+            EvalInputs {
+                episodes: 2,
+                seed: 1000,
+                max_steps: None,
+                reward: None,
+                reward_in_rollouts: true,
+            },
+        )
+    };
+    let over: toml::Table = toml::from_str("[planner]\nextrinsic_beta = 0.5").expect("toml");
+    let paper = base_config(Algo::LMbopE, &[&over], "t").expect("config");
+    assert_eq!(paper.planner.extrinsic_beta, Some(0.5));
+    let unmixed = base_config(Algo::LMbopE, &[], "t").expect("config");
+    assert_eq!(unmixed.planner.extrinsic_beta, Some(0.0));
+    let mut before = unmixed.clone();
+    before.planner.extrinsic_beta = None;
+    let before = inputs(before);
+    // As stored before the key existed: no `extrinsic_beta` in the JSON.
+    let stored: CellInputs =
+        serde_json::from_str(&serde_json::to_string(&before).expect("json")).expect("reads");
+    assert!(
+        !serde_json::to_string(&stored)
+            .expect("json")
+            .contains("extrinsic_beta")
+    );
+    assert_eq!(inputs(paper), stored);
+    assert_ne!(inputs(unmixed), stored);
+
+    // The report's check of a kept result against the file treats it alike.
+    let file = r#"
+name = "t"
+figure = "table"
+seeds = [0]
+algos = ["l-mbop-e"]
+datasets = [{ name = "d", paths = ["x.hdf5"], extrinsic = ["low"] }]
+extrinsic = [{ name = "low", path = "low.safetensors" }]
+[[variants]]
+name = "l-mbop-e-paper-mix"
+algo = "l-mbop-e"
+config = { planner = { extrinsic_beta = 0.5 } }
+"#;
+    let exp = ExperimentFile::parse(file, "t.toml").expect("parses");
+    let cells = exp.cells();
+    let stale = |variant: &str, mix: Option<f64>| {
+        let cell = cells
+            .iter()
+            .find(|c| c.variant == variant)
+            .expect("cell")
+            .clone();
+        let mut config = exp.config_of(&cell).expect("config");
+        config.planner.extrinsic_beta = mix;
+        let mut stored = inputs(config);
+        stored.dataset.paths = vec!["x.hdf5".into()];
+        stored.extrinsic = vec![ExtrinsicInputs {
+            name: "low".into(),
+            path: "low.safetensors".into(),
+            fingerprint: "e".into(),
+        }];
+        stored.eval = eval_inputs(&exp, &cell);
+        let result: CellResult = serde_json::from_value(serde_json::json!({
+            "cell": cell,
+            "summary": {"run": "r", "algo": "l-mbop-e", "task": "hopper", "episodes": [],
+                "mean_return": 0.0, "std_return": 0.0, "mean_normalized_score": 0.0,
+                "std_normalized_score": 0.0, "score_reference": "s", "wall_secs": 0.0,
+                "planning_ms_per_step": 0.0, "planning": null},
+            "converged_p_t": null,
+            "train_secs": 0.0,
+            "inputs": stored,
+        }))
+        .expect("a result");
+        report::stale_keys(&exp, &result)
+    };
+    // Measured before the key existed (no extrinsic_beta): the paper-mix variant's cell.
+    assert_eq!(stale("l-mbop-e-paper-mix", None), Vec::<String>::new());
+    assert_eq!(stale("l-mbop-e", Some(0.0)), Vec::<String>::new());
+    assert_eq!(
+        stale("l-mbop-e", None).len(),
+        1,
+        "{:?}",
+        stale("l-mbop-e", None)
+    );
+}

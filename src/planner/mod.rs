@@ -236,7 +236,8 @@ pub struct PlannerConfig {
     /// Algorithm 1. A reactive extrinsic policy acts on the real s_t at h = 0, and the previous
     /// plan's action for that step was proposed on the model's prediction of it: on walker2d
     /// the -E planners lose most of their extrinsic policy's return to that mix (README,
-    /// "Mixing with the previous plan"). Valid: [0, 1]. Default None.
+    /// "Mixing with the previous plan"). Valid: [0, 1]. Default None here; the presets of
+    /// the -E planners set 0 ([`crate::algo::TrainConfig::preset`]).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub extrinsic_beta: Option<f64>,
     /// Stop accumulating reward after the termination rule fires on a decoded state.
