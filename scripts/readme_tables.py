@@ -56,13 +56,14 @@ def groups(exp):
     return {(r["dataset"], r["variant"]): r for r in csv.DictReader(open(path))}
 
 
-def per_seed(exp):
-    """(dataset, variant) -> {seed: mean normalised score} of the kept cells."""
+def per_seed(exp, value=lambda r: r["summary"]["mean_normalized_score"]):
+    """(dataset, variant) -> {seed: value(result)} of the kept cells (default: the mean
+    normalised score)."""
     out = collections.defaultdict(dict)
     for f in glob.glob(os.path.join(RESULTS, exp, "cells", "*", "result.json")):
         r = json.load(open(f))
         c = r["cell"]
-        out[(c["dataset"], c["variant"])][c["seed"]] = r["summary"]["mean_normalized_score"]
+        out[(c["dataset"], c["variant"])][c["seed"]] = value(r)
     return out
 
 
@@ -173,11 +174,7 @@ def extrinsic_beta():
     (the -paper-mix variants), per dataset: seeds, mean ± spread, [ESS/N; p_t per seed]."""
     by = groups("extrinsic_beta")
     seeds = per_seed("extrinsic_beta")
-    p_t = collections.defaultdict(dict)
-    for f in glob.glob(os.path.join(RESULTS, "extrinsic_beta", "cells", "*", "result.json")):
-        r = json.load(open(f))
-        c = r["cell"]
-        p_t[(c["dataset"], c["variant"])][c["seed"]] = (r["summary"].get("planning") or {}).get("mean_p_t")
+    p_t = per_seed("extrinsic_beta", lambda r: (r["summary"].get("planning") or {}).get("mean_p_t"))
     alone = {
         "hopper-random": "sac-low, 16.9", "hopper-medium-replay": "sac-low, 16.9",
         "hopper-medium-expert": "sac-medium, 31.9", "walker2d-random": "sac-medium, 23.1",

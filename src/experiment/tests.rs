@@ -482,7 +482,6 @@ config = { planner = { extrinsic_beta = 0.5 } }
         let mut config = exp.config_of(&cell).expect("config");
         config.planner.extrinsic_beta = mix;
         let mut stored = inputs(config);
-        stored.dataset.paths = vec!["x.hdf5".into()];
         stored.extrinsic = vec![ExtrinsicInputs {
             name: "low".into(),
             path: "low.safetensors".into(),
