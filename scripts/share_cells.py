@@ -11,23 +11,15 @@ grid's; the copy's inputs are not changed. Whether they match the destination fi
 `lmbope experiment run` / `report` check (a cell that does not is refused, never scored), so
 run one of them afterwards. Writes through a temporary name.
 """
-import argparse, json, os, tomllib
+import argparse, json, os, subprocess
 
 
-def grid(file):
-    """Cell id -> index, in the runner's order: datasets x variants (algos, then [[variants]])
-    x seeds (the shared files have no sweep)."""
-    exp = tomllib.load(open(file, "rb"))
-    if "sweep" in exp:
-        raise SystemExit(f"{file}: a sweep's grid is not handled here")
-    variants = list(exp.get("algos", [])) + [v["name"] for v in exp.get("variants", [])]
-    ids, i = {}, 0
-    for d in exp["datasets"]:
-        for v in variants:
-            for s in exp["seeds"]:
-                ids[f"{d['name']}__{v}__seed{s}"] = i
-                i += 1
-    return ids
+def grid(lmbope, file):
+    """Cell id -> index in the destination grid, as the runner numbers it
+    (`lmbope experiment cells FILE --json`)."""
+    out = subprocess.run([lmbope, "experiment", "cells", file, "--json"],
+                         check=True, capture_output=True, text=True).stdout
+    return {c["id"]: c["index"] for c in map(json.loads, out.splitlines())}
 
 
 def main():
@@ -36,8 +28,10 @@ def main():
     ap.add_argument("dst", help="output folder to copy them into")
     ap.add_argument("--file", required=True, help="the destination's experiment file")
     ap.add_argument("--only", default="", help="copy only cell ids containing this text")
+    ap.add_argument("--lmbope", default=os.environ.get("LMBOPE", "target/debug/lmbope"),
+                    help="the lmbope binary (default: $LMBOPE, else target/debug/lmbope)")
     a = ap.parse_args()
-    ids = grid(a.file)
+    ids = grid(a.lmbope, a.file)
     src = os.path.join(a.src, "cells")
     copied = 0
     for c in sorted(os.listdir(src)):

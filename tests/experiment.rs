@@ -160,6 +160,40 @@ fn experiment_runs_resumes_shards_and_records() {
     assert_eq!((want.len(), results(&part)), (2, want.clone()));
     let e = crate::util::lmbope_err(&[&only[..], &["no-such-cell"]].concat());
     assert!(e.contains("'no-such-cell'"), "{e}");
+    // `experiment cells` lists the grid in order with each cell's state there.
+    let listed = lmbope_ok(&["experiment", "cells", s(&file), "--out", s(&part)]);
+    assert!(
+        listed.contains("8 cells in")
+            && listed.contains("2 finished, 0 stale, 0 waiting, 6 missing"),
+        "{listed}"
+    );
+    let lines = |args: &[&str]| -> Vec<serde_json::Value> {
+        lmbope_ok(&[&["experiment", "cells", s(&file), "--json"][..], args].concat())
+            .lines()
+            .map(|l| serde_json::from_str(l).expect("one JSON object a line"))
+            .collect()
+    };
+    let all = lines(&["--out", s(&part)]);
+    let indices: Vec<u64> = all
+        .iter()
+        .map(|c| c["index"].as_u64().expect("index"))
+        .collect();
+    assert_eq!(indices, (0..8).collect::<Vec<u64>>());
+    let done = lines(&["--out", s(&part), "--state", "finished"]);
+    let mut ids: Vec<&str> = done.iter().map(|c| c["id"].as_str().expect("id")).collect();
+    ids.sort();
+    assert_eq!(
+        ids,
+        want.iter().map(|(id, _)| id.as_str()).collect::<Vec<_>>()
+    );
+    assert!(
+        done.iter()
+            .all(|c| c["score"].is_f64() && c["state"] == "finished")
+    );
+    assert_eq!(
+        lines(&["--out", s(&d.join("nowhere")), "--state", "missing"]).len(),
+        8
+    );
     // --cache: another folder reuses the first run's stages, training nothing.
     let reuse = d.join("reuse");
     let cache = full.join("cache");
@@ -610,6 +644,21 @@ fn changed_cells_are_refused_rerun_on_request_and_diffed() {
     let copy = std::fs::read_to_string(out.join("experiment.toml")).expect("copy");
     assert!(copy.contains("horizon = 3"), "the old copy stays");
     assert_eq!(results(&out), first);
+    let listed = lmbope_ok(&[
+        "experiment",
+        "cells",
+        s(&file),
+        "--out",
+        s(&out),
+        "--state",
+        "stale",
+    ]);
+    assert!(
+        listed.contains("0 finished, 8 stale")
+            && listed.contains(cell)
+            && listed.contains("config.planner.horizon: 3 -> 4"),
+        "{listed}"
+    );
     // The report of the new file over the old folder: no cell mixed in silently.
     let rep = crate::util::lmbope(&["experiment", "report", s(&out), "--file", s(&file)]);
     let warn = String::from_utf8_lossy(&rep.stderr);

@@ -13,6 +13,7 @@ mod file;
 pub mod inputs;
 pub mod provenance;
 mod report;
+mod status;
 pub mod step_stats;
 
 pub use file::{
@@ -20,6 +21,7 @@ pub use file::{
     PickedExtrinsic, ResolvedPicks, Sweep, Variant, path_safe,
 };
 pub use report::{Group, Report, report};
+pub use status::{CellLine, CellState, cell_states};
 
 use std::cell::RefCell;
 use std::collections::HashMap;
@@ -537,7 +539,7 @@ pub(crate) fn resolve_picks_in(exp: &ExperimentFile, out: &Path) -> ResolvedPick
         &|c| {
             read_result(&result_path(out, c))
                 .ok()
-                .filter(|r| report::stale_keys(exp, r).is_empty())
+                .filter(|r| status::stale_keys(exp, r).is_empty())
                 .map(|r| r.summary.mean_normalized_score)
         },
         &|n| {

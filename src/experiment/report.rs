@@ -6,7 +6,8 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::{CellResult, ChangedCell, ExperimentFile, FigureKind, PickedExtrinsic, result_path};
+use super::status::CellState;
+use super::{CellResult, ChangedCell, ExperimentFile, FigureKind, PickedExtrinsic};
 use crate::eval::trained::mean_std;
 
 /// The cells of one (dataset, variant, swept value) over seeds.
@@ -149,94 +150,26 @@ fn first_seen<T: PartialEq>(items: impl IntoIterator<Item = T>) -> Vec<T> {
     seen
 }
 
-/// What differs between a result's stored inputs and the file's cell, as far as the file
-/// alone tells (config, evaluation settings, dataset and extrinsic names and paths; the data's
-/// fingerprint needs the data and is checked by `experiment run`).
-pub(crate) fn stale_keys(exp: &ExperimentFile, r: &CellResult) -> Vec<String> {
-    let Some(stored) = &r.inputs else {
-        return vec!["(the result was written before cells recorded their inputs)".into()];
-    };
-    let config = match exp.config_of(&r.cell) {
-        Ok(c) => super::inputs::canonical_config(c),
-        Err(e) => return vec![format!("(the file makes no config of this cell: {e})")],
-    };
-    let paths = exp
-        .datasets
-        .iter()
-        .find(|d| d.name == r.cell.dataset)
-        .map(|d| d.paths.clone())
-        .unwrap_or_default();
-    let extrinsic: Vec<(String, String)> = exp
-        .extrinsic_of(&r.cell)
-        .into_iter()
-        .map(|n| {
-            let path = exp
-                .extrinsic
-                .iter()
-                .find(|e| e.name == n)
-                .map(|e| e.path.clone())
-                .unwrap_or_default();
-            (n, path)
-        })
-        .collect();
-    let stored_ext: Vec<(String, String)> = stored
-        .extrinsic
-        .iter()
-        .map(|e| (e.name.clone(), e.path.clone()))
-        .collect();
-    let pair = |config: &crate::algo::TrainConfig,
-                eval: &super::EvalInputs,
-                paths: &[String],
-                ext: &[(String, String)]| {
-        serde_json::json!({"config": config, "eval": eval, "dataset": {"paths": paths}, "extrinsic": ext})
-    };
-    crate::diff::differing_keys(
-        &pair(
-            &stored.config,
-            &stored.eval,
-            &stored.dataset.paths,
-            &stored_ext,
-        ),
-        &pair(
-            &config,
-            &super::eval_inputs(exp, &r.cell),
-            &paths,
-            &extrinsic,
-        ),
-    )
-}
-
 /// Reads the finished cells of `exp` under `out` and merges them.
 pub fn report(exp: &ExperimentFile, out: &Path) -> Result<(Report, Vec<CellResult>), String> {
     // The extrinsic picks as the table's own BC cells decide them (a stale BC cell decides
     // nothing).
-    let resolved = super::resolve_picks_in(exp, out);
+    let (resolved, states) = super::status::cell_states(exp, out)?;
     let exp = &resolved.file;
     let cells = exp.cells();
     let mut results = Vec::new();
     let mut stale: Vec<ChangedCell> = Vec::new();
     let mut waiting: Vec<String> = Vec::new();
-    for c in &cells {
-        let p = result_path(out, c);
-        if p.exists() {
-            let text = std::fs::read_to_string(&p).map_err(|e| format!("{}: {e}", p.display()))?;
-            let r: CellResult =
-                serde_json::from_str(&text).map_err(|e| format!("{}: {e}", p.display()))?;
-            // A cell whose extrinsic policy is not decided yet cannot be checked against it.
-            if c.algo.extrinsic() && resolved.pending.iter().any(|(d, _)| d == &c.dataset) {
-                waiting.push(c.id.clone());
-                continue;
-            }
-            let changes = stale_keys(exp, &r);
-            if changes.is_empty() {
-                results.push(r);
-            } else {
-                stale.push(ChangedCell {
-                    cell: r.cell.id.clone(),
-                    changes,
-                    retrain: false,
-                });
-            }
+    for (c, state) in states {
+        match state {
+            CellState::Finished(r) => results.push(*r),
+            CellState::Stale(changes) => stale.push(ChangedCell {
+                cell: c.id,
+                changes,
+                retrain: false,
+            }),
+            CellState::Waiting => waiting.push(c.id),
+            CellState::Missing => {}
         }
     }
     let mut groups: Vec<Group> = Vec::new();

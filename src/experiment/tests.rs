@@ -499,7 +499,7 @@ config = { planner = { extrinsic_beta = 0.5 } }
             "inputs": stored,
         }))
         .expect("a result");
-        report::stale_keys(&exp, &result)
+        status::stale_keys(&exp, &result)
     };
     // Measured before the key existed (no extrinsic_beta): the paper-mix variant's cell.
     assert_eq!(stale("l-mbop-e-paper-mix", None), Vec::<String>::new());

@@ -1,4 +1,4 @@
-//! `lmbope experiment run | report | slurm`: grids of cells from a TOML file, with a Rerun
+//! `lmbope experiment run | report | cells | slurm`: grids of cells from a TOML file, with a Rerun
 //! recording per cell and one for the report.
 
 use std::collections::HashMap;
@@ -12,8 +12,8 @@ use lmbope::algo::train::TrainEvent;
 use lmbope::eval::trained::EvalObserver;
 use lmbope::eval::{EpisodeResult, StepInfo};
 use lmbope::experiment::{
-    Cell, CellResult, CellSink, ExperimentEvent, ExperimentFile, FigureKind, Invocation,
-    RunOptions, Shard, report, run_experiment, slurm_script,
+    Cell, CellLine, CellResult, CellSink, CellState, ExperimentEvent, ExperimentFile, FigureKind,
+    Invocation, RunOptions, Shard, cell_states, report, run_experiment, slurm_script,
 };
 use lmbope::planner::StepReport;
 use lmbope_viz::{FigureView, Layout, Recorder};
@@ -27,6 +27,10 @@ pub enum ExperimentCommand {
     Report(ReportArgs),
     /// Prints a Slurm array script that runs the experiment in shards.
     Slurm(SlurmArgs),
+    /// Lists the file's cells in grid order with their state in an output folder: finished,
+    /// stale (made with other inputs than the file now makes), waiting (for the dataset's
+    /// extrinsic pick) or missing.
+    Cells(CellsArgs),
     /// Prints the keys (config, data, extrinsic files, evaluation, code version) that differ
     /// between the finished cells of two output folders, cells matched by id.
     Diff(DiffArgs),
@@ -97,6 +101,23 @@ pub struct RunArgs {
     rerun_changed: bool,
 }
 
+/// Arguments of `experiment cells`.
+#[derive(Args)]
+pub struct CellsArgs {
+    /// The experiment file (TOML).
+    file: PathBuf,
+    /// Output folder (default runs/NAME).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// List only cells in these states (repeatable): finished, stale, waiting, missing.
+    #[arg(long, value_parser = ["finished", "stale", "waiting", "missing"])]
+    state: Vec<String>,
+    /// One JSON object a line (the cell's index, id, dataset, variant, algo, sweep_value,
+    /// seed, and its state, score and changes) instead of the table.
+    #[arg(long)]
+    json: bool,
+}
+
 /// Arguments of `experiment report`.
 #[derive(Args)]
 pub struct ReportArgs {
@@ -126,6 +147,7 @@ pub fn run(cmd: ExperimentCommand) -> Result<()> {
         ExperimentCommand::Run(a) => run_cells(a),
         ExperimentCommand::Report(a) => make_report(a),
         ExperimentCommand::Diff(a) => diff(a),
+        ExperimentCommand::Cells(a) => list_cells(a),
         ExperimentCommand::Compare(a) => compare(a),
         ExperimentCommand::Slurm(a) => {
             let exp = ExperimentFile::read(&a.file).map_err(anyhow::Error::msg)?;
@@ -134,6 +156,47 @@ pub fn run(cmd: ExperimentCommand) -> Result<()> {
             Ok(())
         }
     }
+}
+
+fn list_cells(a: CellsArgs) -> Result<()> {
+    let exp = ExperimentFile::read(&a.file).map_err(anyhow::Error::msg)?;
+    let out = a.out.unwrap_or_else(|| default_out(&exp));
+    let (_, states) = cell_states(&exp, &out).map_err(anyhow::Error::msg)?;
+    let mut counts: Vec<(&str, usize)> = ["finished", "stale", "waiting", "missing"]
+        .into_iter()
+        .map(|n| (n, 0))
+        .collect();
+    for (_, s) in &states {
+        if let Some(c) = counts.iter_mut().find(|(n, _)| *n == s.name()) {
+            c.1 += 1;
+        }
+    }
+    let listed = states
+        .iter()
+        .filter(|(_, s)| a.state.is_empty() || a.state.iter().any(|n| n == s.name()));
+    if a.json {
+        for (c, s) in listed {
+            println!("{}", serde_json::to_string(&CellLine::new(c, s))?);
+        }
+        return Ok(());
+    }
+    let summary: Vec<String> = counts.iter().map(|(n, k)| format!("{k} {n}")).collect();
+    println!(
+        "{}: {} cells in {}: {}",
+        a.file.display(),
+        states.len(),
+        out.display(),
+        summary.join(", ")
+    );
+    for (c, s) in listed {
+        let detail = match s {
+            CellState::Finished(r) => format!("{:.1}", r.summary.mean_normalized_score),
+            CellState::Stale(k) => k.join("; "),
+            _ => String::new(),
+        };
+        println!("{:>5}  {:<48} {:<8} {detail}", c.index, c.id, s.name());
+    }
+    Ok(())
 }
 
 fn diff(a: DiffArgs) -> Result<()> {

@@ -1,0 +1,159 @@
+//! Where each cell of an experiment file stands in an output folder: finished, finished with
+//! other inputs than the file now makes (stale), finished but waiting for its dataset's
+//! extrinsic pick, or not run. The report, the runner's pick and `experiment cells` read it.
+
+use std::path::Path;
+
+use serde::Serialize;
+
+use super::{Cell, CellResult, ExperimentFile, ResolvedPicks, result_path};
+
+/// One cell's state in an output folder.
+#[derive(Debug, Clone, PartialEq)]
+pub enum CellState {
+    /// No result yet.
+    Missing,
+    /// A result made from the inputs the file makes of the cell.
+    Finished(Box<CellResult>),
+    /// A result whose stored inputs differ from the file's, with the keys that differ.
+    Stale(Vec<String>),
+    /// A result of an extrinsic variant whose dataset's extrinsic pick still waits for BC
+    /// cells, so it cannot be checked against the policy the file will choose.
+    Waiting,
+}
+
+impl CellState {
+    /// The state's name as `experiment cells` prints it.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Missing => "missing",
+            Self::Finished(_) => "finished",
+            Self::Stale(_) => "stale",
+            Self::Waiting => "waiting",
+        }
+    }
+}
+
+/// A cell with its state, as `experiment cells --json` writes it (one JSON object a line).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CellLine<'a> {
+    /// The cell (index, id, dataset, variant, algo, swept value, seed).
+    #[serde(flatten)]
+    pub cell: &'a Cell,
+    /// [`CellState::name`].
+    pub state: &'static str,
+    /// The mean normalised score of a finished cell.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub score: Option<f64>,
+    /// What differs, for a stale cell.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub changes: Vec<String>,
+}
+
+impl<'a> CellLine<'a> {
+    /// The line of `cell` in `state`.
+    pub fn new(cell: &'a Cell, state: &CellState) -> Self {
+        Self {
+            cell,
+            state: state.name(),
+            score: match state {
+                CellState::Finished(r) => Some(r.summary.mean_normalized_score),
+                _ => None,
+            },
+            changes: match state {
+                CellState::Stale(k) => k.clone(),
+                _ => Vec::new(),
+            },
+        }
+    }
+}
+
+/// Every cell of `exp` in grid order with its state under `out`, and the file with the
+/// extrinsic picks the finished BC cells decide (the cells' configs are checked against it).
+/// A result that cannot be read is an error naming its file.
+pub fn cell_states(
+    exp: &ExperimentFile,
+    out: &Path,
+) -> Result<(ResolvedPicks, Vec<(Cell, CellState)>), String> {
+    let resolved = super::resolve_picks_in(exp, out);
+    let mut states = Vec::new();
+    for c in resolved.file.cells() {
+        let p = result_path(out, &c);
+        let state = if !p.exists() {
+            CellState::Missing
+        } else {
+            let text = std::fs::read_to_string(&p).map_err(|e| format!("{}: {e}", p.display()))?;
+            let r: CellResult =
+                serde_json::from_str(&text).map_err(|e| format!("{}: {e}", p.display()))?;
+            if c.algo.extrinsic() && resolved.pending.iter().any(|(d, _)| d == &c.dataset) {
+                CellState::Waiting
+            } else {
+                let changes = stale_keys(&resolved.file, &r);
+                if changes.is_empty() {
+                    CellState::Finished(Box::new(r))
+                } else {
+                    CellState::Stale(changes)
+                }
+            }
+        };
+        states.push((c, state));
+    }
+    Ok((resolved, states))
+}
+
+/// What differs between a result's stored inputs and the file's cell, as far as the file
+/// alone tells (config, evaluation settings, dataset and extrinsic names and paths; the data's
+/// fingerprint needs the data and is checked by `experiment run`).
+pub(crate) fn stale_keys(exp: &ExperimentFile, r: &CellResult) -> Vec<String> {
+    let Some(stored) = &r.inputs else {
+        return vec!["(the result was written before cells recorded their inputs)".into()];
+    };
+    let config = match exp.config_of(&r.cell) {
+        Ok(c) => super::inputs::canonical_config(c),
+        Err(e) => return vec![format!("(the file makes no config of this cell: {e})")],
+    };
+    let paths = exp
+        .datasets
+        .iter()
+        .find(|d| d.name == r.cell.dataset)
+        .map(|d| d.paths.clone())
+        .unwrap_or_default();
+    let extrinsic: Vec<(String, String)> = exp
+        .extrinsic_of(&r.cell)
+        .into_iter()
+        .map(|n| {
+            let path = exp
+                .extrinsic
+                .iter()
+                .find(|e| e.name == n)
+                .map(|e| e.path.clone())
+                .unwrap_or_default();
+            (n, path)
+        })
+        .collect();
+    let stored_ext: Vec<(String, String)> = stored
+        .extrinsic
+        .iter()
+        .map(|e| (e.name.clone(), e.path.clone()))
+        .collect();
+    let pair = |config: &crate::algo::TrainConfig,
+                eval: &super::EvalInputs,
+                paths: &[String],
+                ext: &[(String, String)]| {
+        serde_json::json!({"config": config, "eval": eval, "dataset": {"paths": paths}, "extrinsic": ext})
+    };
+    crate::diff::differing_keys(
+        &pair(
+            &stored.config,
+            &stored.eval,
+            &stored.dataset.paths,
+            &stored_ext,
+        ),
+        &pair(
+            &config,
+            &super::eval_inputs(exp, &r.cell),
+            &paths,
+            &extrinsic,
+        ),
+    )
+}
