@@ -174,27 +174,37 @@ fn list_cells(a: CellsArgs) -> Result<()> {
     let listed = states
         .iter()
         .filter(|(_, s)| a.state.is_empty() || a.state.iter().any(|n| n == s.name()));
-    if a.json {
-        for (c, s) in listed {
-            println!("{}", serde_json::to_string(&CellLine::new(c, s))?);
-        }
-        return Ok(());
+    let mut lines = Vec::new();
+    if !a.json {
+        let summary: Vec<String> = counts.iter().map(|(n, k)| format!("{k} {n}")).collect();
+        lines.push(format!(
+            "{}: {} cells in {}: {}",
+            a.file.display(),
+            states.len(),
+            out.display(),
+            summary.join(", ")
+        ));
     }
-    let summary: Vec<String> = counts.iter().map(|(n, k)| format!("{k} {n}")).collect();
-    println!(
-        "{}: {} cells in {}: {}",
-        a.file.display(),
-        states.len(),
-        out.display(),
-        summary.join(", ")
-    );
     for (c, s) in listed {
-        let detail = match s {
-            CellState::Finished(r) => format!("{:.1}", r.summary.mean_normalized_score),
-            CellState::Stale(k) => k.join("; "),
-            _ => String::new(),
-        };
-        println!("{:>5}  {:<48} {:<8} {detail}", c.index, c.id, s.name());
+        lines.push(if a.json {
+            serde_json::to_string(&CellLine::new(c, s))?
+        } else {
+            let detail = match s {
+                CellState::Finished(r) => format!("{:.1}", r.summary.mean_normalized_score),
+                CellState::Stale(k) => k.join("; "),
+                _ => String::new(),
+            };
+            format!("{:>5}  {:<48} {:<8} {detail}", c.index, c.id, s.name())
+        });
+    }
+    // A listing is read through pipes (`| head`): a reader that stops early ends it quietly.
+    use std::io::Write;
+    let mut stdout = std::io::stdout().lock();
+    for l in lines {
+        match writeln!(stdout, "{l}") {
+            Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => return Ok(()),
+            r => r?,
+        }
     }
     Ok(())
 }
