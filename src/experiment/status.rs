@@ -6,7 +6,7 @@ use std::path::Path;
 
 use serde::Serialize;
 
-use super::{Cell, CellResult, ExperimentFile, ResolvedPicks, result_path};
+use super::{Cell, CellResult, ExperimentFile, ResolvedPicks, read_result, result_path};
 
 /// One cell's state in an output folder.
 #[derive(Debug, Clone, PartialEq)]
@@ -23,6 +23,9 @@ pub enum CellState {
 }
 
 impl CellState {
+    /// Every state's [`name`](Self::name), in the order `experiment cells` counts them.
+    pub const NAMES: [&'static str; 4] = ["finished", "stale", "waiting", "missing"];
+
     /// The state's name as `experiment cells` prints it.
     pub fn name(&self) -> &'static str {
         match self {
@@ -82,9 +85,7 @@ pub fn cell_states(
         let state = if !p.exists() {
             CellState::Missing
         } else {
-            let text = std::fs::read_to_string(&p).map_err(|e| format!("{}: {e}", p.display()))?;
-            let r: CellResult =
-                serde_json::from_str(&text).map_err(|e| format!("{}: {e}", p.display()))?;
+            let r = read_result(&p).map_err(|e| e.to_string())?;
             if c.algo.extrinsic() && resolved.pending.iter().any(|(d, _)| d == &c.dataset) {
                 CellState::Waiting
             } else {

@@ -110,7 +110,7 @@ pub struct CellsArgs {
     #[arg(long)]
     out: Option<PathBuf>,
     /// List only cells in these states (repeatable): finished, stale, waiting, missing.
-    #[arg(long, value_parser = ["finished", "stale", "waiting", "missing"])]
+    #[arg(long, value_parser = clap::builder::PossibleValuesParser::new(CellState::NAMES))]
     state: Vec<String>,
     /// One JSON object a line (the cell's index, id, dataset, variant, algo, sweep_value,
     /// seed, and its state, score and changes) instead of the table.
@@ -162,10 +162,7 @@ fn list_cells(a: CellsArgs) -> Result<()> {
     let exp = ExperimentFile::read(&a.file).map_err(anyhow::Error::msg)?;
     let out = a.out.unwrap_or_else(|| default_out(&exp));
     let (_, states) = cell_states(&exp, &out).map_err(anyhow::Error::msg)?;
-    let mut counts: Vec<(&str, usize)> = ["finished", "stale", "waiting", "missing"]
-        .into_iter()
-        .map(|n| (n, 0))
-        .collect();
+    let mut counts: Vec<(&str, usize)> = CellState::NAMES.into_iter().map(|n| (n, 0)).collect();
     for (_, s) in &states {
         if let Some(c) = counts.iter_mut().find(|(n, _)| *n == s.name()) {
             c.1 += 1;
