@@ -160,3 +160,46 @@ fn demo_prints_return_and_score_for_every_task() {
         assert!(ret.is_finite() && score.is_finite(), "{line}");
     }
 }
+
+/// A reader that has closed the pipe before the first write (`| head` that has seen enough):
+/// the listings, the table printers and the demo end quietly, exit 0, no panic and no error.
+/// The pipe's read end is dropped before the child starts, so every write fails for certain.
+#[test]
+fn a_closed_stdout_pipe_ends_the_output_quietly() {
+    let table = crate::util::repo().join("experiments/table1.toml");
+    let nowhere = std::env::temp_dir().join("lmbope-closed-pipe-test-never-made");
+    let cells = [
+        "experiment",
+        "cells",
+        table.to_str().expect("utf-8 path"),
+        "--out",
+        nowhere.to_str().expect("utf-8 path"),
+    ];
+    for args in [
+        &["task", "list"][..],
+        &[
+            "task",
+            "random-return",
+            "--task",
+            "hopper",
+            "--episodes",
+            "1",
+        ],
+        &["demo", "--steps", "5"],
+        &cells,
+    ] {
+        let (reader, writer) = std::io::pipe().expect("a pipe");
+        drop(reader);
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_lmbope"))
+            .args(args)
+            .stdout(writer)
+            .output()
+            .expect("the lmbope binary runs");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            out.status.success() && stderr.is_empty(),
+            "lmbope {args:?} on a closed pipe: {} / stderr: {stderr}",
+            out.status
+        );
+    }
+}

@@ -3,6 +3,7 @@
 //! once, with their causes, and the process exits non-zero.
 
 mod commands;
+mod output;
 
 use clap::{Parser, Subcommand};
 
@@ -56,6 +57,10 @@ fn main() {
         Command::View(a) => commands::view::run(a),
     };
     if let Err(e) = result {
+        // The reader of a listing stopped early (`| head`): what it read is what it wanted.
+        if output::reader_gone(&e) {
+            return;
+        }
         eprintln!("lmbope: error: {e:#}");
         std::process::exit(1);
     }

@@ -2,6 +2,7 @@
 
 use std::time::Instant;
 
+use crate::output::outln;
 use anyhow::{Result, bail};
 use clap::{Args, Subcommand};
 use lmbope::policy::{Policy, UniformRandom};
@@ -158,7 +159,7 @@ fn env(args: EnvArgs) -> Result<()> {
                 .iter()
                 .map(|v| format!("{} thr: {:.0}", v.threads, v.steps_per_sec))
                 .collect();
-            println!(
+            outln!(
                 "{:<15} single: {:>8.0} steps/s   {} copies: {}",
                 name,
                 fig.single_steps_per_sec,
@@ -169,7 +170,7 @@ fn env(args: EnvArgs) -> Result<()> {
         figures.push(fig);
     }
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&figures)?);
+        outln!("{}", serde_json::to_string_pretty(&figures)?);
     }
     Ok(())
 }
@@ -263,12 +264,12 @@ fn sac(args: SacArgs) -> Result<()> {
     }
     let act_ms = t.elapsed().as_secs_f64();
     if args.json {
-        println!(
+        outln!(
             "{}",
             serde_json::json!({"task": args.task, "batch_size": cfg.batch_size, "hidden": cfg.hidden, "updates_per_sec": ups, "ms_per_update": 1e3 / ups, "ms_per_action": act_ms})
         );
     } else {
-        println!(
+        outln!(
             "SAC on {}: {:.1} gradient steps/s ({:.2} ms each), batch {}, hidden {:?}; acting {:.3} ms per step",
             args.task,
             ups,
@@ -483,7 +484,7 @@ fn plan(args: PlanArgs) -> Result<()> {
                         peak_rss_mb,
                     };
                     if !args.json {
-                        println!(
+                        outln!(
                             "{:<22} N {:>5} H {:>3} thr {}: {:>8.2} ms/step {:>7.1} Hz {:>8.1} MFLOP {:>6.1} GFLOP/s ({:.0}% of GEMM peak {:.1}), peak RSS {} MiB (buffers est. {:.1} MiB)",
                             fig.model,
                             n,
@@ -509,7 +510,7 @@ fn plan(args: PlanArgs) -> Result<()> {
             .iter()
             .map(|(t, g)| serde_json::json!({"threads": t, "gemm_gflop_per_sec": g}))
             .collect();
-        println!(
+        outln!(
             "{}",
             serde_json::to_string_pretty(
                 &serde_json::json!({"gemm_peak": peaks, "cells": figures})
@@ -564,9 +565,9 @@ fn record(a: RecordArgs) -> Result<()> {
         "overhead_percent": overhead,
     });
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&json)?);
+        outln!("{}", serde_json::to_string_pretty(&json)?);
     } else {
-        println!(
+        outln!(
             "{} steps: {:.3} ms/step without the recorder, {:.3} with it ({overhead:+.1}%)",
             steps,
             1e3 * plain / steps.max(1) as f64,

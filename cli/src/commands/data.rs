@@ -2,6 +2,7 @@
 
 use std::path::PathBuf;
 
+use crate::output::outln;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use lmbope::dataset::{
@@ -109,26 +110,29 @@ fn info(a: InfoArgs) -> Result<()> {
     let ds = load(&a.paths, a.drop_nonfinite)?;
     let i = ds.info();
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&i)?);
+        outln!("{}", serde_json::to_string_pretty(&i)?);
         return Ok(());
     }
     let opt = |o: &Option<String>| o.clone().unwrap_or_else(|| "unknown".into());
-    println!("dataset       {}", i.sources.join(" + "));
-    println!(
+    outln!("dataset       {}", i.sources.join(" + "));
+    outln!(
         "task          {} (env id {}, quality {})",
         opt(&i.task),
         opt(&i.env_id),
         opt(&i.quality)
     );
     if let Some(id) = &i.dataset_id {
-        println!("minari id     {id}");
+        outln!("minari id     {id}");
     }
-    println!(
+    outln!(
         "episodes      {} ({} terminated, {} truncated), mean length {:.1}",
-        i.episodes, i.terminations, i.truncations, i.mean_episode_length
+        i.episodes,
+        i.terminations,
+        i.truncations,
+        i.mean_episode_length
     );
-    println!("transitions   {}", i.transitions);
-    println!(
+    outln!("transitions   {}", i.transitions);
+    outln!(
         "dims          observations {}, actions {}{}",
         i.obs_dim,
         i.act_dim,
@@ -138,22 +142,25 @@ fn info(a: InfoArgs) -> Result<()> {
             ""
         }
     );
-    println!(
+    outln!(
         "return        mean {:.3}, std {:.3}, min {:.3}, max {:.3}",
-        i.return_mean, i.return_std, i.return_min, i.return_max
+        i.return_mean,
+        i.return_std,
+        i.return_min,
+        i.return_max
     );
     if let Some(s) = i.normalized_return_mean {
-        println!("score         {s:.2} (normalised mean return, task reference scores)");
+        outln!("score         {s:.2} (normalised mean return, task reference scores)");
     }
     if let Some(s) = i.dataset_normalized_return_mean {
-        println!(
-            "score         {s:.2} (normalised mean return, the dataset's own reference scores)"
-        );
+        outln!("score         {s:.2} (normalised mean return, the dataset's own reference scores)");
     }
     if i.unmarked_episode_ends + i.dropped_nonfinite_episodes + i.dropped_last_steps > 0 {
-        println!(
+        outln!(
             "repairs       {} unmarked episode ends, {} episodes dropped for NaN/inf, {} last steps dropped (no next observation)",
-            i.unmarked_episode_ends, i.dropped_nonfinite_episodes, i.dropped_last_steps
+            i.unmarked_episode_ends,
+            i.dropped_nonfinite_episodes,
+            i.dropped_last_steps
         );
     }
     Ok(())
@@ -305,7 +312,7 @@ fn generate(a: GenerateArgs) -> Result<()> {
     };
     bar.finish_and_clear();
     for act in &summary.actors {
-        println!(
+        outln!(
             "actor {:<14} step {:>8}  return {:>9.1} (re-measured {:>9.1})  score {:>6.1}  {}",
             act.quality,
             act.train_steps,
@@ -316,7 +323,7 @@ fn generate(a: GenerateArgs) -> Result<()> {
         );
     }
     for d in &summary.datasets {
-        println!(
+        outln!(
             "data  {:<14} {:>6} episodes {:>8} steps  return {:>9.1}  score {:>6.1}  {}",
             d.quality,
             d.episodes,
@@ -328,20 +335,22 @@ fn generate(a: GenerateArgs) -> Result<()> {
     }
     if let Some(r) = &summary.remade_from {
         if r.differences.is_empty() {
-            println!(
+            outln!(
                 "remade from {} (SAC retrained to step {}): every figure as kept",
-                r.kept, r.sac_steps_retrained
+                r.kept,
+                r.sac_steps_retrained
             );
         } else {
-            println!(
+            outln!(
                 "remade from {} (SAC retrained to step {}); differs from the kept figures in:",
-                r.kept, r.sac_steps_retrained
+                r.kept,
+                r.sac_steps_retrained
             );
             for d in &r.differences {
-                println!("  {d}");
+                outln!("  {d}");
             }
         }
     }
-    println!("summary: {}", a.out.join("summary.json").display());
+    outln!("summary: {}", a.out.join("summary.json").display());
     Ok(())
 }

@@ -1,5 +1,6 @@
 //! `lmbope demo`: the README's first command.
 
+use crate::output::outln;
 use anyhow::Result;
 use clap::Args;
 use lmbope::eval::run_episode;
@@ -19,9 +20,12 @@ pub struct DemoArgs {
 
 /// Runs one uniform-random episode on every task and prints return and normalised score.
 pub fn run(args: DemoArgs) -> Result<()> {
-    println!(
+    outln!(
         "{:<15} {:>6} {:>11} {:>9}  ended by",
-        "task", "steps", "return", "score"
+        "task",
+        "steps",
+        "return",
+        "score"
     );
     for name in TASK_NAMES {
         let mut task = make(name)?;
@@ -36,9 +40,12 @@ pub fn run(args: DemoArgs) -> Result<()> {
         } else {
             "--steps"
         };
-        println!(
+        outln!(
             "{:<15} {:>6} {:>11.3} {:>9.2}  {ended}",
-            name, r.steps, r.episode_return, r.normalized_score
+            name,
+            r.steps,
+            r.episode_return,
+            r.normalized_score
         );
     }
     Ok(())

@@ -2,6 +2,7 @@
 
 use std::path::PathBuf;
 
+use crate::output::outln;
 use anyhow::Result;
 use clap::Args;
 use lmbope::algo::agent::LoadedRun;
@@ -136,9 +137,9 @@ pub fn run(a: EvalArgs) -> Result<()> {
     let s = evaluate_into(&run, &cfg, &out, &PrintEpisodes { quiet: a.json })?;
     if a.json {
         let json = serde_json::to_string_pretty(&s)?;
-        println!("{json}");
+        outln!("{json}");
     } else {
-        println!(
+        outln!(
             "{} on {}: return {:.1} +- {:.1}, normalised score {:.1} +- {:.1} ({}), {} episodes, \
              {:.2} ms planning per step, {:.1} s",
             s.algo,
@@ -153,9 +154,12 @@ pub fn run(a: EvalArgs) -> Result<()> {
             s.wall_secs
         );
         if let Some(p) = &s.planning {
-            println!(
+            outln!(
                 "planner: mean ESS {:.1} of N = {} ({:.2}), mean p_t {:.2}",
-                p.mean_effective_sample_size, p.settings.rollouts, p.mean_ess_fraction, p.mean_p_t
+                p.mean_effective_sample_size,
+                p.settings.rollouts,
+                p.mean_ess_fraction,
+                p.mean_p_t
             );
         }
     }

@@ -5,6 +5,7 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
+use crate::output::{out, outln};
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -152,7 +153,7 @@ pub fn run(cmd: ExperimentCommand) -> Result<()> {
         ExperimentCommand::Slurm(a) => {
             let exp = ExperimentFile::read(&a.file).map_err(anyhow::Error::msg)?;
             let out = a.out.unwrap_or_else(|| default_out(&exp));
-            print!("{}", slurm_script(&a.file, &out, a.shards, &exp));
+            out!("{}", slurm_script(&a.file, &out, a.shards, &exp));
             Ok(())
         }
     }
@@ -194,14 +195,8 @@ fn list_cells(a: CellsArgs) -> Result<()> {
             format!("{:>5}  {:<48} {:<8} {detail}", c.index, c.id, s.name())
         });
     }
-    // A listing is read through pipes (`| head`): a reader that stops early ends it quietly.
-    use std::io::Write;
-    let mut stdout = std::io::stdout().lock();
     for l in lines {
-        match writeln!(stdout, "{l}") {
-            Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => return Ok(()),
-            r => r?,
-        }
+        outln!("{l}");
     }
     Ok(())
 }
@@ -209,7 +204,7 @@ fn list_cells(a: CellsArgs) -> Result<()> {
 fn diff(a: DiffArgs) -> Result<()> {
     let d = lmbope::experiment::diff::diff_outputs(&a.a, &a.b, a.invocation)?;
     let (same, differ): (Vec<_>, Vec<_>) = d.cells.iter().partition(|(_, k)| k.is_empty());
-    println!(
+    outln!(
         "{} cells finished in both: {} the same, {} differ; {} only in {}, {} only in {}",
         d.cells.len(),
         same.len(),
@@ -221,14 +216,14 @@ fn diff(a: DiffArgs) -> Result<()> {
     );
     if a.cells {
         for (id, keys) in &differ {
-            println!("{id}:");
+            outln!("{id}:");
             for k in keys {
-                println!("  {k}");
+                outln!("  {k}");
             }
         }
     } else {
         for (key, n, example) in d.keys() {
-            println!(
+            outln!(
                 "  {key} ({n} cells), e.g. {}",
                 example.split_once(": ").map_or(example.as_str(), |x| x.1)
             );
@@ -236,7 +231,7 @@ fn diff(a: DiffArgs) -> Result<()> {
     }
     for (side, ids) in [(&a.a, &d.only_a), (&a.b, &d.only_b)] {
         for id in ids {
-            println!("only in {}: {id}", side.display());
+            outln!("only in {}: {id}", side.display());
         }
     }
     Ok(())
@@ -384,7 +379,7 @@ fn compare(a: CompareArgs) -> Result<()> {
     let path = rec.finish()?;
     let md_path = a.out.with_extension("md");
     lmbope::algo::checkpoint::write_atomic(&md_path, md.as_bytes())?;
-    print!("{md}");
+    out!("{md}");
     eprintln!(
         "{} folders -> {}, {}",
         folders.len(),
@@ -867,7 +862,7 @@ fn make_report(a: ReportArgs) -> Result<()> {
             .with_context(|| format!("copying cell {id}'s recording into the report"))?;
     }
     let path = rec.finish()?;
-    print!("{}", rep.markdown);
+    out!("{}", rep.markdown);
     eprintln!(
         "{} of {} cells -> {}, {}, {}",
         rep.finished,

@@ -3,6 +3,7 @@
 
 use std::path::PathBuf;
 
+use crate::output::outln;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use lmbope::algo::agent::LoadedRun;
@@ -108,11 +109,11 @@ pub fn run(a: ModelReportArgs) -> Result<()> {
         }));
     }
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&reports)?);
+        outln!("{}", serde_json::to_string_pretty(&reports)?);
         return Ok(());
     }
     for r in &reports {
-        println!(
+        outln!(
             "{} ({} model, {} heads, {} held-out episodes, {} segments)",
             r["run"].as_str().unwrap_or(""),
             r["model"].as_str().unwrap_or(""),
@@ -120,10 +121,10 @@ pub fn run(a: ModelReportArgs) -> Result<()> {
             r["held_out_episodes"],
             r["report"]["segments"]
         );
-        println!("   h   state MSE    reward MAE   disagreement");
+        outln!("   h   state MSE    reward MAE   disagreement");
         let col = |k: &str, h: usize| r["report"][k][h].as_f64().unwrap_or(f64::NAN);
         for h in 0..a.horizon {
-            println!(
+            outln!(
                 "{:>4}   {:>10.4}   {:>10.4}   {:>10.4}",
                 h + 1,
                 col("state_mse", h),
@@ -131,13 +132,13 @@ pub fn run(a: ModelReportArgs) -> Result<()> {
                 col("disagreement", h)
             );
         }
-        println!(
+        outln!(
             "   critic   against         points   mean est.   mean return     bias    slope  \
              corr.  rank corr."
         );
         for c in r["critics"].as_array().into_iter().flatten() {
             let f = |k: &str| c["calibration"][k].as_f64().unwrap_or(f64::NAN);
-            println!(
+            outln!(
                 "   {:<8} {:<7} ({:>3} ep) {:>7}   {:>9.2}   {:>11.2}   {:>6.2}   {:>6.3}  {:>5.3}  {:>9.3}",
                 c["critic"].as_str().unwrap_or(""),
                 c["against"].as_str().unwrap_or(""),

@@ -3,6 +3,7 @@
 use std::io::{BufWriter, Read, Write};
 use std::path::PathBuf;
 
+use crate::output::outln;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use lmbope::eval::run_episode;
@@ -64,7 +65,7 @@ pub fn run(cmd: TaskCommand) -> Result<()> {
 }
 
 fn list(as_json: bool) -> Result<()> {
-    let mut out = std::io::stdout().lock();
+    let mut out = crate::output::stdout();
     if !as_json {
         writeln!(
             out,
@@ -129,7 +130,7 @@ fn replay_cmd(args: ReplayArgs) -> Result<()> {
         Some(p) => {
             Box::new(std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?)
         }
-        None => Box::new(std::io::stdout().lock()),
+        None => Box::new(crate::output::stdout()),
     };
     let mut out = BufWriter::new(sink);
     for step in &result.steps {
@@ -161,12 +162,12 @@ fn random_return(name: &str, episodes: u64, as_json: bool) -> Result<()> {
     let mean = returns.iter().sum::<f64>() / n;
     let std = (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt();
     if as_json {
-        println!(
+        outln!(
             "{}",
             json!({"task": name, "episodes": episodes, "mean": mean, "std": std})
         );
     } else {
-        println!(
+        outln!(
             "{name}: uniform random policy, {episodes} episodes: mean return {mean:.4} (std {std:.4})"
         );
     }

@@ -6,6 +6,7 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::output::outln;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 
@@ -134,7 +135,7 @@ pub fn run(a: ViewArgs) -> Result<()> {
             )
         })
         .collect();
-    println!("{}/?{}", viewer.server_url(), query.join("&"));
+    outln!("{}/?{}", viewer.server_url(), query.join("&"));
     eprintln!(
         "serving {} recording(s) of {} (Ctrl-C stops; from another machine: ssh -L {p}:127.0.0.1:{p} -L {d}:127.0.0.1:{d} THIS_HOST)",
         files.len(),

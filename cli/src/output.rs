@@ -1,0 +1,91 @@
+//! Standard output for the commands' results. The listings and reports are read through pipes
+//! (`| head`, `| grep -m1`): a reader that stops early closes the pipe, every later write fails
+//! with `BrokenPipe`, and `println!` would panic there. Commands write through [`stdout`] (or
+//! the [`outln!`] / [`out!`] macros) instead; a write to a closed pipe comes back as an error
+//! marked [`ReaderGone`], and `main` ends the process quietly when it sees one
+//! ([`reader_gone`]). Only stdout's closed pipe is marked: a broken pipe elsewhere (a child
+//! process, a socket) stays an error.
+
+use std::io::{self, StdoutLock, Write};
+
+/// Marks a failed write to stdout whose reader has closed the pipe.
+#[derive(Debug)]
+pub struct ReaderGone;
+
+impl std::fmt::Display for ReaderGone {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("the reader of stdout closed the pipe")
+    }
+}
+
+impl std::error::Error for ReaderGone {}
+
+/// Locked stdout whose write errors for a closed pipe carry [`ReaderGone`].
+pub struct Stdout(StdoutLock<'static>);
+
+/// The process's stdout, locked, for a command's results.
+pub fn stdout() -> Stdout {
+    Stdout(io::stdout().lock())
+}
+
+fn mark(e: io::Error) -> io::Error {
+    if e.kind() == io::ErrorKind::BrokenPipe {
+        io::Error::new(io::ErrorKind::BrokenPipe, ReaderGone)
+    } else {
+        e
+    }
+}
+
+impl Write for Stdout {
+    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+        self.0.write(buf).map_err(mark)
+    }
+
+    fn flush(&mut self) -> io::Result<()> {
+        self.0.flush().map_err(mark)
+    }
+}
+
+/// Whether `e` (anywhere in its chain) is a write to stdout whose reader has gone.
+pub fn reader_gone(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        c.downcast_ref::<io::Error>()
+            .and_then(|io| io.get_ref())
+            .is_some_and(|inner| inner.is::<ReaderGone>())
+    })
+}
+
+/// `println!` to [`stdout`] that returns the write's error with `?` instead of panicking.
+macro_rules! outln {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        writeln!($crate::output::stdout(), $($arg)*)?;
+    }};
+}
+
+/// `print!` to [`stdout`] that returns the write's error with `?` instead of panicking.
+macro_rules! out {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        write!($crate::output::stdout(), $($arg)*)?;
+    }};
+}
+
+pub(crate) use {out, outln};
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_a_marked_broken_pipe_is_the_reader_gone() {
+        let marked = anyhow::Error::from(mark(io::Error::from(io::ErrorKind::BrokenPipe)))
+            .context("writing the listing");
+        assert!(reader_gone(&marked));
+        // A broken pipe that did not come through stdout (a child process) is an error.
+        let other = anyhow::Error::from(io::Error::from(io::ErrorKind::BrokenPipe));
+        assert!(!reader_gone(&other));
+        let not_pipe = anyhow::Error::from(mark(io::Error::from(io::ErrorKind::NotFound)));
+        assert!(!reader_gone(&not_pipe));
+    }
+}
