@@ -535,10 +535,19 @@ pub fn run_experiment(
 /// scores (a result made with other settings than the file's decides nothing) and the kept
 /// measured scores. The runner and the report decide alike.
 pub(crate) fn resolve_picks_in(exp: &ExperimentFile, out: &Path) -> ResolvedPicks {
+    resolve_picks_from(exp, out, &|c| read_result(&result_path(out, c)).ok())
+}
+
+/// [`resolve_picks_in`] with the BC cells' results from `result_of` (a caller that has read
+/// them already).
+pub(crate) fn resolve_picks_from(
+    exp: &ExperimentFile,
+    out: &Path,
+    result_of: &dyn Fn(&Cell) -> Option<CellResult>,
+) -> ResolvedPicks {
     exp.resolve_picks(
         &|c| {
-            read_result(&result_path(out, c))
-                .ok()
+            result_of(c)
                 .filter(|r| status::stale_keys(exp, r).is_empty())
                 .map(|r| r.summary.mean_normalized_score)
         },

@@ -2,6 +2,7 @@
 //! other inputs than the file now makes (stale), finished but waiting for its dataset's
 //! extrinsic pick, or not run. The report, the runner's pick and `experiment cells` read it.
 
+use std::collections::HashMap;
 use std::path::Path;
 
 use serde::Serialize;
@@ -78,22 +79,30 @@ pub fn cell_states(
     exp: &ExperimentFile,
     out: &Path,
 ) -> Result<(ResolvedPicks, Vec<(Cell, CellState)>), String> {
-    let resolved = super::resolve_picks_in(exp, out);
+    // Each result is read once: the BC cells' decide the picks, then every cell's its state.
+    // A cell's id, and so its result's path, does not depend on the picks.
+    let mut results: HashMap<String, CellResult> = HashMap::new();
+    for c in exp.cells() {
+        let p = result_path(out, &c);
+        if p.exists() {
+            results.insert(c.id.clone(), read_result(&p).map_err(|e| e.to_string())?);
+        }
+    }
+    let resolved = super::resolve_picks_from(exp, out, &|c| results.get(&c.id).cloned());
     let mut states = Vec::new();
     for c in resolved.file.cells() {
-        let p = result_path(out, &c);
-        let state = if !p.exists() {
-            CellState::Missing
-        } else {
-            let r = read_result(&p).map_err(|e| e.to_string())?;
-            if c.algo.extrinsic() && resolved.pending.iter().any(|(d, _)| d == &c.dataset) {
-                CellState::Waiting
-            } else {
-                let changes = stale_keys(&resolved.file, &r);
-                if changes.is_empty() {
-                    CellState::Finished(Box::new(r))
+        let state = match results.remove(&c.id) {
+            None => CellState::Missing,
+            Some(r) => {
+                if c.algo.extrinsic() && resolved.pending.iter().any(|(d, _)| d == &c.dataset) {
+                    CellState::Waiting
                 } else {
-                    CellState::Stale(changes)
+                    let changes = stale_keys(&resolved.file, &r);
+                    if changes.is_empty() {
+                        CellState::Finished(Box::new(r))
+                    } else {
+                        CellState::Stale(changes)
+                    }
                 }
             }
         };
