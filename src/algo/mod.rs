@@ -225,6 +225,13 @@ pub struct TrainConfig {
     /// Seed of every model's initialisation, split and batches (it overrides `latent.seed`),
     /// and of the planner. Default 0.
     pub seed: u64,
+    /// Seed of which episodes every fit holds out for validation (its early stopping, and the
+    /// held-out episodes of `model-report`): None (the default) is `seed`. Held fixed while
+    /// `seed` varies, runs differ only in their initialisation and batches, which separates
+    /// the two sources of spread over seeds. Absent from saved configs when unset, so that runs
+    /// saved before it existed still match.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub split_seed: Option<u64>,
     /// Rewards of the critics' targets recomputed from the next observation (New-Q):
     /// `hopper-jump` or none. Default none.
     pub relabel: Option<RewardOverride>,
@@ -403,9 +410,15 @@ impl TrainConfig {
         self.bc_heads.unwrap_or(1)
     }
 
-    /// Applies the top-level seed where sub-configs carry their own.
+    /// The seed of the held-out split every fit uses: `split_seed`, else `seed`.
+    pub fn held_out_seed(&self) -> u64 {
+        self.split_seed.unwrap_or(self.seed)
+    }
+
+    /// Applies the top-level seeds where sub-configs carry their own.
     pub fn resolve(&mut self) {
         self.latent.seed = self.seed;
+        self.latent.split_seed = self.split_seed;
         self.planner.seed = self.seed;
     }
 }

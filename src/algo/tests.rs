@@ -281,6 +281,7 @@ fn keys_added_later_leave_default_configs_as_they_were() {
         "bc_heads",
         "raw_inputs",
         "extrinsic_beta",
+        "split_seed",
     ] {
         assert!(!json.contains(key), "{key} in {json}");
     }
@@ -291,6 +292,8 @@ fn keys_added_later_leave_default_configs_as_they_were() {
     c.planner.extrinsic_beta = Some(0.0);
     c.bc_critic = Some(BcCritic::TruncatedReturn);
     c.bc_heads = Some(3);
+    c.split_seed = Some(4);
+    c.resolve();
     let json = serde_json::to_string(&c).expect("json");
     let back: TrainConfig = serde_json::from_str(&json).expect("reads back");
     assert_eq!(back, c);
@@ -483,15 +486,43 @@ fn runs_share_stages_through_the_cache() {
     let mut third = input(&ds, Algo::LMbop);
     third.config.seed = 5;
     third.config.resolve();
-    third.cache = Some(cache);
-    let mut n = 0;
-    train_run(&third, &root.path().join("c"), &mut |e| {
-        if let train::TrainEvent::Cached { .. } = e {
-            n += 1;
-        }
-    })
-    .expect("trains");
-    assert_eq!(n, 0);
+    third.cache = Some(cache.clone());
+    let cached_stages = |inp: &TrainInput, name: &str| {
+        let mut n = 0;
+        train_run(inp, &root.path().join(name), &mut |e| {
+            if let train::TrainEvent::Cached { .. } = e {
+                n += 1;
+            }
+        })
+        .expect("trains");
+        n
+    };
+    assert_eq!(cached_stages(&third, "c"), 0);
+    // The first run's seed with another held-out split shares nothing either: every stage
+    // early-stops on other episodes (the latent model's key holds its config, the BC's the
+    // seeds).
+    let mut fourth = input(&ds, Algo::LMbop);
+    fourth.config.split_seed = Some(5);
+    fourth.config.resolve();
+    assert_eq!(
+        (
+            fourth.config.held_out_seed(),
+            fourth.config.latent.split_seed
+        ),
+        (5, Some(5))
+    );
+    fourth.cache = Some(cache.clone());
+    assert_eq!(cached_stages(&fourth, "d"), 0);
+    let mut bc = input(&ds, Algo::Bc);
+    bc.cache = Some(cache);
+    assert_eq!(cached_stages(&bc, "e"), 0);
+    assert_eq!(
+        cached_stages(&bc, "f"),
+        1,
+        "the same BC comes from the cache"
+    );
+    bc.config.split_seed = Some(5);
+    assert_eq!(cached_stages(&bc, "g"), 0);
 }
 
 /// Issue 12's probes of the training settings: each value outside its range is refused by

@@ -259,8 +259,18 @@ fn key_of(parts: &[&str]) -> String {
 
 /// The BC stage's cache key. `bc_heads` joins it only when set, so that one-head keys stay
 /// those of runs made before the option existed (their cached BCs are reused).
+/// The seeds' part of a stage's cache key: a split seed of its own changes every stage's
+/// held-out episodes; unset, the key is the one of runs made before it existed.
+fn seed_key(cfg: &TrainConfig) -> String {
+    match cfg.split_seed {
+        Some(s) => format!("{} split {s}", cfg.seed),
+        None => cfg.seed.to_string(),
+    }
+}
+
 fn bc_key(data_key: &str, cfg: &TrainConfig, model_key: &str, uses_prev: bool) -> String {
-    let (bc, seed, prev) = (json(&cfg.bc), cfg.seed.to_string(), uses_prev.to_string());
+    let seed = seed_key(cfg);
+    let (bc, prev) = (json(&cfg.bc), uses_prev.to_string());
     let heads = cfg.bc_heads.map(|k| format!("heads {k}"));
     let mut parts = vec![data_key, "bc", &bc, &seed, model_key, &prev];
     parts.extend(heads.as_deref());
@@ -426,7 +436,7 @@ pub fn train_run(
     }
     // Cache keys: the data's fingerprint, then per stage its config and upstream keys.
     let data_key = data_fingerprint(&t);
-    let seed = cfg.seed.to_string();
+    let seed = seed_key(cfg);
     let relabel = format!("{:?}", cfg.relabel);
     let model_key = if input.algo.latent() {
         key_of(&[&data_key, "latent", &json(&cfg.latent)])
@@ -541,6 +551,7 @@ pub fn train_run(
                     &stats.observations,
                     &cfg.ensemble,
                     cfg.seed,
+                    cfg.held_out_seed(),
                     &dev,
                     &mut |_, e| tick(*e),
                 )
@@ -620,7 +631,7 @@ pub fn train_run(
                 x_dim: bd,
                 y_dim: a,
                 episode: &t.episode,
-                split_seed: cfg.seed,
+                split_seed: cfg.held_out_seed(),
                 bootstrap_seed: None,
             };
             let f = fit_mlp::<TrainBackend>(
@@ -669,7 +680,7 @@ pub fn train_run(
                 x_dim: x_dim + a,
                 y_dim: 1,
                 episode: &t.episode,
-                split_seed: cfg.seed,
+                split_seed: cfg.held_out_seed(),
                 bootstrap_seed: None,
             };
             let f = fit_mlp::<TrainBackend>(
@@ -705,7 +716,7 @@ pub fn train_run(
             terminated: &t.terminated,
             usable,
             episode: &t.episode,
-            split_seed: cfg.seed,
+            split_seed: cfg.held_out_seed(),
             x_dim,
             a_dim: a,
         };

@@ -42,12 +42,14 @@ impl Default for EnsembleConfig {
     }
 }
 
-/// Trains the ensemble on `t`; `on_epoch(head, loss)` sees every epoch.
+/// Trains the ensemble on `t`, with initialisation, batches and bootstrap from `seed` and the
+/// held-out episodes from `split_seed`; `on_epoch(head, loss)` sees every epoch.
 pub fn train_ensemble<B: AutodiffBackend>(
     t: &Transitions,
     obs_stats: &ColumnStats,
     cfg: &EnsembleConfig,
     seed: u64,
+    split_seed: u64,
     device: &B::Device,
     on_epoch: &mut dyn FnMut(usize, &EpochLoss),
 ) -> Result<(ObservationModel, Vec<Vec<EpochLoss>>), String> {
@@ -79,7 +81,7 @@ pub fn train_ensemble<B: AutodiffBackend>(
         x_dim: d + a,
         y_dim: d + 1,
         episode: &t.episode,
-        split_seed: seed,
+        split_seed,
         bootstrap_seed: None,
     };
     let mut heads = Vec::new();

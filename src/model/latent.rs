@@ -52,6 +52,11 @@ pub struct LatentConfig {
     pub validation_fraction: f64,
     /// Seed of initialisation, split and batches. Default 0.
     pub seed: u64,
+    /// Seed of the held-out split alone, where it differs from `seed`; None (the default) is
+    /// `seed`. A run sets it from its top-level `split_seed`. Absent from saved configs when
+    /// unset.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub split_seed: Option<u64>,
 }
 
 impl Validate for LatentConfig {
@@ -85,6 +90,7 @@ impl Default for LatentConfig {
             patience: 5,
             validation_fraction: 0.1,
             seed: 0,
+            split_seed: None,
         }
     }
 }
@@ -261,7 +267,7 @@ pub fn train_latent<B: AutodiffBackend>(
     crate::nn::flush_denormals_on_this_thread();
     let stats = ds.stats();
     let (os, rs) = (stats.observations, stats.rewards);
-    let (train, val) = ds.split(cfg.validation_fraction, cfg.seed);
+    let (train, val) = ds.split(cfg.validation_fraction, cfg.split_seed.unwrap_or(cfg.seed));
     let (tt, vt) = (train.transitions(), val.transitions());
     let mut net = LatentNet::<B>::new(cfg, ds.obs_dim(), ds.act_dim(), device);
     let mut opt = AdamConfig::new().init::<B, LatentNet<B>>();

@@ -90,8 +90,11 @@ pub fn run(a: ModelReportArgs) -> Result<()> {
                         ds.num_transitions()
                     );
                 }
-                ds.split(m.config.latent.validation_fraction, m.config.seed)
-                    .1
+                ds.split(
+                    m.config.latent.validation_fraction,
+                    m.config.held_out_seed(),
+                )
+                .1
             }
         };
         let e = compounding_error(model, &held, a.horizon, a.stride)
