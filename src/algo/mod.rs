@@ -222,8 +222,8 @@ impl Default for ArmConfig {
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TrainConfig {
-    /// Seed of every model's initialisation, split and batches (it overrides `latent.seed`),
-    /// and of the planner. Default 0.
+    /// Seed of every model's initialisation, batches and (unless `split_seed` is set) held-out
+    /// split (it overrides `latent.seed`), and of the planner. Default 0.
     pub seed: u64,
     /// Seed of which episodes every fit holds out for validation (its early stopping, and the
     /// held-out episodes of `model-report`): None (the default) is `seed`. Held fixed while

@@ -257,8 +257,6 @@ fn key_of(parts: &[&str]) -> String {
     format!("{:016x}", fnv1a(parts.join("\u{1f}").as_bytes()))
 }
 
-/// The BC stage's cache key. `bc_heads` joins it only when set, so that one-head keys stay
-/// those of runs made before the option existed (their cached BCs are reused).
 /// The seeds' part of a stage's cache key: a split seed of its own changes every stage's
 /// held-out episodes; unset, the key is the one of runs made before it existed.
 fn seed_key(cfg: &TrainConfig) -> String {
@@ -268,6 +266,8 @@ fn seed_key(cfg: &TrainConfig) -> String {
     }
 }
 
+/// The BC stage's cache key. `bc_heads` joins it only when set, so that one-head keys stay
+/// those of runs made before the option existed (their cached BCs are reused).
 fn bc_key(data_key: &str, cfg: &TrainConfig, model_key: &str, uses_prev: bool) -> String {
     let seed = seed_key(cfg);
     let (bc, prev) = (json(&cfg.bc), uses_prev.to_string());
