@@ -535,27 +535,32 @@ pub fn run_experiment(
 /// scores (a result made with other settings than the file's decides nothing) and the kept
 /// measured scores. The runner and the report decide alike.
 pub(crate) fn resolve_picks_in(exp: &ExperimentFile, out: &Path) -> ResolvedPicks {
-    resolve_picks_from(exp, out, &|c| read_result(&result_path(out, c)).ok())
+    resolve_picks_from(exp, out, &|c| {
+        read_result(&result_path(out, c))
+            .ok()
+            .and_then(|r| pick_score(exp, &r))
+    })
 }
 
-/// [`resolve_picks_in`] with the BC cells' results from `result_of` (a caller that has read
-/// them already).
+/// A finished BC cell's score as the extrinsic pick reads it: none for a result made with
+/// other settings than the file's.
+pub(crate) fn pick_score(exp: &ExperimentFile, r: &CellResult) -> Option<f64> {
+    status::stale_keys(exp, r)
+        .is_empty()
+        .then_some(r.summary.mean_normalized_score)
+}
+
+/// [`resolve_picks_in`] with the BC cells' scores from `bc_score` ([`pick_score`] of results
+/// a caller has read already).
 pub(crate) fn resolve_picks_from(
     exp: &ExperimentFile,
     out: &Path,
-    result_of: &dyn Fn(&Cell) -> Option<CellResult>,
+    bc_score: &dyn Fn(&Cell) -> Option<f64>,
 ) -> ResolvedPicks {
-    exp.resolve_picks(
-        &|c| {
-            result_of(c)
-                .filter(|r| status::stale_keys(exp, r).is_empty())
-                .map(|r| r.summary.mean_normalized_score)
-        },
-        &|n| {
-            let e = exp.extrinsic.iter().find(|e| e.name == n)?;
-            extrinsic_score::kept_score(out, n, &e.path, &exp.eval)
-        },
-    )
+    exp.resolve_picks(bc_score, &|n| {
+        let e = exp.extrinsic.iter().find(|e| e.name == n)?;
+        extrinsic_score::kept_score(out, n, &e.path, &exp.eval)
+    })
 }
 
 /// The fingerprint of an actor's weights that cells' inputs and kept scores record.

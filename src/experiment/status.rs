@@ -88,7 +88,9 @@ pub fn cell_states(
             results.insert(c.id.clone(), read_result(&p).map_err(|e| e.to_string())?);
         }
     }
-    let resolved = super::resolve_picks_from(exp, out, &|c| results.get(&c.id).cloned());
+    let resolved = super::resolve_picks_from(exp, out, &|c| {
+        results.get(&c.id).and_then(|r| super::pick_score(exp, r))
+    });
     let mut states = Vec::new();
     for c in resolved.file.cells() {
         let state = match results.remove(&c.id) {

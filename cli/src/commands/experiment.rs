@@ -172,31 +172,27 @@ fn list_cells(a: CellsArgs) -> Result<()> {
     let listed = states
         .iter()
         .filter(|(_, s)| a.state.is_empty() || a.state.iter().any(|n| n == s.name()));
-    let mut lines = Vec::new();
     if !a.json {
         let summary: Vec<String> = counts.iter().map(|(n, k)| format!("{k} {n}")).collect();
-        lines.push(format!(
+        outln!(
             "{}: {} cells in {}: {}",
             a.file.display(),
             states.len(),
             out.display(),
             summary.join(", ")
-        ));
+        );
     }
     for (c, s) in listed {
-        lines.push(if a.json {
-            serde_json::to_string(&CellLine::new(c, s))?
+        if a.json {
+            outln!("{}", serde_json::to_string(&CellLine::new(c, s))?);
         } else {
             let detail = match s {
                 CellState::Finished(r) => format!("{:.1}", r.summary.mean_normalized_score),
                 CellState::Stale(k) => k.join("; "),
                 _ => String::new(),
             };
-            format!("{:>5}  {:<48} {:<8} {detail}", c.index, c.id, s.name())
-        });
-    }
-    for l in lines {
-        outln!("{l}");
+            outln!("{:>5}  {:<48} {:<8} {detail}", c.index, c.id, s.name());
+        }
     }
     Ok(())
 }
