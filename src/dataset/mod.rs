@@ -25,6 +25,26 @@ pub use transitions::Transitions;
 
 use crate::task::ReferenceScores;
 
+/// Which of `num_episodes` episodes are held out for validation: a seeded `fraction` of them
+/// (rounded, at least one and never all when there are two or more; none of a single episode).
+/// The one rule behind [`Dataset::split`] and the row-level split of every fit, so that all the
+/// models of a run and `model-report` hold out the same episodes.
+pub fn held_out_episodes(num_episodes: usize, fraction: f64, seed: u64) -> Vec<bool> {
+    let mut order: Vec<usize> = (0..num_episodes).collect();
+    order.shuffle(&mut Pcg64Mcg::seed_from_u64(seed));
+    let n_val = if num_episodes >= 2 {
+        let n = ((num_episodes as f64) * fraction.clamp(0.0, 1.0)).round() as usize;
+        n.clamp(1, num_episodes - 1)
+    } else {
+        0
+    };
+    let mut held_out = vec![false; num_episodes];
+    for &i in &order[..n_val] {
+        held_out[i] = true;
+    }
+    held_out
+}
+
 /// Where a dataset was read from and what is known about it.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct DatasetMeta {
@@ -368,19 +388,9 @@ impl Dataset {
     /// Splits by episode into (train, validation): a seeded `fraction` of the episodes (at
     /// least one when there are two or more) go to validation.
     pub fn split(&self, fraction: f64, seed: u64) -> (Dataset, Dataset) {
-        let e = self.num_episodes();
-        let mut order: Vec<usize> = (0..e).collect();
-        order.shuffle(&mut Pcg64Mcg::seed_from_u64(seed));
-        let mut n_val = ((e as f64) * fraction.clamp(0.0, 1.0)).round() as usize;
-        if e >= 2 {
-            n_val = n_val.clamp(1, e - 1);
-        } else {
-            n_val = 0;
-        }
-        let (val, train) = order.split_at(n_val);
-        let (mut train, mut val) = (train.to_vec(), val.to_vec());
-        train.sort_unstable();
-        val.sort_unstable();
+        let held_out = held_out_episodes(self.num_episodes(), fraction, seed);
+        let (val, train): (Vec<usize>, Vec<usize>) =
+            (0..held_out.len()).partition(|&i| held_out[i]);
         (self.select(&train), self.select(&val))
     }
 

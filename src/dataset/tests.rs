@@ -89,6 +89,30 @@ fn split_is_by_episode_and_disjoint() {
 }
 
 #[test]
+fn held_out_episodes_keeps_both_sides_non_empty() {
+    let count = |e, f, seed| {
+        super::held_out_episodes(e, f, seed)
+            .iter()
+            .filter(|&&h| h)
+            .count()
+    };
+    assert_eq!(count(10, 0.2, 1), 2);
+    assert_eq!(count(5, 0.0, 1), 1, "at least one held out");
+    assert_eq!(count(5, 1.0, 1), 4, "at least one left to train on");
+    assert_eq!(count(1, 0.5, 1), 0, "a single episode is not split");
+    assert!(super::held_out_episodes(0, 0.5, 1).is_empty());
+    assert_ne!(
+        super::held_out_episodes(20, 0.3, 1),
+        super::held_out_episodes(20, 0.3, 2),
+        "the seed picks the episodes"
+    );
+    assert_eq!(
+        super::held_out_episodes(20, 0.3, 7),
+        super::held_out_episodes(20, 0.3, 7)
+    );
+}
+
+#[test]
 fn push_rejects_bad_shapes_and_early_termination() {
     let mut ds = Dataset::new(2, 1, DatasetMeta::default());
     let ep = EpisodeData {

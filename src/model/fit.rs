@@ -177,15 +177,8 @@ pub struct Fitted<B: Backend> {
 /// `fraction` and `seed` (so every model of a run, and `model-report`, share one held-out set).
 pub fn split_rows(episode: &[usize], fraction: f64, seed: u64) -> (Vec<usize>, Vec<usize>) {
     let e = episode.iter().max().map_or(0, |m| m + 1);
-    let mut order: Vec<usize> = (0..e).collect();
-    order.shuffle(&mut Pcg64Mcg::seed_from_u64(seed));
-    let mut n_val = ((e as f64) * fraction.clamp(0.0, 1.0)).round() as usize;
-    n_val = if e >= 2 { n_val.clamp(1, e - 1) } else { 0 };
-    let mut val = vec![false; e];
-    for &i in &order[..n_val] {
-        val[i] = true;
-    }
-    (0..episode.len()).partition(|&i| !val[episode[i]])
+    let held_out = crate::dataset::held_out_episodes(e, fraction, seed);
+    (0..episode.len()).partition(|&i| !held_out[episode[i]])
 }
 
 /// The loss of a batch.
