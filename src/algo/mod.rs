@@ -217,6 +217,41 @@ impl Default for ArmConfig {
     }
 }
 
+/// The held-out split of one group of stages, apart from the others' (see
+/// [`TrainConfig::stage_split_seeds`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct StageSplitSeeds {
+    /// The model: the latent model or the observation ensemble.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub model: Option<u64>,
+    /// The BC policy (every head).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub bc: Option<u64>,
+    /// The critics: MBOP's truncated-return value, Q_b and every Q_c.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub critics: Option<u64>,
+}
+
+impl StageSplitSeeds {
+    /// True when no stage has a split of its own.
+    pub fn is_empty(&self) -> bool {
+        *self == Self::default()
+    }
+}
+
+/// A group of training stages that share a held-out split unless
+/// [`TrainConfig::stage_split_seeds`] parts them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SplitStage {
+    /// The latent model or the observation ensemble.
+    Model,
+    /// The BC policy.
+    Bc,
+    /// The truncated-return value, Q_b and Q_c.
+    Critics,
+}
+
 /// Everything a run is trained and planned with; saved resolved in the run directory.
 /// Sections absent from a config file keep the algorithm's preset ([`TrainConfig::preset`]).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -232,6 +267,11 @@ pub struct TrainConfig {
     /// saved before it existed still match.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub split_seed: Option<u64>,
+    /// Per-stage overrides of `split_seed`, to tell which stage's held-out episodes carry the
+    /// spread a split causes (each unset: `split_seed`, else `seed`). Default none. Absent
+    /// from saved configs when unset.
+    #[serde(skip_serializing_if = "StageSplitSeeds::is_empty")]
+    pub stage_split_seeds: StageSplitSeeds,
     /// Rewards of the critics' targets recomputed from the next observation (New-Q):
     /// `hopper-jump` or none. Default none.
     pub relabel: Option<RewardOverride>,
@@ -415,10 +455,26 @@ impl TrainConfig {
         self.split_seed.unwrap_or(self.seed)
     }
 
+    /// The split seed a stage asked for beyond the run's own: its `stage_split_seeds` entry,
+    /// else `split_seed` (None: the stage holds out the episodes of `seed`).
+    pub fn stage_split_override(&self, stage: SplitStage) -> Option<u64> {
+        let own = match stage {
+            SplitStage::Model => self.stage_split_seeds.model,
+            SplitStage::Bc => self.stage_split_seeds.bc,
+            SplitStage::Critics => self.stage_split_seeds.critics,
+        };
+        own.or(self.split_seed)
+    }
+
+    /// The seed of the held-out split `stage` fits with.
+    pub fn stage_held_out_seed(&self, stage: SplitStage) -> u64 {
+        self.stage_split_override(stage).unwrap_or(self.seed)
+    }
+
     /// Applies the top-level seeds where sub-configs carry their own.
     pub fn resolve(&mut self) {
         self.latent.seed = self.seed;
-        self.latent.split_seed = self.split_seed;
+        self.latent.split_seed = self.stage_split_override(SplitStage::Model);
         self.planner.seed = self.seed;
     }
 }

@@ -282,6 +282,7 @@ fn keys_added_later_leave_default_configs_as_they_were() {
         "raw_inputs",
         "extrinsic_beta",
         "split_seed",
+        "stage_split_seeds",
     ] {
         assert!(!json.contains(key), "{key} in {json}");
     }
@@ -523,6 +524,66 @@ fn runs_share_stages_through_the_cache() {
     );
     bc.config.split_seed = Some(5);
     assert_eq!(cached_stages(&bc, "g"), 0);
+}
+
+/// `stage_split_seeds` parts one stage's held-out episodes from the rest: the first run's
+/// model is shared while its BC and critics retrain on another split, and a model split of
+/// its own retrains everything (every later stage reads its states).
+#[test]
+fn a_stage_split_of_its_own_retrains_that_stage_only() {
+    let ds = hopper_random(4, 30);
+    let root = tempfile::tempdir().expect("tmp");
+    let cache = root.path().join("cache");
+    let run = |cfg: &dyn Fn(&mut TrainConfig), name: &str| {
+        let mut inp = input(&ds, Algo::LMbop);
+        cfg(&mut inp.config);
+        inp.config.resolve();
+        inp.cache = Some(cache.clone());
+        let mut cached = Vec::new();
+        train_run(&inp, &root.path().join(name), &mut |e| {
+            if let train::TrainEvent::Cached { stage } = e {
+                cached.push(stage.to_string());
+            }
+        })
+        .expect("trains");
+        (inp.config, cached)
+    };
+    let (_, cached) = run(&|_| {}, "a");
+    assert!(cached.is_empty());
+    let (c, cached) = run(&|c| c.stage_split_seeds.bc = Some(5), "b");
+    assert_eq!(cached, ["latent", "q_b"], "only the BC trains again");
+    assert_eq!(
+        (
+            c.stage_held_out_seed(SplitStage::Bc),
+            c.stage_held_out_seed(SplitStage::Critics),
+            c.latent.split_seed
+        ),
+        (5, 0, None)
+    );
+    let (_, cached) = run(&|c| c.stage_split_seeds.critics = Some(5), "c");
+    assert_eq!(cached, ["latent", "bc"], "only the critics train again");
+    let (c, cached) = run(&|c| c.stage_split_seeds.model = Some(5), "d");
+    assert!(cached.is_empty(), "{cached:?}");
+    assert_eq!(c.latent.split_seed, Some(5));
+    // A stage's own split wins over the run's.
+    let (c, cached) = run(
+        &|c| {
+            c.split_seed = Some(5);
+            c.stage_split_seeds.model = Some(0);
+        },
+        "e",
+    );
+    assert_eq!((c.latent.split_seed, c.held_out_seed()), (Some(0), 5));
+    assert!(cached.is_empty(), "{cached:?}");
+    let (_, cached) = run(&|c| c.stage_split_seeds.model = Some(5), "f");
+    assert_eq!(cached, ["latent", "bc", "q_b"], "the same parts again");
+    let saved = std::fs::read_to_string(root.path().join("f/run.json")).expect("run.json");
+    assert!(saved.contains("stage_split_seeds"), "{saved}");
+    assert!(
+        !std::fs::read_to_string(root.path().join("a/run.json"))
+            .expect("run.json")
+            .contains("stage_split_seeds")
+    );
 }
 
 /// Issue 12's probes of the training settings: each value outside its range is refused by

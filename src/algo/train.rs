@@ -10,7 +10,7 @@ use super::checkpoint::{
     Component, RunError, RunManifest, component_path, ensemble_component, ensemble_from,
     latent_component, latent_from, write_curve,
 };
-use super::{Algo, TrainConfig};
+use super::{Algo, SplitStage, TrainConfig};
 use crate::dataset::{ColumnStats, Dataset, Transitions};
 use crate::model::ensemble::train_ensemble;
 use crate::model::fit::{EpochLoss, FitData, FitLoss, fit_mlp};
@@ -259,8 +259,8 @@ fn key_of(parts: &[&str]) -> String {
 
 /// The seeds' part of a stage's cache key: a split seed of its own changes every stage's
 /// held-out episodes; unset, the key is the one of runs made before it existed.
-fn seed_key(cfg: &TrainConfig) -> String {
-    match cfg.split_seed {
+fn seed_key(cfg: &TrainConfig, stage: SplitStage) -> String {
+    match cfg.stage_split_override(stage) {
         Some(s) => format!("{} split {s}", cfg.seed),
         None => cfg.seed.to_string(),
     }
@@ -269,7 +269,7 @@ fn seed_key(cfg: &TrainConfig) -> String {
 /// The BC stage's cache key. `bc_heads` joins it only when set, so that one-head keys stay
 /// those of runs made before the option existed (their cached BCs are reused).
 fn bc_key(data_key: &str, cfg: &TrainConfig, model_key: &str, uses_prev: bool) -> String {
-    let seed = seed_key(cfg);
+    let seed = seed_key(cfg, SplitStage::Bc);
     let (bc, prev) = (json(&cfg.bc), uses_prev.to_string());
     let heads = cfg.bc_heads.map(|k| format!("heads {k}"));
     let mut parts = vec![data_key, "bc", &bc, &seed, model_key, &prev];
@@ -436,12 +436,17 @@ pub fn train_run(
     }
     // Cache keys: the data's fingerprint, then per stage its config and upstream keys.
     let data_key = data_fingerprint(&t);
-    let seed = seed_key(cfg);
+    let seed = seed_key(cfg, SplitStage::Critics);
     let relabel = format!("{:?}", cfg.relabel);
     let model_key = if input.algo.latent() {
         key_of(&[&data_key, "latent", &json(&cfg.latent)])
     } else if input.algo.observation_model() {
-        key_of(&[&data_key, "dynamics", &json(&cfg.ensemble), &seed])
+        key_of(&[
+            &data_key,
+            "dynamics",
+            &json(&cfg.ensemble),
+            &seed_key(cfg, SplitStage::Model),
+        ])
     } else {
         key_of(&[&data_key, "observations"])
     };
@@ -551,7 +556,7 @@ pub fn train_run(
                     &stats.observations,
                     &cfg.ensemble,
                     cfg.seed,
-                    cfg.held_out_seed(),
+                    cfg.stage_held_out_seed(SplitStage::Model),
                     &dev,
                     &mut |_, e| tick(*e),
                 )
@@ -631,7 +636,7 @@ pub fn train_run(
                 x_dim: bd,
                 y_dim: a,
                 episode: &t.episode,
-                split_seed: cfg.held_out_seed(),
+                split_seed: cfg.stage_held_out_seed(SplitStage::Bc),
                 bootstrap_seed: None,
             };
             let f = fit_mlp::<TrainBackend>(
@@ -680,7 +685,7 @@ pub fn train_run(
                 x_dim: x_dim + a,
                 y_dim: 1,
                 episode: &t.episode,
-                split_seed: cfg.held_out_seed(),
+                split_seed: cfg.stage_held_out_seed(SplitStage::Critics),
                 bootstrap_seed: None,
             };
             let f = fit_mlp::<TrainBackend>(
@@ -716,7 +721,7 @@ pub fn train_run(
             terminated: &t.terminated,
             usable,
             episode: &t.episode,
-            split_seed: cfg.held_out_seed(),
+            split_seed: cfg.stage_held_out_seed(SplitStage::Critics),
             x_dim,
             a_dim: a,
         };

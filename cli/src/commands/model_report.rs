@@ -53,17 +53,25 @@ pub fn run(a: ModelReportArgs) -> Result<()> {
         let held = match &a.dataset {
             Some(p) => super::data::load(std::slice::from_ref(p), false)?,
             None => {
+                if !m.config.stage_split_seeds.is_empty() {
+                    bail!(
+                        "{}: its stages hold out different episodes (stage_split_seeds in \
+                         run.json), so no one held-out set is unseen by all of them; pass \
+                         --dataset with a file none of them trained on",
+                        dir.display()
+                    );
+                }
                 let key = (
                     m.dataset.clone(),
-                    m.config.seed,
+                    m.config.held_out_seed(),
                     format!("{}", m.config.latent.validation_fraction),
                 );
                 if let Some(k) = &held_key
                     && *k != key
                 {
                     bail!(
-                        "{}: trained on other data or with another seed than {}, so their \
-                             held-out episodes differ; pass --dataset to compare on one dataset",
+                        "{}: trained on other data or with another split seed than {}, so \
+                             their held-out episodes differ; pass --dataset to compare on one dataset",
                         dir.display(),
                         a.runs[0].display()
                     );
