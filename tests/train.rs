@@ -200,6 +200,33 @@ fn train_eval_and_model_report_from_the_command_line() {
         spread.iter().all(|x| x.as_f64().is_some_and(|x| x > 0.0)),
         "independently initialised heads disagree: {spread:?}"
     );
+    // A run whose stages hold out different episodes has no one held-out set to report on.
+    let split_cfg = p(d, "split.toml");
+    std::fs::write(
+        &split_cfg,
+        format!("stage_split_seeds = {{ bc = 1 }}\n{TINY}"),
+    )
+    .expect("cfg");
+    let split_run = p(d, "mbop-split");
+    lmbope_ok(&[
+        "train",
+        "--dataset",
+        &data,
+        "--task",
+        "hopper",
+        "--algo",
+        "mbop",
+        "--config",
+        &split_cfg,
+        "--out",
+        &split_run,
+        "--quiet",
+    ]);
+    let e = lmbope_err(&["model-report", &split_run, "--horizon", "3"]);
+    assert!(
+        e.contains("mbop-split") && e.contains("stage_split_seeds") && e.contains("--dataset"),
+        "{e}"
+    );
     // Zero-shot reward: evaluated in hopper-jump.
     let out = lmbope_ok(&[
         "eval",
