@@ -53,9 +53,11 @@ def main():
         ess = [v["ess_fraction"] for v in by_run.values() if v["ess_fraction"] is not None]
         pt = [v["p_t"] for v in by_run.values() if v["p_t"] is not None]
         cells = " / ".join("-" if s is None else f"{s:.1f}" for s in scores)
-        print(f"| {setting.replace('_', ' ')} | {cells} | {mean:.1f} ± {spread:.1f} | "
+        # One run has no spread to show.
+        summary = f"{mean:.1f} ± {spread:.1f}" if len(done) > 1 else f"{mean:.1f} (one run)"
+        print(f"| {setting.replace('_', ' ')} | {cells} | {summary} | "
               f"{statistics.fmean(ess):.2f} | {statistics.fmean(pt):.2f} |" if ess and pt else
-              f"| {setting.replace('_', ' ')} | {cells} | {mean:.1f} ± {spread:.1f} | - | - |")
+              f"| {setting.replace('_', ' ')} | {cells} | {summary} | - | - |")
     if a.keep:
         os.makedirs(os.path.dirname(a.keep) or ".", exist_ok=True)
         tmp = a.keep + ".tmp"
