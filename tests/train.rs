@@ -79,6 +79,28 @@ fn p(dir: &Path, f: &str) -> String {
     dir.join(f).display().to_string()
 }
 
+/// `lmbope train` of `algo` on the hopper file `data` with config `cfg` into `out`.
+fn train_hopper(data: &str, algo: &str, cfg: &str, out: &str, extrinsic: Option<&str>) {
+    let mut args = vec![
+        "train",
+        "--dataset",
+        data,
+        "--task",
+        "hopper",
+        "--algo",
+        algo,
+        "--config",
+        cfg,
+        "--out",
+        out,
+        "--quiet",
+    ];
+    if let Some(x) = extrinsic {
+        args.extend(["--extrinsic", x]);
+    }
+    lmbope_ok(&args);
+}
+
 #[test]
 fn train_eval_and_model_report_from_the_command_line() {
     let t = tempfile::tempdir().expect("tmp");
@@ -90,24 +112,7 @@ fn train_eval_and_model_report_from_the_command_line() {
         ("mbop", None),
     ] {
         let run = p(d, algo);
-        let mut args = vec![
-            "train",
-            "--dataset",
-            &data,
-            "--task",
-            "hopper",
-            "--algo",
-            algo,
-            "--config",
-            &cfg,
-            "--out",
-            &run,
-            "--quiet",
-        ];
-        if let Some(x) = &extra {
-            args.extend(["--extrinsic", x.as_str()]);
-        }
-        lmbope_ok(&args);
+        train_hopper(&data, algo, &cfg, &run, extra.as_deref());
         assert!(
             d.join(algo).join("config.toml").exists(),
             "resolved config saved"
@@ -208,20 +213,7 @@ fn train_eval_and_model_report_from_the_command_line() {
     )
     .expect("cfg");
     let split_run = p(d, "mbop-split");
-    lmbope_ok(&[
-        "train",
-        "--dataset",
-        &data,
-        "--task",
-        "hopper",
-        "--algo",
-        "mbop",
-        "--config",
-        &split_cfg,
-        "--out",
-        &split_run,
-        "--quiet",
-    ]);
+    train_hopper(&data, "mbop", &split_cfg, &split_run, None);
     let e = lmbope_err(&["model-report", &split_run, "--horizon", "3"]);
     assert!(
         e.contains("mbop-split") && e.contains("stage_split_seeds") && e.contains("--dataset"),
