@@ -261,8 +261,8 @@ pub struct TrainConfig {
     /// split (it overrides `latent.seed`), and of the planner. Default 0.
     pub seed: u64,
     /// Seed of which episodes every fit holds out for validation (left out of its training,
-    /// used for its early stopping, and the held-out episodes of `model-report`), but those `stage_split_seeds` parts off: None
-    /// (the default) is `seed`. Held fixed while
+    /// used for its early stopping, and the held-out episodes of `model-report`), but the
+    /// fits that `stage_split_seeds` parts off: None (the default) is `seed`. Held fixed while
     /// `seed` varies, runs differ only in their initialisation and batches, which separates
     /// the two sources of spread over seeds. Absent from saved configs when unset, so that runs
     /// saved before it existed still match.

@@ -257,8 +257,8 @@ fn key_of(parts: &[&str]) -> String {
     format!("{:016x}", fnv1a(parts.join("\u{1f}").as_bytes()))
 }
 
-/// The seeds' part of a stage's cache key: a split seed of its own changes every stage's
-/// held-out episodes; unset, the key is the one of runs made before it existed.
+/// The seeds' part of `stage`'s cache key: a split seed (the run's or the stage's own) changes
+/// its held-out episodes; unset, the key is the one of runs made before split seeds existed.
 fn seed_key(cfg: &TrainConfig, stage: SplitStage) -> String {
     match cfg.stage_split_override(stage) {
         Some(s) => format!("{} split {s}", cfg.seed),
@@ -436,7 +436,7 @@ pub fn train_run(
     }
     // Cache keys: the data's fingerprint, then per stage its config and upstream keys.
     let data_key = data_fingerprint(&t);
-    let seed = seed_key(cfg, SplitStage::Critics);
+    let critic_seed = seed_key(cfg, SplitStage::Critics);
     let relabel = format!("{:?}", cfg.relabel);
     let model_key = if input.algo.latent() {
         key_of(&[&data_key, "latent", &json(&cfg.latent)])
@@ -466,7 +466,7 @@ pub fn train_run(
                 "value",
                 &json(&cfg.value),
                 &relabel,
-                &seed,
+                &critic_seed,
                 &model_key,
             ]),
         );
@@ -477,7 +477,7 @@ pub fn train_run(
                 "q_b",
                 &json(&cfg.fqe),
                 &relabel,
-                &seed,
+                &critic_seed,
                 &model_key,
             ]),
         );
@@ -490,7 +490,7 @@ pub fn train_run(
                     "q_c",
                     &json(&cfg.fqe),
                     &relabel,
-                    &seed,
+                    &critic_seed,
                     &model_key,
                     &actor_key,
                 ]),
