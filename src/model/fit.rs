@@ -13,6 +13,7 @@ use rand::seq::SliceRandom;
 use rand_pcg::Pcg64Mcg;
 use serde::{Deserialize, Serialize};
 
+use crate::model::early_stop::EarlyStopping;
 use crate::nn::{Mlp, MlpConfig, tensor2, to_vec};
 use crate::planner::models::BC_LOG_STD_RANGE;
 use crate::validation::{Checker, Real, Validate};
@@ -254,8 +255,7 @@ pub fn fit_mlp<B: AutodiffBackend>(
     }
     let mut opt = AdamConfig::new().init::<B, Mlp<B>>();
     let mut rng = Pcg64Mcg::seed_from_u64(seed ^ 0xf17);
-    let mut best: Option<(f64, Mlp<B::InnerBackend>)> = None;
-    let mut since_best = 0;
+    let mut stopping = EarlyStopping::new(cfg.patience);
     let mut curve = Vec::new();
     let mut order = train.clone();
     // Epochs are compared by the plain likelihood: beta-NLL's weights shrink with sigma, so
@@ -300,17 +300,11 @@ pub fn fit_mlp<B: AutodiffBackend>(
         };
         on_epoch(&e);
         curve.push(e);
-        if best.as_ref().is_none_or(|(b, _)| val_loss < *b) {
-            best = Some((val_loss, valid));
-            since_best = 0;
-        } else {
-            since_best += 1;
-            if since_best >= cfg.patience {
-                break;
-            }
+        if stopping.observe(val_loss, valid) {
+            break;
         }
     }
-    let net = best.map(|(_, n)| n).unwrap_or_else(|| net.valid());
+    let net = stopping.into_best().unwrap_or_else(|| net.valid());
     Fitted { net, curve }
 }
 

@@ -17,6 +17,7 @@ use rand_pcg::Pcg64Mcg;
 use serde::{Deserialize, Serialize};
 
 use crate::dataset::{ColumnStats, Dataset, Transitions};
+use crate::model::early_stop::EarlyStopping;
 use crate::nn::{DenseMlp, Mlp, MlpConfig, tensor2, to_vec};
 use crate::planner::models::LatentModel;
 use crate::validation::{Checker, Real, Validate};
@@ -272,8 +273,7 @@ pub fn train_latent<B: AutodiffBackend>(
     let mut net = LatentNet::<B>::new(cfg, ds.obs_dim(), ds.act_dim(), device);
     let mut opt = AdamConfig::new().init::<B, LatentNet<B>>();
     let mut rng = Pcg64Mcg::seed_from_u64(cfg.seed ^ 0x1a7e);
-    let mut best: Option<(f64, LatentNet<B::InnerBackend>)> = None;
-    let mut since_best = 0;
+    let mut stopping = EarlyStopping::new(cfg.patience);
     let mut curve = Vec::new();
     let val_idx: Vec<usize> = (0..vt.len()).collect();
     for epoch in 0..cfg.max_epochs {
@@ -324,17 +324,11 @@ pub fn train_latent<B: AutodiffBackend>(
         };
         on_epoch(epoch, &train_loss, &val_loss);
         curve.push((epoch, train_loss, val_loss));
-        if best.as_ref().is_none_or(|(l, _)| val_loss.total < *l) {
-            best = Some((val_loss.total, valid));
-            since_best = 0;
-        } else {
-            since_best += 1;
-            if since_best >= cfg.patience {
-                break;
-            }
+        if stopping.observe(val_loss.total, valid) {
+            break;
         }
     }
-    let net = best.map(|(_, n)| n).unwrap_or_else(|| net.valid());
+    let net = stopping.into_best().unwrap_or_else(|| net.valid());
     TrainedLatent {
         net,
         obs_stats: os,

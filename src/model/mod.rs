@@ -3,6 +3,7 @@
 //! observation-space ensemble, supervised fits (BC policies, MBOP's truncated-return value) and
 //! FQE critics.
 
+pub mod early_stop;
 pub mod ensemble;
 pub mod fit;
 pub mod fqe;
