@@ -590,7 +590,7 @@ fn a_stage_split_of_its_own_retrains_that_stage_only() {
 /// name with its range, from a config file (where `train` used to accept it, or panic later).
 #[test]
 fn every_setting_outside_its_range_is_refused_by_key() {
-    let table: [(&str, &str, &str); 31] = [
+    let table: [(&str, &str, &str); 32] = [
         ("[planner]\nkappa = nan", "planner.kappa", "finite"),
         ("[planner]\nkappa = inf", "planner.kappa", "finite"),
         ("[planner]\nkappa = -1.0", "planner.kappa", ">= 0"),
@@ -630,6 +630,7 @@ fn every_setting_outside_its_range_is_refused_by_key() {
         ),
         ("[bc]\nbatch_size = 0", "bc.batch_size", ">= 1"),
         ("[bc]\nnll_beta = 2.0", "bc.nll_beta", "[0, 1]"),
+        ("[bc]\nadam_epsilon = 0.0", "bc.adam_epsilon", "(0, 0.01]"),
         ("[fqe]\ngamma = 1.5", "fqe.gamma", "[0, 1)"),
         ("[fqe]\nmax_steps = 0", "fqe.max_steps", ">= 1"),
         ("[fqe]\ntau = 0.0", "fqe.tau", "(0, 1]"),

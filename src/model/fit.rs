@@ -61,6 +61,11 @@ pub struct FitConfig {
     /// it: their BC reads z. Default false.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub raw_inputs: bool,
+    /// Adam's epsilon (the term added to the root of the second moment). None: burn's default,
+    /// 1e-5; PyTorch's, and so d3rlpy's, is 1e-8 (a smaller epsilon lets parameters with small
+    /// gradients take larger steps). Valid: (0, 0.01]. Default None.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub adam_epsilon: Option<f64>,
 }
 
 impl Validate for FitConfig {
@@ -73,6 +78,9 @@ impl Validate for FitConfig {
             self.validation_fraction,
         );
         c.real("nll_beta", self.nll_beta, Real::Closed(0.0, 1.0));
+        if let Some(eps) = self.adam_epsilon {
+            c.real("adam_epsilon", eps, Real::OpenClosed(0.0, 0.01));
+        }
         if let Some(sd) = self.fixed_std {
             // Inside the log-sigma range [e^-5, e^2], written with short bounds.
             c.real("fixed_std", sd, Real::Closed(0.0068, 7.38));
@@ -100,6 +108,7 @@ impl Default for FitConfig {
             fixed_std: None,
             squash_mean: false,
             raw_inputs: false,
+            adam_epsilon: None,
         }
     }
 }
@@ -253,7 +262,11 @@ pub fn fit_mlp<B: AutodiffBackend>(
     if let Some(s) = data.bootstrap_seed {
         train = bootstrap(&train, s);
     }
-    let mut opt = AdamConfig::new().init::<B, Mlp<B>>();
+    let mut adam = AdamConfig::new();
+    if let Some(eps) = cfg.adam_epsilon {
+        adam = adam.with_epsilon(eps as f32);
+    }
+    let mut opt = adam.init::<B, Mlp<B>>();
     let mut rng = Pcg64Mcg::seed_from_u64(seed ^ 0xf17);
     let mut stopping = EarlyStopping::new(cfg.patience);
     let mut curve = Vec::new();
@@ -372,13 +385,22 @@ mod tests {
         loss: FitLoss,
         epochs: usize,
     ) -> (DenseMlp, Vec<EpochLoss>) {
-        let (x, y, episode) = noisy_line(4000);
         let cfg = FitConfig {
             hidden: vec![32],
             max_epochs: epochs,
             patience: 100,
             ..Default::default()
         };
+        fit_noisy_line_with(&cfg, bootstrap_seed, loss)
+    }
+
+    /// Fits `noisy_line(4000)` with `cfg`.
+    fn fit_noisy_line_with(
+        cfg: &FitConfig,
+        bootstrap_seed: Option<u64>,
+        loss: FitLoss,
+    ) -> (DenseMlp, Vec<EpochLoss>) {
+        let (x, y, episode) = noisy_line(4000);
         let data = FitData {
             x: &x,
             y: &y,
@@ -388,9 +410,29 @@ mod tests {
             split_seed: 0,
             bootstrap_seed,
         };
-        let f = fit_mlp::<TrainBackend>(data, loss, &cfg, 1, &Default::default(), &mut |_| {});
+        let f = fit_mlp::<TrainBackend>(data, loss, cfg, 1, &Default::default(), &mut |_| {});
         let m = DenseMlp::from_named("p", &f.net.export("p")).expect("export");
         (m, f.curve)
+    }
+
+    #[test]
+    fn adam_epsilon_reaches_the_optimiser_and_unset_is_burns_default() {
+        let with = |eps| {
+            let cfg = FitConfig {
+                hidden: vec![32],
+                max_epochs: 2,
+                patience: 100,
+                adam_epsilon: eps,
+                ..Default::default()
+            };
+            fit_noisy_line_with(&cfg, None, FitLoss::Mse).0
+        };
+        let unset = with(None);
+        assert_eq!(unset, with(Some(1e-5)), "unset is burn's 1e-5");
+        assert_ne!(unset, with(Some(1e-8)), "PyTorch's 1e-8 trains another net");
+        // Unset, the key stays out of the JSON (the cache keys of earlier runs are unchanged).
+        let json = serde_json::to_string(&FitConfig::default()).expect("json");
+        assert!(!json.contains("adam_epsilon"), "{json}");
     }
 
     #[test]
