@@ -197,6 +197,26 @@ fn train_eval_and_model_report_from_the_command_line() {
         critics.iter().all(|c| c.2 > 0),
         "pairs compared: {critics:?}"
     );
+    // --task-episodes 0 leaves Q_c out (nothing to compare it with) instead of a row of NaNs.
+    let no_task = lmbope_ok(&[
+        "model-report",
+        &p(d, "l-mbop-e"),
+        "--dataset",
+        &data,
+        "--horizon",
+        "3",
+        "--task-episodes",
+        "0",
+        "--json",
+    ]);
+    let v0: serde_json::Value = serde_json::from_str(&no_task).expect("json");
+    let names0: Vec<&str> = v0[0]["critics"]
+        .as_array()
+        .expect("critics")
+        .iter()
+        .map(|c| c["critic"].as_str().unwrap_or(""))
+        .collect();
+    assert_eq!(names0, ["q_b"], "{no_task}");
     let spread = v[1]["report"]["disagreement"]
         .as_array()
         .expect("disagreement per h");

@@ -230,8 +230,8 @@ fn rewards_of(
 /// Calibrates every critic of `run`: the BC arm's against the Monte-Carlo returns-to-go of
 /// `held` (the behaviour policy's own returns, with the dataset's actions), each `Q_c`
 /// against the discounted returns of its extrinsic policy run for `task_episodes` episodes in
-/// the run's task (seeds `seed`, `seed + 1`, ...; the actor samples its own distribution).
-/// Steps whose return-to-go is cut by the end of the data (more than 1% of it left out) are
+/// the run's task (seeds `seed`, `seed + 1`, ...; the actor samples its own distribution;
+/// with `task_episodes` 0 the `Q_c` critics are left out). Steps whose return-to-go is cut by the end of the data (more than 1% of it left out) are
 /// not compared.
 pub fn calibrate_run_critics(
     run: &LoadedRun,
@@ -244,6 +244,10 @@ pub fn calibrate_run_critics(
     let relabel = m.config.relabel;
     let mut out = Vec::new();
     for critic in run.critics()? {
+        // No episode to compare with: a row of NaNs would read as a broken critic.
+        if critic.extrinsic.is_some() && task_episodes == 0 {
+            continue;
+        }
         let (gamma, horizon) = if critic.name == "value" {
             (m.config.value.gamma, Some(m.config.value.horizon))
         } else {
