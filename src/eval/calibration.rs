@@ -231,8 +231,8 @@ fn rewards_of(
 /// `held` (the behaviour policy's own returns, with the dataset's actions), each `Q_c`
 /// against the discounted returns of its extrinsic policy run for `task_episodes` episodes in
 /// the run's task (seeds `seed`, `seed + 1`, ...; the actor samples its own distribution;
-/// with `task_episodes` 0 the `Q_c` critics are left out). Steps whose return-to-go is cut by the end of the data (more than 1% of it left out) are
-/// not compared.
+/// with `task_episodes` 0 the `Q_c` critics are left out). Steps whose return-to-go is cut by
+/// the end of the data (more than 1% of it left out) are not compared.
 pub fn calibrate_run_critics(
     run: &LoadedRun,
     held: &Dataset,
