@@ -57,8 +57,8 @@ impl OutputDiff {
     }
 }
 
-/// Keys of a result that say what made it; the times and the command line always differ
-/// between two runs and are compared only when `with_invocation`.
+/// Keys of a result that say what made it; the command line, host and CPU (which differ between
+/// two runs of one experiment more often than not) are compared only when `with_invocation`.
 fn comparable(r: &CellResult, with_invocation: bool) -> serde_json::Value {
     let mut v = serde_json::json!({ "inputs": r.inputs });
     if let Some(p) = &r.provenance {
@@ -69,6 +69,7 @@ fn comparable(r: &CellResult, with_invocation: bool) -> serde_json::Value {
         });
         if with_invocation {
             v["provenance"]["host"] = p.host.clone().into();
+            v["provenance"]["cpu"] = p.cpu.clone().into();
             v["provenance"]["command_line"] = p.command_line.join(" ").into();
         }
     }

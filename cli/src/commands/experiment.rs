@@ -63,7 +63,7 @@ pub struct DiffArgs {
     /// cells it differs in).
     #[arg(long)]
     cells: bool,
-    /// Compare the host and command line too.
+    /// Compare the host, CPU and command line too.
     #[arg(long)]
     invocation: bool,
 }
