@@ -9,6 +9,7 @@ product or its tests). Each table stands between its markers, and only that text
   <!-- component-swap table: experiments/results/component_swap -->   ...   <!-- end -->
       The component-swap table (issue 13, item 7).
   <!-- extrinsic-beta table: experiments/results/extrinsic_beta -->   ...   <!-- end -->
+  <!-- critic-sensitivity table: experiments/results/critic_sensitivity -->   ...   <!-- end -->
       The -E planners with the extrinsic arm unmixed and with the paper's mix.
 
     python3 scripts/readme_tables.py            # rewrites README.md in place
@@ -207,10 +208,49 @@ def extrinsic_beta():
     return "\n".join(out)
 
 
+def critic_sensitivity():
+    """L-MBOP-E with one FQE setting changed, per dataset: seeds 0 / 1 / 2 ("-" not run yet),
+    mean ± spread, [ESS/N; mean p_t]; the default row is the experiment's own l-mbop-e cells
+    (retrained beside the variants, so they share the variants' latent model and BC)."""
+    by = groups("critic_sensitivity")
+    seeds = per_seed("critic_sensitivity")
+    p_t = per_seed("critic_sensitivity",
+                   lambda r: (r["summary"].get("planning") or {}).get("mean_p_t"))
+    rows = {
+        "l-mbop-e": "default (gamma 0.99, residual 0.05: 15,000 steps at tau 0.02, 2,000-step warm start)",
+        "fqe-gamma-0.98": "gamma 0.98 (horizon 50; 7,500 steps)",
+        "fqe-gamma-0.995": "gamma 0.995 (horizon 200; 30,000 steps)",
+        "fqe-residual-0.2": "residual 0.2 (8,000 steps)",
+        "fqe-residual-0.01": "residual 0.01 (23,000 steps)",
+        "fqe-no-warm-start": "no Monte-Carlo warm start",
+    }
+    datasets = ["hopper-medium-replay", "hopper-medium-expert"]
+    out = ["| FQE setting (Q_b and Q_c) | medium-replay (sac-low) | medium-expert (sac-medium) |",
+           "|---|---|---|"]
+    for v, label in rows.items():
+        cells = []
+        for d in datasets:
+            got = seeds.get((d, v), {})
+            if not got:
+                cells.append("-")
+                continue
+            txt = " / ".join(f"{got[k]:.1f}" if k in got else "-" for k in range(3))
+            r = by.get((d, v))
+            if r and int(r["seeds"]) > 1:
+                txt += f" = {float(r['score_mean']):.1f} ± {float(r['score_spread']):.1f}"
+            pts = [x for x in p_t[(d, v)].values() if x is not None]
+            ess = f"{float(r['ess_fraction']):.2f}; " if r else ""
+            txt += f" [{ess}{sum(pts) / len(pts):.2f}]" if pts else ""
+            cells.append(txt)
+        out.append(f"| {label} | " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
 TABLES = {
     "<!-- table1-20: experiments/results -->": table1_20,
     "<!-- component-swap table: experiments/results/component_swap -->": component_swap,
     "<!-- extrinsic-beta table: experiments/results/extrinsic_beta -->": extrinsic_beta,
+    "<!-- critic-sensitivity table: experiments/results/critic_sensitivity -->": critic_sensitivity,
 }
 
 
