@@ -612,6 +612,11 @@ fn changed_cells_are_refused_rerun_on_request_and_diffed() {
         prov["started"].as_str().is_some_and(|t| t.ends_with('Z')),
         "{prov}"
     );
+    // The CPU, whose vector kernels change a trained stage's floating point.
+    assert!(
+        prov["cpu"].as_str().is_some_and(|c| c.contains("; ")),
+        "{prov}"
+    );
     assert_eq!(r["inputs"]["config"]["planner"]["horizon"], 3);
     assert_eq!(r["inputs"]["eval"]["episodes"], 2);
     assert!(r["inputs"]["dataset"]["fingerprint"].as_str().is_some());
