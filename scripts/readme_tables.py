@@ -68,6 +68,15 @@ def per_seed(exp, value=lambda r: r["summary"]["mean_normalized_score"]):
     return out
 
 
+def seeds_text(got, r):
+    """Seeds 0 / 1 / 2 of one (dataset, variant) ("-" where one is missing), then " = mean ±
+    spread" from its report.csv row `r` when that holds two or more seeds."""
+    txt = " / ".join(f"{got[k]:.1f}" if k in got else "-" for k in range(3))
+    if r and int(r["seeds"]) > 1:
+        txt += f" = {float(r['score_mean']):.1f} ± {float(r['score_spread']):.1f}"
+    return txt
+
+
 def compare(a, b):
     """a > b? 'yes' beyond both spreads over seeds (both with 2+ seeds), 'mean' by the means
     only, 'no' otherwise; None where a cell is missing."""
@@ -195,10 +204,7 @@ def extrinsic_beta():
             if not r:
                 cells.append("-")
                 continue
-            got = seeds[(d, v)]
-            txt = " / ".join(f"{got[k]:.1f}" if k in got else "-" for k in range(3))
-            if int(r["seeds"]) > 1:
-                txt += f" = {float(r['score_mean']):.1f} ± {float(r['score_spread']):.1f}"
+            txt = seeds_text(seeds[(d, v)], r)
             pts = " / ".join(
                 f"{p_t[(d, v)][k]:.2f}" for k in range(3) if p_t[(d, v)].get(k) is not None
             )
@@ -234,10 +240,8 @@ def critic_sensitivity():
             if not got:
                 cells.append("-")
                 continue
-            txt = " / ".join(f"{got[k]:.1f}" if k in got else "-" for k in range(3))
             r = by.get((d, v))
-            if r and int(r["seeds"]) > 1:
-                txt += f" = {float(r['score_mean']):.1f} ± {float(r['score_spread']):.1f}"
+            txt = seeds_text(got, r)
             pts = [x for x in p_t[(d, v)].values() if x is not None]
             ess = f"{float(r['ess_fraction']):.2f}; " if r else ""
             txt += f" [{ess}{sum(pts) / len(pts):.2f}]" if pts else ""
