@@ -359,7 +359,7 @@ impl TrainConfig {
     /// The defaults of `algo`: every variant but MOPP proposes plain BC samples (K_Q = 1, the
     /// tuned default); MOPP boosts sigma_M to 1.5, picks max-Q over K_Q = 10 with its FQE
     /// critic and prunes the 10% of rollouts with the highest ensemble disagreement; `bc` fits
-    /// its policy with the beta-NLL (beta 0.5); the -E planners' extrinsic arms do not mix
+    /// its policy's mean by MSE (`bc.fixed_std = 0.2`); the -E planners' extrinsic arms do not mix
     /// with the previous plan (`planner.extrinsic_beta = 0`; the BC arm keeps beta).
     pub fn preset(algo: Algo) -> Self {
         let mut c = Self::default();
@@ -369,11 +369,13 @@ impl TrainConfig {
                 c.arms.sigma_m = 1.5;
                 c.planner.prune_keep_fraction = Some(0.9);
             }
-            // The BC alone acts with its mean: the beta-NLL fits the mean better (hopper,
-            // README "Planners that plan": medium-expert 58.6 against 34.5 with the plain
-            // likelihood, random 3.9 against 1.7, medium 33.0 against 32.5). The planners keep
-            // the plain likelihood they were measured with.
-            Algo::Bc => c.bc.nll_beta = 0.5,
+            // The BC alone acts with its mean, fitted by MSE (d3rlpy's and MBOP's loss): over
+            // ten or more training seeds on every hopper quality it is level with or above
+            // d3rlpy's BC and the beta-NLL 0.5 it replaced (README "Planners that plan":
+            // random 3.7 against d3rlpy's 3.7 and the beta-NLL's 2.5, medium-replay 13.0 /
+            // 12.8 / 11.8). The std only matters where it samples. The planners keep the plain
+            // likelihood they were measured with.
+            Algo::Bc => c.bc.fixed_std = Some(0.2),
             // The paper mixes every arm's rollouts with the previous plan (Algorithm 1, line
             // 11); mixed, a better extrinsic policy's return is mostly lost (README, "Mixing
             // with the previous plan": walker2d-random L-MBOP-E 5.8 against 22.9 unmixed,
@@ -474,6 +476,12 @@ impl TrainConfig {
 
     /// Applies the top-level seeds where sub-configs carry their own.
     pub fn resolve(&mut self) {
+        // `bc.fixed_std = 0` is how a file takes back the `bc` preset's fixed std (TOML has
+        // no "unset"): the Gaussian likelihood fits sigma again, and the key drops out of the
+        // config as if never set.
+        if self.bc.fixed_std == Some(0.0) {
+            self.bc.fixed_std = None;
+        }
         self.latent.seed = self.seed;
         self.latent.split_seed = self.stage_split_override(SplitStage::Model);
         self.planner.seed = self.seed;
@@ -525,6 +533,30 @@ mod preset_tests {
         }
         let c = TrainConfig::from_toml(Algo::LMbopE, text, "planner_defaults.toml").expect("ok");
         assert_eq!(c, TrainConfig::preset(Algo::LMbopE));
+    }
+
+    /// The BC alone fits an MSE mean with a fixed std; the planners' BC arms keep the
+    /// Gaussian likelihood (their configs, and the cache keys hashed from them, unchanged),
+    /// and `fixed_std = 0` gives the BC the likelihood back.
+    #[test]
+    fn only_the_bc_preset_fixes_its_std_and_zero_takes_it_back() {
+        assert_eq!(TrainConfig::preset(Algo::Bc).bc.fixed_std, Some(0.2));
+        for a in ALGOS.into_iter().filter(|&a| a != Algo::Bc) {
+            let c = TrainConfig::preset(a);
+            assert_eq!(c.bc.fixed_std, None, "{a}");
+            let json = serde_json::to_string(&c).expect("json");
+            assert!(!json.contains("fixed_std"), "{a}: {json}");
+        }
+        let c =
+            TrainConfig::from_toml(Algo::Bc, "[bc]\nfixed_std = 0.0\n", "x.toml").expect("valid");
+        assert_eq!(c.bc.fixed_std, None);
+        assert_eq!(c.bc, TrainConfig::default().bc);
+        let c =
+            TrainConfig::from_toml(Algo::Bc, "[bc]\nfixed_std = 0.5\n", "x.toml").expect("valid");
+        assert_eq!(c.bc.fixed_std, Some(0.5));
+        let e = TrainConfig::from_toml(Algo::Bc, "[bc]\nfixed_std = 0.001\n", "x.toml")
+            .expect_err("below the range");
+        assert!(e.contains("fixed_std"), "{e}");
     }
 
     #[test]

@@ -45,8 +45,8 @@ pub struct FitConfig {
     /// this fixed standard deviation in every action dimension (MBOP's BC: deterministic, MSE,
     /// noise of a set std at planning; the exported net outputs the constant log sigma, so
     /// everything that reads (mu, log sigma) reads it unchanged). None: the Gaussian
-    /// likelihood fits sigma too. Valid: [0.0068, 7.38] (inside the log-sigma range [e^-5, e^2]).
-    /// Default None.
+    /// likelihood fits sigma too. Valid: [0.0068, 7.38] (inside the log-sigma range [e^-5, e^2]),
+    /// or 0 in a config file: None (how a file takes back the `bc` preset's 0.2). Default None.
     // Left out of the JSON while unset, so that configs (and the cache keys and cell inputs
     // hashed from them) of runs made before this key existed stay the same.
     #[serde(skip_serializing_if = "Option::is_none")]
