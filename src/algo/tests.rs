@@ -636,7 +636,7 @@ fn every_setting_outside_its_range_is_refused_by_key() {
         ("[fqe]\ntau = 0.0", "fqe.tau", "(0, 1]"),
         ("[value]\ngamma = 1.5", "value.gamma", "[0, 1]"),
         ("[latent]\nlatent_dim = 0", "latent.latent_dim", ">= 1"),
-        ("[bc]\nfixed_std = 0.0", "bc.fixed_std", "a number in ["),
+        ("[bc]\nfixed_std = 0.001", "bc.fixed_std", "a number in ["),
         ("[bc]\nfixed_std = 20.0", "bc.fixed_std", "a number in ["),
         (
             "[bc]\nsquash_mean = true",
