@@ -474,7 +474,8 @@ impl TrainConfig {
         self.stage_split_override(stage).unwrap_or(self.seed)
     }
 
-    /// Applies the top-level seeds where sub-configs carry their own.
+    /// Applies the top-level seeds where sub-configs carry their own, and reads
+    /// `bc.fixed_std = 0` as unset.
     pub fn resolve(&mut self) {
         // `bc.fixed_std = 0` is how a file takes back the `bc` preset's fixed std (TOML has
         // no "unset"): the Gaussian likelihood fits sigma again, and the key drops out of the
