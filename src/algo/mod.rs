@@ -5,10 +5,10 @@
 //! |---|---|---|---|---|---|
 //! | `bc` | none (acts with the BC mean) | standardised s | - | - | - |
 //! | `mbop` | observation ensemble | (s, a_prev) | truncated return | - | plain samples |
-//! | `mopp` | observation ensemble | (s, a_prev) | FQE Q_b on s | - | max-Q over K_Q with Q_b, boosted sigma_M, pruning |
-//! | `l-mbop` | latent | z | FQE Q_b | - | max-Q over K_Q |
-//! | `mbop-e` | observation ensemble | (s, a_prev) | FQE Q_b on s | SAC actors, FQE Q_c on s | bandit |
-//! | `l-mbop-e` | latent | z | FQE Q_b | SAC actors, FQE Q_c on z | bandit, max-Q over K_Q |
+//! | `mopp` | observation ensemble | (s, a_prev) | FQE Q_b on s | - | max-Q over K_Q = 10 with Q_b, boosted sigma_M, pruning |
+//! | `l-mbop` | latent | z | FQE Q_b | - | max-Q over K_Q = 3 |
+//! | `mbop-e` | observation ensemble | (s, a_prev) | FQE Q_b on s | SAC actors, FQE Q_c on s | bandit, max-Q over K_Q = 3 |
+//! | `l-mbop-e` | latent | z | FQE Q_b | SAC actors, FQE Q_c on z | bandit, max-Q over K_Q = 3 |
 //!
 //! MBOP-E uses FQE values for both of its arms (not MBOP's truncated return) so that the bandit
 //! compares returns of the same kind. MOPP ranks its max-Q candidates with an FQE critic, as
@@ -186,10 +186,13 @@ impl Default for TruncatedValueConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ArmConfig {
-    /// Candidate actions per BC proposal, K_Q (1: plain samples, no critic call). Valid: >= 1.
-    /// Default 1:
-    /// on hopper-medium (L-MBOP-E, 3 seeds x 10 episodes) K_Q = 1 / 3 / 10 scored
-    /// 31.5 / 31.3 / 28.3; max-Q over more candidates picks actions the critic overrates.
+    /// Candidate actions per BC proposal, K_Q: the one of highest Q_b is kept (1: plain
+    /// samples, no critic call). Valid: >= 1. Default 3, measured where planning matters
+    /// (README, 'Planners that plan'): L-MBOP-E on hopper-medium-expert, 3 seeds x 10
+    /// episodes, 93.8 +- 3.6 at K_Q 3 against 81.8 +- 18.8 at K_Q 1 (one seed's BC arm left the
+    /// expert mode); K_Q 10 gains no more there and loses 7 points on medium-replay. The `mbop`
+    /// preset keeps 1, MBOP's plain BC samples (its paper's; its truncated-return value was not
+    /// measured as a ranker), and `bc` plans nothing.
     pub k_q: usize,
     /// Scale of the BC proposals' standard deviation, sigma_M (0: the BC mean). Valid: finite,
     /// >= 0. Default 1.0.
@@ -210,7 +213,7 @@ impl Validate for ArmConfig {
 impl Default for ArmConfig {
     fn default() -> Self {
         Self {
-            k_q: 1,
+            k_q: 3,
             sigma_m: 1.0,
             value_samples: 4,
         }
@@ -356,10 +359,11 @@ impl Validate for TrainConfig {
 }
 
 impl TrainConfig {
-    /// The defaults of `algo`: every variant but MOPP proposes plain BC samples (K_Q = 1, the
-    /// tuned default); MOPP boosts sigma_M to 1.5, picks max-Q over K_Q = 10 with its FQE
-    /// critic and prunes the 10% of rollouts with the highest ensemble disagreement; `bc` fits
-    /// its policy's mean by MSE (`bc.fixed_std = 0.2`); the -E planners' extrinsic arms do not mix
+    /// The defaults of `algo`: the planners with an FQE Q_b keep the best of K_Q = 3 BC
+    /// samples by it (the tuned default), `mbop` plain samples as its paper does (K_Q = 1);
+    /// MOPP boosts sigma_M to 1.5, picks max-Q over K_Q = 10 with its FQE critic and prunes
+    /// the 10% of rollouts with the highest ensemble disagreement; `bc` fits its policy's mean
+    /// by MSE (`bc.fixed_std = 0.2`); the -E planners' extrinsic arms do not mix
     /// with the previous plan (`planner.extrinsic_beta = 0`; the BC arm keeps beta).
     pub fn preset(algo: Algo) -> Self {
         let mut c = Self::default();
@@ -375,13 +379,20 @@ impl TrainConfig {
             // random 3.7 against d3rlpy's 3.7 and the beta-NLL's 2.5, medium-replay 13.0 /
             // 12.8 / 11.8). The std only matters where it samples. The planners keep the plain
             // likelihood they were measured with.
-            Algo::Bc => c.bc.fixed_std = Some(0.2),
+            Algo::Bc => {
+                c.bc.fixed_std = Some(0.2);
+                // It plans nothing; 1 keeps its config free of a setting it does not use.
+                c.arms.k_q = 1;
+            }
             // The paper mixes every arm's rollouts with the previous plan (Algorithm 1, line
             // 11); mixed, a better extrinsic policy's return is mostly lost (README, "Mixing
             // with the previous plan": walker2d-random L-MBOP-E 5.8 against 22.9 unmixed,
             // 3 seeds; no loss where the BC arm leads). `extrinsic_beta = 0.5` is the paper's.
             Algo::MbopE | Algo::LMbopE => c.planner.extrinsic_beta = Some(0.0),
-            Algo::Mbop | Algo::LMbop => {}
+            // MBOP's paper proposes plain BC samples; K_Q 3 was measured with FQE's Q_b as
+            // the ranker, not MBOP's truncated-return value.
+            Algo::Mbop => c.arms.k_q = 1,
+            Algo::LMbop => {}
         }
         c
     }
@@ -517,6 +528,10 @@ mod preset_tests {
             assert_eq!(json, format!("\"{}\"", a.name()));
         }
         assert_eq!(TrainConfig::preset(Algo::Mbop).arms.k_q, 1);
+        assert_eq!(TrainConfig::preset(Algo::Bc).arms.k_q, 1);
+        for a in [Algo::LMbop, Algo::MbopE, Algo::LMbopE] {
+            assert_eq!(TrainConfig::preset(a).arms.k_q, 3, "{a}");
+        }
         assert_eq!(TrainConfig::preset(Algo::Mopp).arms.k_q, 10);
         assert!(
             TrainConfig::preset(Algo::Mopp)

@@ -877,7 +877,7 @@ fn evaluation_settings_are_checked_recorded_and_logs_replaced() {
     assert_eq!(v["settings"]["episodes"], 1);
     assert_eq!(v["settings"]["max_steps"], 7);
     assert_eq!(v["settings"]["planner"]["rollouts"], 8);
-    assert_eq!(v["settings"]["arms"]["k_q"], 1);
+    assert_eq!(v["settings"]["arms"]["k_q"], 3, "l-mbop's preset, recorded");
     assert_eq!(s.settings.seed, 1000);
 }
 
