@@ -457,11 +457,14 @@ fn settings_are_checked_before_work_from_the_command_line() {
         "6",
         "--kappa",
         "1.5",
+        "--bandit-min-rollouts",
+        "2",
         "--json",
     ]);
     let v: serde_json::Value = serde_json::from_str(&json).expect("json");
     assert_eq!(v["settings"]["max_steps"], 6);
     assert_eq!(v["settings"]["planner"]["kappa"], 1.5);
+    assert_eq!(v["settings"]["planner"]["bandit_min_rollouts"], 2);
     let logs = std::fs::read_dir(d.join("run/eval/episodes"))
         .expect("logs")
         .count();

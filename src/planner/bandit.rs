@@ -79,6 +79,23 @@ impl Bandit {
         best.0
     }
 
+    /// The arm of each of a step's `n` rollouts: the first `min(floor, n / arms)` rollouts of
+    /// every arm in turn, then one Thompson draw ([`Self::choose`]) for each of the rest.
+    /// `floor = 0` is the paper's sampling, draw for draw.
+    pub fn assign<R: Rng>(&self, n: usize, floor: usize, rng: &mut R) -> Vec<usize> {
+        let arms = self.arms.len().max(1);
+        let reserved = floor.min(n / arms) * arms;
+        (0..n)
+            .map(|i| {
+                if i < reserved {
+                    i % arms
+                } else {
+                    self.choose(rng)
+                }
+            })
+            .collect()
+    }
+
     /// `P(x_0 >= x_k)` for the BC arm against arm `k`, from their Gaussians; `None` until both
     /// have a variance.
     pub fn p_first_ge(&self, k: usize) -> Option<f64> {
@@ -175,6 +192,37 @@ mod tests {
         let p = b.p_first_ge(1).expect("p");
         assert!((p - normal_cdf(1.0 / 2f64.sqrt())).abs() < 0.05, "{p}");
         assert!((p_t - p).abs() < 0.05, "p_t {p_t} vs P(x_b >= x_c) {p}");
+    }
+
+    /// The case the floor is for (hopper-medium-replay at K_Q 3): the BC arm's returns are
+    /// narrow and 30 below the extrinsic arm's, so no draw picks it; a floor keeps `floor`
+    /// rollouts on every arm, at most N / arms, and floor 0 draws exactly as `choose` does.
+    #[test]
+    fn the_floor_keeps_a_starved_arm_in_the_rollouts() {
+        let mut b = Bandit::new(2, 1e6);
+        b.arms[0].update(&[193.0, 196.0, 199.0]);
+        b.arms[1].update(&[223.0, 226.0, 229.0]);
+        let on_bc = |arms: &[usize]| arms.iter().filter(|&&k| k == 0).count();
+        let mut rng = Pcg64Mcg::seed_from_u64(5);
+        assert_eq!(
+            on_bc(&b.assign(100, 0, &mut rng)),
+            0,
+            "starved without a floor"
+        );
+        let floored = b.assign(100, 5, &mut rng);
+        assert_eq!((floored.len(), on_bc(&floored)), (100, 5));
+        assert_eq!(&floored[..10], &[0, 1, 0, 1, 0, 1, 0, 1, 0, 1]);
+        let mut three = Bandit::new(3, 1e6);
+        three.arms[2].update(&[1.0, 2.0]);
+        let capped = three.assign(7, 5, &mut rng);
+        assert_eq!(
+            &capped[..6],
+            &[0, 1, 2, 0, 1, 2],
+            "at most N / arms = 2 each"
+        );
+        let (mut r1, mut r2) = (Pcg64Mcg::seed_from_u64(9), Pcg64Mcg::seed_from_u64(9));
+        let drawn: Vec<usize> = (0..50).map(|_| three.choose(&mut r1)).collect();
+        assert_eq!(three.assign(50, 0, &mut r2), drawn);
     }
 
     #[test]

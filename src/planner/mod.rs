@@ -213,6 +213,10 @@ fn is_default_min_kept(n: &usize) -> bool {
     *n == PRUNE_MIN_KEPT_DEFAULT
 }
 
+fn is_zero(n: &usize) -> bool {
+    *n == 0
+}
+
 /// The planner's switches and sizes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -266,6 +270,14 @@ pub struct PlannerConfig {
     /// Prior std of arms with fewer than two returns (see [`Bandit`]). Valid: finite, > 0.
     /// Default 1e6.
     pub bandit_prior_std: f64,
+    /// Rollouts every arm gets at each step before the Thompson draws share out the rest, an
+    /// exploration floor that is not in the paper (at most N / arms each; see
+    /// [`Bandit::assign`]). Without it an arm whose rollout returns are narrow and below
+    /// another's stops being drawn and its statistics freeze (README, "K_Q 3, the default
+    /// since 2026-12-21"). Default 0, the paper's Thompson sampling; left out of the JSON
+    /// at 0, so that configs made before it existed keep their cell inputs.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub bandit_min_rollouts: usize,
     /// Seed of the planner's sampling. Default 0.
     pub seed: u64,
 }
@@ -408,6 +420,7 @@ impl Default for PlannerConfig {
             prune_min_kept: PRUNE_MIN_KEPT_DEFAULT,
             mean_reward_over_heads: true,
             bandit_prior_std: 1e6,
+            bandit_min_rollouts: 0,
             seed: 0,
         }
     }
@@ -516,9 +529,9 @@ impl Planner<'_> {
         let z0 = self.model.encode(obs)?;
         ShapeError::check("encoded observation", &z0, 1, s_dim)?;
         let mut z: Vec<f32> = z0.iter().copied().cycle().take(n * s_dim).collect();
-        let arms_of: Vec<usize> = (0..n)
-            .map(|_| state.bandit.choose(&mut state.rng))
-            .collect();
+        let arms_of = state
+            .bandit
+            .assign(n, self.cfg.bandit_min_rollouts, &mut state.rng);
         let rows_of: Vec<Vec<usize>> = (0..self.arms.len())
             .map(|k| (0..n).filter(|&i| arms_of[i] == k).collect())
             .collect();

@@ -69,6 +69,10 @@ pub struct EvalArgs {
     /// (`planner.extrinsic_beta`; the BC arm keeps beta).
     #[arg(long)]
     extrinsic_beta: Option<f64>,
+    /// Rollouts every arm gets at each step before the Thompson draws, instead of the run's
+    /// (`planner.bandit_min_rollouts`, an exploration floor; 0 is the paper's sampling).
+    #[arg(long)]
+    bandit_min_rollouts: Option<usize>,
     /// BC proposal candidates K_Q instead of the run's.
     #[arg(long)]
     k_q: Option<usize>,
@@ -112,6 +116,9 @@ pub fn run(a: EvalArgs) -> Result<()> {
     }
     if let Some(b) = a.extrinsic_beta {
         planner.extrinsic_beta = Some(b);
+    }
+    if let Some(m) = a.bandit_min_rollouts {
+        planner.bandit_min_rollouts = m;
     }
     if let Some(n) = a.rollouts {
         planner.rollouts = n;
