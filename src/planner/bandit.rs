@@ -79,12 +79,19 @@ impl Bandit {
         best.0
     }
 
-    /// The arm of each of a step's `n` rollouts: the first `min(floor, n / arms)` rollouts of
-    /// every arm in turn, then one Thompson draw ([`Self::choose`]) for each of the rest.
-    /// `floor = 0` is the paper's sampling, draw for draw.
+    /// How many of a step's `n` rollouts a floor of `floor` rollouts an arm reserves:
+    /// `min(floor, n / arms)` for every arm, the first ones [`Self::assign`] hands out.
+    pub fn reserved(&self, n: usize, floor: usize) -> usize {
+        let arms = self.arms.len().max(1);
+        floor.min(n / arms) * arms
+    }
+
+    /// The arm of each of a step's `n` rollouts: the first [`Self::reserved`] go to every arm
+    /// in turn, then one Thompson draw ([`Self::choose`]) for each of the rest. `floor = 0` is
+    /// the paper's sampling, draw for draw.
     pub fn assign<R: Rng>(&self, n: usize, floor: usize, rng: &mut R) -> Vec<usize> {
         let arms = self.arms.len().max(1);
-        let reserved = floor.min(n / arms) * arms;
+        let reserved = self.reserved(n, floor);
         (0..n)
             .map(|i| {
                 if i < reserved {
@@ -220,6 +227,8 @@ mod tests {
             &[0, 1, 2, 0, 1, 2],
             "at most N / arms = 2 each"
         );
+        let reserved = (three.reserved(7, 5), b.reserved(100, 5), b.reserved(100, 0));
+        assert_eq!(reserved, (6, 10, 0));
         let (mut r1, mut r2) = (Pcg64Mcg::seed_from_u64(9), Pcg64Mcg::seed_from_u64(9));
         let drawn: Vec<usize> = (0..50).map(|_| three.choose(&mut r1)).collect();
         assert_eq!(three.assign(50, 0, &mut r2), drawn);

@@ -270,12 +270,14 @@ pub struct PlannerConfig {
     /// Prior std of arms with fewer than two returns (see [`Bandit`]). Valid: finite, > 0.
     /// Default 1e6.
     pub bandit_prior_std: f64,
-    /// Rollouts every arm gets at each step before the Thompson draws share out the rest, an
-    /// exploration floor that is not in the paper (at most N / arms each; see
-    /// [`Bandit::assign`]). Without it an arm whose rollout returns are narrow and below
-    /// another's stops being drawn and its statistics freeze (README, "K_Q 3, the default
-    /// since 2026-12-21"). Default 0, the paper's Thompson sampling; left out of the JSON
-    /// at 0, so that configs made before it existed keep their cell inputs.
+    /// Probe rollouts every arm gets at each step before the Thompson draws share out the
+    /// rest, an exploration floor that is not in the paper (at most N / arms each; see
+    /// [`Bandit::assign`]). Probes update the arms' statistics (Eq. 2) but take no part in
+    /// the MPPI average, so the plan is made from the drawn rollouts alone and the spread
+    /// that kappa is scaled by is theirs. Without a floor an arm whose rollout returns are
+    /// narrow and below another's stops being drawn and its statistics freeze (README, "K_Q
+    /// 3, the default since 2026-12-21"). Default 0, the paper's Thompson sampling; left out
+    /// of the JSON at 0, so that configs made before it existed keep their cell inputs.
     #[serde(skip_serializing_if = "is_zero")]
     pub bandit_min_rollouts: usize,
     /// Seed of the planner's sampling. Default 0.
@@ -473,7 +475,8 @@ pub struct StepReport {
     pub rollout_returns: Vec<f64>,
     /// Mean rollout return of each arm this step (None for an arm no rollout followed).
     pub arm_mean_returns: Vec<Option<f64>>,
-    /// Whether each rollout was kept by pruning.
+    /// Whether each rollout took part in the MPPI average: not pruned, and not one of the
+    /// bandit floor's probes.
     pub kept: Vec<bool>,
     /// Effective sample size of the MPPI weights.
     pub effective_sample_size: f64,
@@ -653,7 +656,10 @@ impl Planner<'_> {
         for (k, r) in arm_returns.iter().enumerate() {
             state.bandit.arms[k].update(r);
         }
-        let kept = self.cfg.pruned(&max_dis);
+        // The floor's probes (the first rollouts) only feed the bandit; pruning ranks the rest.
+        let probes = state.bandit.reserved(n, self.cfg.bandit_min_rollouts);
+        let mut kept = vec![false; probes];
+        kept.extend(self.cfg.pruned(&max_dis[probes..]));
         let masked: Vec<f64> = (0..n)
             .map(|i| {
                 if kept[i] {

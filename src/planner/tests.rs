@@ -326,3 +326,42 @@ fn the_extrinsic_arm_can_mix_less_with_the_previous_plan() {
         r.action
     );
 }
+
+/// The bandit floor's probes: the first `min_rollouts` of every arm feed the arms' statistics
+/// at every step, also once the draws have left an arm, and take no part in the plan. With
+/// kappa 0 and beta 0 the executed action is the plain mean of the other rollouts' first
+/// actions, here the share of the extrinsic arm (which proposes 1, the BC arm 0) among them.
+/// From z = 0 at H = 5 the BC arm's rollouts return -5 and the extrinsic arm's -10, so the
+/// draws leave the extrinsic arm, and only the probes keep its statistics moving.
+#[test]
+fn the_floors_probes_feed_the_bandit_not_the_plan() {
+    let (model, bc, ext) = (Line, Constant(0.0), Constant(1.0));
+    let mut p = planner(&model, vec![&bc, &ext]);
+    (p.cfg.kappa, p.cfg.beta, p.cfg.bandit_min_rollouts) = (0.0, 0.0, 8);
+    let mut state = p.start_episode(2);
+    let mut ext_count = 0;
+    for step in 0..6 {
+        let r = p.plan(&[0.0], &mut state).expect("plan");
+        assert_eq!(&r.rollout_arms[..16], &[0, 1].repeat(8)[..], "step {step}");
+        assert_eq!(r.kept.iter().filter(|&&k| k).count(), 48);
+        assert!(r.kept[16..].iter().all(|&k| k));
+        let drawn_ext = r.rollout_arms[16..].iter().filter(|&&k| k == 1).count();
+        let want = drawn_ext as f32 / 48.0;
+        assert!(
+            (r.action[0] - want).abs() < 1e-5,
+            "{:?} vs {want}",
+            r.action
+        );
+        let now = state.bandit.arms[1].count;
+        assert!(
+            now >= ext_count + 8,
+            "the extrinsic arm's statistics still move"
+        );
+        ext_count = now;
+    }
+    let last = p.plan(&[0.0], &mut state).expect("plan");
+    let drawn_bc = last.rollout_arms[16..].iter().filter(|&&k| k == 0).count();
+    assert_eq!(drawn_bc, 48, "the draws follow the better arm");
+    assert_eq!(last.p_bc, 56.0 / 64.0, "p_t counts the probes");
+    assert_eq!(last.action[0], 0.0, "and the plan is the drawn rollouts'");
+}
