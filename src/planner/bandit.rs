@@ -80,10 +80,11 @@ impl Bandit {
     }
 
     /// How many of a step's `n` rollouts a floor of `floor` rollouts an arm reserves:
-    /// `min(floor, n / arms)` for every arm, the first ones [`Self::assign`] hands out.
+    /// `min(floor, (n - 1) / arms)` for every arm, so that one rollout at least is drawn (the
+    /// plan is made from the drawn ones); they are the first ones [`Self::assign`] hands out.
     pub fn reserved(&self, n: usize, floor: usize) -> usize {
         let arms = self.arms.len().max(1);
-        floor.min(n / arms) * arms
+        floor.min(n.saturating_sub(1) / arms) * arms
     }
 
     /// The arm of each of a step's `n` rollouts: the first [`Self::reserved`] go to every arm
@@ -203,7 +204,7 @@ mod tests {
 
     /// The case the floor is for (hopper-medium-replay at K_Q 3): the BC arm's returns are
     /// narrow and 30 below the extrinsic arm's, so no draw picks it; a floor keeps `floor`
-    /// rollouts on every arm, at most N / arms, and floor 0 draws exactly as `choose` does.
+    /// rollouts on every arm, at most (N - 1) / arms, and floor 0 draws exactly as `choose` does.
     #[test]
     fn the_floor_keeps_a_starved_arm_in_the_rollouts() {
         let mut b = Bandit::new(2, 1e6);
@@ -225,10 +226,17 @@ mod tests {
         assert_eq!(
             &capped[..6],
             &[0, 1, 2, 0, 1, 2],
-            "at most N / arms = 2 each"
+            "at most (N - 1) / arms = 2 each"
         );
         let reserved = (three.reserved(7, 5), b.reserved(100, 5), b.reserved(100, 0));
         assert_eq!(reserved, (6, 10, 0));
+        let few = (
+            b.reserved(4, 5),
+            b.reserved(2, 5),
+            b.reserved(1, 5),
+            b.reserved(0, 5),
+        );
+        assert_eq!(few, (2, 0, 0, 0), "one rollout at least is left to draw");
         let (mut r1, mut r2) = (Pcg64Mcg::seed_from_u64(9), Pcg64Mcg::seed_from_u64(9));
         let drawn: Vec<usize> = (0..50).map(|_| three.choose(&mut r1)).collect();
         assert_eq!(three.assign(50, 0, &mut r2), drawn);

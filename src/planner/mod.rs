@@ -271,7 +271,7 @@ pub struct PlannerConfig {
     /// Default 1e6.
     pub bandit_prior_std: f64,
     /// Probe rollouts every arm gets at each step before the Thompson draws share out the
-    /// rest, an exploration floor that is not in the paper (at most N / arms each; see
+    /// rest, an exploration floor that is not in the paper (at most (N - 1) / arms each; see
     /// [`Bandit::assign`]). Probes update the arms' statistics (Eq. 2) but take no part in
     /// the MPPI average, so the plan is made from the drawn rollouts alone and the spread
     /// that kappa is scaled by is theirs. Without a floor an arm whose rollout returns are

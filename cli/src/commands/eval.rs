@@ -69,8 +69,9 @@ pub struct EvalArgs {
     /// (`planner.extrinsic_beta`; the BC arm keeps beta).
     #[arg(long)]
     extrinsic_beta: Option<f64>,
-    /// Rollouts every arm gets at each step before the Thompson draws, instead of the run's
-    /// (`planner.bandit_min_rollouts`, an exploration floor; 0 is the paper's sampling).
+    /// Probe rollouts every arm gets at each step before the Thompson draws, instead of the
+    /// run's (`planner.bandit_min_rollouts`, an exploration floor: the probes feed the bandit,
+    /// not the plan; 0 is the paper's sampling).
     #[arg(long)]
     bandit_min_rollouts: Option<usize>,
     /// BC proposal candidates K_Q instead of the run's.
