@@ -81,18 +81,18 @@ impl Bandit {
 
     /// How many of a step's `n` rollouts a floor of `floor` rollouts an arm reserves:
     /// `min(floor, (n - 1) / arms)` for every arm, so that one rollout at least is drawn (the
-    /// plan is made from the drawn ones); they are the first ones [`Self::assign`] hands out.
+    /// plan is made from the drawn ones).
     pub fn reserved(&self, n: usize, floor: usize) -> usize {
         let arms = self.arms.len().max(1);
         floor.min(n.saturating_sub(1) / arms) * arms
     }
 
-    /// The arm of each of a step's `n` rollouts: the first [`Self::reserved`] go to every arm
-    /// in turn, then one Thompson draw ([`Self::choose`]) for each of the rest. `floor = 0` is
-    /// the paper's sampling, draw for draw.
-    pub fn assign<R: Rng>(&self, n: usize, floor: usize, rng: &mut R) -> Vec<usize> {
+    /// The arm of each of a step's `n` rollouts: the first `reserved` ([`Self::reserved`]) go
+    /// to every arm in turn, then one Thompson draw ([`Self::choose`]) for each of the rest.
+    /// `reserved = 0` is the paper's sampling, draw for draw. The caller keeps `reserved`, to
+    /// tell the probes from the drawn rollouts later in the step.
+    pub fn assign<R: Rng>(&self, n: usize, reserved: usize, rng: &mut R) -> Vec<usize> {
         let arms = self.arms.len().max(1);
-        let reserved = self.reserved(n, floor);
         (0..n)
             .map(|i| {
                 if i < reserved {
@@ -213,16 +213,16 @@ mod tests {
         let on_bc = |arms: &[usize]| arms.iter().filter(|&&k| k == 0).count();
         let mut rng = Pcg64Mcg::seed_from_u64(5);
         assert_eq!(
-            on_bc(&b.assign(100, 0, &mut rng)),
+            on_bc(&b.assign(100, b.reserved(100, 0), &mut rng)),
             0,
             "starved without a floor"
         );
-        let floored = b.assign(100, 5, &mut rng);
+        let floored = b.assign(100, b.reserved(100, 5), &mut rng);
         assert_eq!((floored.len(), on_bc(&floored)), (100, 5));
         assert_eq!(&floored[..10], &[0, 1, 0, 1, 0, 1, 0, 1, 0, 1]);
         let mut three = Bandit::new(3, 1e6);
         three.arms[2].update(&[1.0, 2.0]);
-        let capped = three.assign(7, 5, &mut rng);
+        let capped = three.assign(7, three.reserved(7, 5), &mut rng);
         assert_eq!(
             &capped[..6],
             &[0, 1, 2, 0, 1, 2],
@@ -239,7 +239,7 @@ mod tests {
         assert_eq!(few, (2, 0, 0, 0), "one rollout at least is left to draw");
         let (mut r1, mut r2) = (Pcg64Mcg::seed_from_u64(9), Pcg64Mcg::seed_from_u64(9));
         let drawn: Vec<usize> = (0..50).map(|_| three.choose(&mut r1)).collect();
-        assert_eq!(three.assign(50, 0, &mut r2), drawn);
+        assert_eq!(three.assign(50, three.reserved(50, 0), &mut r2), drawn);
     }
 
     #[test]

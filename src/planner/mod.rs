@@ -532,9 +532,9 @@ impl Planner<'_> {
         let z0 = self.model.encode(obs)?;
         ShapeError::check("encoded observation", &z0, 1, s_dim)?;
         let mut z: Vec<f32> = z0.iter().copied().cycle().take(n * s_dim).collect();
-        let arms_of = state
-            .bandit
-            .assign(n, self.cfg.bandit_min_rollouts, &mut state.rng);
+        // The bandit floor's probes, the first rollouts: they feed the bandit, not the plan.
+        let probes = state.bandit.reserved(n, self.cfg.bandit_min_rollouts);
+        let arms_of = state.bandit.assign(n, probes, &mut state.rng);
         let rows_of: Vec<Vec<usize>> = (0..self.arms.len())
             .map(|k| (0..n).filter(|&i| arms_of[i] == k).collect())
             .collect();
@@ -656,8 +656,7 @@ impl Planner<'_> {
         for (k, r) in arm_returns.iter().enumerate() {
             state.bandit.arms[k].update(r);
         }
-        // The floor's probes (the first rollouts) only feed the bandit; pruning ranks the rest.
-        let probes = state.bandit.reserved(n, self.cfg.bandit_min_rollouts);
+        // Pruning ranks the drawn rollouts; the probes take no part in the average.
         let mut kept = vec![false; probes];
         kept.extend(self.cfg.pruned(&max_dis[probes..]));
         let masked: Vec<f64> = (0..n)

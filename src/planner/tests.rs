@@ -327,10 +327,11 @@ fn the_extrinsic_arm_can_mix_less_with_the_previous_plan() {
     );
 }
 
-/// The bandit floor's probes: the first `bandit_min_rollouts` of every arm feed the arms' statistics
-/// at every step, also once the draws have left an arm, and take no part in the plan. With
-/// kappa 0 and beta 0 the executed action is the plain mean of the other rollouts' first
-/// actions, here the share of the extrinsic arm (which proposes 1, the BC arm 0) among them.
+/// The bandit floor's probes: the first `bandit_min_rollouts` of every arm feed the arms'
+/// statistics at every step, also once the draws have left an arm, and take no part in the
+/// plan. With kappa 0 and beta 0 the executed action is the plain mean of the other rollouts'
+/// first actions, here the share of the extrinsic arm (which proposes 1, the BC arm 0) among
+/// them.
 /// From z = 0 at H = 5 the BC arm's rollouts return -5 and the extrinsic arm's -10, so the
 /// draws leave the extrinsic arm, and only the probes keep its statistics moving.
 #[test]
