@@ -159,12 +159,13 @@ def component_swap():
         "l-mbop-latent15": ("latent 15", "z", "FQE"),
     }
     out = [
-        "| variant | model | BC reads | critic | medium-replay | medium-expert |",
-        "|---|---|---|---|---|---|",
+        "| variant | model | BC reads | critic | hopper-medium-replay | hopper-medium-expert "
+        "| walker2d-medium-expert |",
+        "|---|---|---|---|---|---|---|",
     ]
     for v, (m, b, c) in parts.items():
         cells = []
-        for d in ["hopper-medium-replay", "hopper-medium-expert"]:
+        for d in ["hopper-medium-replay", "hopper-medium-expert", "walker2d-medium-expert"]:
             r = by.get((d, v))
             if not r:
                 cells.append("-")
@@ -174,7 +175,7 @@ def component_swap():
                 s += f" = {float(r['score_mean']):.1f} ± {float(r['score_spread']):.1f}"
             s += f" (ESS/N {float(r['ess_fraction']):.2f})"
             cells.append(s)
-        out.append(f"| {v} | {m} | {b} | {c} | {cells[0]} | {cells[1]} |")
+        out.append(f"| {v} | {m} | {b} | {c} | " + " | ".join(cells) + " |")
     assert os.path.isdir(root), root
     return "\n".join(out)
 

@@ -41,7 +41,7 @@ case "$EXP" in
   extrinsic_beta) GROUPS_=("hopper-medium-replay hopper-medium-expert"
     "hopper-random walker2d-random walker2d-medium-expert walker2d-medium-replay")
     VARIANTS=(l-mbop-e l-mbop-e-paper-mix mbop-e mbop-e-paper-mix) ;;
-  component_swap) GROUPS_=("hopper-medium-replay hopper-medium-expert")
+  component_swap) GROUPS_=("hopper-medium-replay hopper-medium-expert" "walker2d-medium-expert")
     VARIANTS=(mbop l-mbop mbop-fqe mbop-bc-s mbop-bc-s-fqe l-mbop-value l-mbop-bc-za
       l-mbop-bc-za-value l-mbop-latent15) ;;
   # Any other experiment file can be kept and restored, not queued.
