@@ -170,10 +170,7 @@ def component_swap():
             if not r:
                 cells.append("-")
                 continue
-            s = " / ".join(f"{x:.1f}" for _, x in sorted(seeds[(d, v)].items()))
-            if int(r["seeds"]) > 1:
-                s += f" = {float(r['score_mean']):.1f} ± {float(r['score_spread']):.1f}"
-            s += f" (ESS/N {float(r['ess_fraction']):.2f})"
+            s = seeds_text(seeds[(d, v)], r) + f" (ESS/N {float(r['ess_fraction']):.2f})"
             cells.append(s)
         out.append(f"| {v} | {m} | {b} | {c} | " + " | ".join(cells) + " |")
     assert os.path.isdir(root), root
