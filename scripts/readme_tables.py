@@ -157,6 +157,7 @@ def component_swap():
         "l-mbop-bc-za": ("latent", "(z, a_prev)", "FQE"),
         "l-mbop": ("latent", "z", "FQE"),
         "l-mbop-latent15": ("latent 15", "z", "FQE"),
+        "l-mbop-latent24": ("latent 24", "z", "FQE"),
     }
     out = [
         "| variant | model | BC reads | critic | hopper-medium-replay | hopper-medium-expert "
