@@ -158,6 +158,7 @@ def component_swap():
         "l-mbop": ("latent", "z", "FQE"),
         "l-mbop-latent15": ("latent 15", "z", "FQE"),
         "l-mbop-latent24": ("latent 24", "z", "FQE"),
+        "l-mbop-latent24-heads3": ("latent 24, 3 heads", "z", "FQE"),
     }
     out = [
         "| variant | model | BC reads | critic | hopper-medium-replay | hopper-medium-expert "

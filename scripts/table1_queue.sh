@@ -43,7 +43,7 @@ case "$EXP" in
     VARIANTS=(l-mbop-e l-mbop-e-paper-mix mbop-e mbop-e-paper-mix) ;;
   component_swap) GROUPS_=("hopper-medium-replay hopper-medium-expert" "walker2d-medium-expert")
     VARIANTS=(mbop l-mbop mbop-fqe mbop-bc-s mbop-bc-s-fqe l-mbop-value l-mbop-bc-za
-      l-mbop-bc-za-value l-mbop-latent15 l-mbop-latent24) ;;
+      l-mbop-bc-za-value l-mbop-latent15 l-mbop-latent24 l-mbop-latent24-heads3) ;;
   # Any other experiment file can be kept and restored, not queued.
   *) [ -e "experiments/$EXP.toml" ] || { echo "no experiments/$EXP.toml" >&2; exit 2; }
     GROUPS_=() ;;
