@@ -79,10 +79,11 @@ def seeds_text(got, r):
 
 def compare(a, b):
     """a > b? 'yes' beyond both spreads over seeds (both with 2+ seeds), 'mean' by the means
-    only, 'no' otherwise; None where a cell is missing."""
+    only, 'no' otherwise (a tie at the table's one decimal too: the reader sees equal means);
+    None where a cell is missing."""
     if a is None or b is None:
         return None
-    if a["mean"] <= b["mean"]:
+    if round(a["mean"], 1) <= round(b["mean"], 1):
         return "no"
     if a["seeds"] >= 2 and b["seeds"] >= 2 and a["mean"] - b["mean"] > max(a["spread"], b["spread"]):
         return "yes"
