@@ -19,6 +19,8 @@
 //! algo = "l-mbop-e"
 //! extrinsic = ["medium"]               # default: every [[extrinsic]]
 //! config = { arms = { k_q = 10 } }     # laid over the defaults below
+//! # datasets = ["hopper-medium"]       # optional: only these datasets' cells (default all);
+//! #                                    # variants may share a name on disjoint lists
 //! eval_reward = "hopper-jump"          # optional zero-shot reward
 //! [sweep]
 //! key = "arms.sigma_m"                 # a config key, or "extrinsic" (one policy per value)
@@ -158,6 +160,11 @@ pub struct Variant {
     /// Config keys laid over the experiment's defaults.
     #[serde(default)]
     pub config: toml::Table,
+    /// The datasets (by name) whose cells this variant makes; default all. Variants that share
+    /// a name on disjoint lists are one column of the table with a setting per dataset (a
+    /// latent size per task, say), which leaves the other datasets' cells as they were.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub datasets: Option<Vec<String>>,
     /// Zero-shot reward at evaluation (the episodes are scored with it).
     #[serde(default)]
     pub eval_reward: Option<RewardOverride>,
@@ -165,6 +172,15 @@ pub struct Variant {
     /// Default true.
     #[serde(default = "yes")]
     pub plan_with_eval_reward: bool,
+}
+
+impl Variant {
+    /// Whether the variant makes cells of dataset `name`.
+    pub fn covers(&self, name: &str) -> bool {
+        self.datasets
+            .as_ref()
+            .is_none_or(|d| d.iter().any(|n| n == name))
+    }
 }
 
 fn yes() -> bool {
@@ -309,7 +325,29 @@ impl ExperimentFile {
         let mut c = Checker::new();
         c.section("eval", &exp.eval);
         c.finish().map_err(|e| format!("{what}: {e}"))?;
-        for v in exp.variants() {
+        let variants = exp.variants();
+        for (i, v) in variants.iter().enumerate() {
+            for n in v.datasets.iter().flatten() {
+                if !exp.datasets.iter().any(|d| &d.name == n) {
+                    return Err(format!(
+                        "{what}: variant '{}': datasets names '{n}', which no [[datasets]] \
+                         defines",
+                        v.name
+                    ));
+                }
+            }
+            if let Some(d) = exp.datasets.iter().find(|d| {
+                v.covers(&d.name)
+                    && variants[..i]
+                        .iter()
+                        .any(|w| w.name == v.name && w.covers(&d.name))
+            }) {
+                return Err(format!(
+                    "{what}: variant '{}' is given twice for dataset '{}': variants that share \
+                     a name need disjoint `datasets` lists",
+                    v.name, d.name
+                ));
+            }
             for n in v.extrinsic.iter().flatten() {
                 if !exp.extrinsic.iter().any(|e| &e.name == n) {
                     return Err(format!(
@@ -338,7 +376,11 @@ impl ExperimentFile {
                     d.name
                 ));
             }
-            if !exp.variants().iter().any(|v| v.algo == Algo::Bc) {
+            if !exp
+                .variants()
+                .iter()
+                .any(|v| v.algo == Algo::Bc && v.covers(&d.name))
+            {
                 return Err(format!(
                     "{what}: dataset '{}' picks its extrinsic policy by closest-to-bc, which \
                      needs a `bc` variant (its cells' scores decide)",
@@ -439,6 +481,7 @@ impl ExperimentFile {
                 algo: a,
                 extrinsic: None,
                 config: toml::Table::new(),
+                datasets: None,
                 eval_reward: None,
                 plan_with_eval_reward: true,
             })
@@ -447,9 +490,22 @@ impl ExperimentFile {
         v
     }
 
-    /// The variant called `name`.
-    pub fn variant(&self, name: &str) -> Option<Variant> {
-        self.variants().into_iter().find(|v| v.name == name)
+    /// The variant names in order, each once (the table's columns).
+    pub fn variant_names(&self) -> Vec<String> {
+        let mut names: Vec<String> = Vec::new();
+        for v in self.variants() {
+            if !names.contains(&v.name) {
+                names.push(v.name);
+            }
+        }
+        names
+    }
+
+    /// The variant that makes `cell`: its name, covering its dataset.
+    pub fn variant_of(&self, cell: &Cell) -> Option<Variant> {
+        self.variants()
+            .into_iter()
+            .find(|v| v.name == cell.variant && v.covers(&cell.dataset))
     }
 
     /// The grid, in a fixed order: dataset, variant, swept value, seed.
@@ -460,7 +516,7 @@ impl ExperimentFile {
         };
         let mut cells = Vec::new();
         for d in &self.datasets {
-            for v in self.variants() {
+            for v in self.variants().into_iter().filter(|v| v.covers(&d.name)) {
                 for val in &values {
                     for &seed in &self.seeds {
                         let key = self
@@ -490,9 +546,12 @@ impl ExperimentFile {
 
     /// The training config of a cell: preset, defaults, variant overrides, swept value, seed.
     pub fn config_of(&self, cell: &Cell) -> Result<TrainConfig, String> {
-        let v = self
-            .variant(&cell.variant)
-            .ok_or_else(|| format!("{}: no variant '{}'", self.name, cell.variant))?;
+        let v = self.variant_of(cell).ok_or_else(|| {
+            format!(
+                "{}: no variant '{}' for dataset '{}'",
+                self.name, cell.variant, cell.dataset
+            )
+        })?;
         let mut sweep = toml::Table::new();
         if let (Some(s), Some(val)) = (&self.sweep, &cell.sweep_value)
             && s.key != "extrinsic"
@@ -625,7 +684,7 @@ impl ExperimentFile {
             .find(|d| d.name == cell.dataset)
             .and_then(|d| d.extrinsic.clone());
         let allowed = |n: &String| of_dataset.as_ref().is_none_or(|d| d.contains(n));
-        match self.variant(&cell.variant).and_then(|v| v.extrinsic) {
+        match self.variant_of(cell).and_then(|v| v.extrinsic) {
             Some(names) => names.into_iter().filter(allowed).collect(),
             None => self
                 .extrinsic

@@ -388,7 +388,7 @@ impl CellData {
 
 /// The evaluation settings of `cell` that shape its scores.
 pub(crate) fn eval_inputs(exp: &ExperimentFile, cell: &Cell) -> EvalInputs {
-    let variant = exp.variant(&cell.variant);
+    let variant = exp.variant_of(cell);
     EvalInputs {
         episodes: exp.eval.episodes,
         seed: exp.eval.seed,

@@ -228,7 +228,7 @@ pub fn report(exp: &ExperimentFile, out: &Path) -> Result<(Report, Vec<CellResul
             other_score_mean: other.map(|v| mean_std(&v).0),
         });
     }
-    let variants: Vec<String> = exp.variants().into_iter().map(|v| v.name).collect();
+    let variants = exp.variant_names();
     let mut md = format!(
         "# {}\n\n{}\n\nNormalised score, mean ± spread over seeds (episodes in brackets), and for \
          planners the mean MPPI effective sample size over N (ESS/N; 1: uniform weights); {} \

@@ -110,6 +110,83 @@ fn datasets_of_several_tasks_each_get_their_own_extrinsic_policies() {
     );
 }
 
+/// Two datasets, `l-mbop` at the preset's latent on `d` and at 24 on `w`: one column.
+const PER_DATASET_FILE: &str = r#"
+name = "t"
+seeds = [0]
+algos = ["mbop"]
+[[datasets]]
+name = "d"
+paths = ["x.hdf5"]
+[[datasets]]
+name = "w"
+paths = ["w.hdf5"]
+[[variants]]
+name = "l-mbop"
+algo = "l-mbop"
+datasets = ["d"]
+[[variants]]
+name = "l-mbop"
+algo = "l-mbop"
+datasets = ["w"]
+config = { latent = { latent_dim = 24 } }
+"#;
+
+#[test]
+fn variants_sharing_a_name_on_disjoint_datasets_set_a_config_per_dataset() {
+    let e = ExperimentFile::parse(PER_DATASET_FILE, "t.toml").expect("parses");
+    let ids: Vec<String> = e.cells().into_iter().map(|c| c.id).collect();
+    assert_eq!(
+        ids,
+        [
+            "d__mbop__seed0",
+            "d__l-mbop__seed0",
+            "w__mbop__seed0",
+            "w__l-mbop__seed0"
+        ]
+    );
+    assert_eq!(e.variant_names(), ["mbop", "l-mbop"]);
+    let latent = |id: &str| {
+        let c = e.cells().into_iter().find(|c| c.id == id).expect("cell");
+        e.config_of(&c).expect("config").latent.latent_dim
+    };
+    // `d`'s cell is the plain preset's: its inputs (and a kept result) stay as they were.
+    let plain = ExperimentFile::parse(
+        &PER_DATASET_FILE
+            .replace("algos = [\"mbop\"]", "algos = [\"mbop\", \"l-mbop\"]")
+            .split("[[variants]]")
+            .next()
+            .expect("head")
+            .to_string(),
+        "plain.toml",
+    )
+    .expect("parses");
+    let plain_d = plain
+        .cells()
+        .into_iter()
+        .find(|c| c.id == "d__l-mbop__seed0")
+        .expect("cell");
+    assert_eq!(
+        e.config_of(&e.cells()[1]).expect("config"),
+        plain.config_of(&plain_d).expect("config")
+    );
+    assert_eq!(
+        (latent("d__l-mbop__seed0"), latent("w__l-mbop__seed0")),
+        (9, 24)
+    );
+    // Overlapping lists (or one list and none), and a name no [[datasets]] defines.
+    let err = |text: String| ExperimentFile::parse(&text, "t.toml").expect_err("refused");
+    let e = err(PER_DATASET_FILE.replace("datasets = [\"w\"]", "datasets = [\"w\", \"d\"]"));
+    assert!(
+        e.contains("'l-mbop'") && e.contains("'d'") && e.contains("disjoint"),
+        "{e}"
+    );
+    let e = err(PER_DATASET_FILE.replace("datasets = [\"d\"]\n", ""));
+    assert!(e.contains("'l-mbop'") && e.contains("'w'"), "{e}");
+    let e = err(PER_DATASET_FILE.replace("datasets = [\"w\"]", "datasets = [\"walker\"]"));
+    assert!(e.contains("'walker'") && e.contains("[[datasets]]"), "{e}");
+}
+
 #[test]
 fn extrinsic_sweeps_give_each_cell_one_policy() {
     let f = FILE.replace(
