@@ -151,16 +151,10 @@ fn variants_sharing_a_name_on_disjoint_datasets_set_a_config_per_dataset() {
         e.config_of(&c).expect("config").latent.latent_dim
     };
     // `d`'s cell is the plain preset's: its inputs (and a kept result) stay as they were.
-    let plain = ExperimentFile::parse(
-        &PER_DATASET_FILE
-            .replace("algos = [\"mbop\"]", "algos = [\"mbop\", \"l-mbop\"]")
-            .split("[[variants]]")
-            .next()
-            .expect("head")
-            .to_string(),
-        "plain.toml",
-    )
-    .expect("parses");
+    let plain_text =
+        PER_DATASET_FILE.replace("algos = [\"mbop\"]", "algos = [\"mbop\", \"l-mbop\"]");
+    let head = plain_text.split("[[variants]]").next().expect("head");
+    let plain = ExperimentFile::parse(head, "plain.toml").expect("parses");
     let plain_d = plain
         .cells()
         .into_iter()
