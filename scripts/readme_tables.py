@@ -5,7 +5,8 @@ product or its tests). Each table stands between its markers, and only that text
   <!-- table1-20: experiments/results -->   ...   <!-- end -->
       Table I in the paper's 20 rows (5 tasks x 4 qualities) beside the paper's numbers, from
       experiments/results/{table1,table1_halfcheetah,table1_quadruped,table1_humanoid}/report.csv, with a column of
-      the paper's claims that each row supports so far.
+      the paper's claims that each row supports so far. A latent cell the files lack yet is taken
+      from the record experiments/results/latent9_rows (the presets' latent of 9), marked ‡.
   <!-- component-swap table: experiments/results/component_swap -->   ...   <!-- end -->
       The component-swap table (issue 13, item 7).
   <!-- extrinsic-beta table: experiments/results/extrinsic_beta -->   ...   <!-- end -->
@@ -100,6 +101,20 @@ def table1_20():
                 "seeds": int(r["seeds"]),
                 "ess": float(r["ess_fraction"]) if r["ess_fraction"] else None,
             }
+    # The latent rows at the presets' latent of 9 (experiments/latent9_rows.toml, a record): shown,
+    # marked, where the table's file (now at the rule's latent) has no such cell yet.
+    record = {
+        (ds, v): {
+            "mean": float(r["score_mean"]),
+            "spread": float(r["score_spread"]),
+            "seeds": int(r["seeds"]),
+            "ess": float(r["ess_fraction"]) if r["ess_fraction"] else None,
+            "record": True,
+        }
+        for (ds, v), r in groups("latent9_rows").items()
+    }
+    for k, r in record.items():
+        rows.setdefault(k, r)
     out = [
         "| dataset | task | BC | MBOP | MOPP | L-MBOP | MBOP-E | L-MBOP-E | the paper: BC / MBOP / "
         "MOPP / L-MBOP / MBOP-E / L-MBOP-E | claims (a) (b) (c) (d) |",
@@ -125,6 +140,8 @@ def table1_20():
                     s += " (2 seeds)"
                 if c["ess"] is not None:
                     s += f" [{c['ess']:.2f}]"
+                if c.get("record"):
+                    s += " ‡"
                 texts.append(s)
             paper = dict(zip(PAPER_ORDER, PAPER[(q, t)]))
             ptext = " / ".join("-" if paper[v] is None else f"{paper[v]:.1f}" for v in VARIANTS)
