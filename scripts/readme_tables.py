@@ -91,30 +91,26 @@ def compare(a, b):
     return "mean"
 
 
+def summary_of(r, **extra):
+    """A report.csv row as the table reads it."""
+    return {
+        "mean": float(r["score_mean"]),
+        "spread": float(r["score_spread"]),
+        "seeds": int(r["seeds"]),
+        "ess": float(r["ess_fraction"]) if r["ess_fraction"] else None,
+        **extra,
+    }
+
+
 def table1_20():
     rows = {}
     for exp in ["table1", "table1_halfcheetah", "table1_quadruped", "table1_humanoid"]:
         for (ds, v), r in groups(exp).items():
-            rows[(ds, v)] = {
-                "mean": float(r["score_mean"]),
-                "spread": float(r["score_spread"]),
-                "seeds": int(r["seeds"]),
-                "ess": float(r["ess_fraction"]) if r["ess_fraction"] else None,
-            }
+            rows[(ds, v)] = summary_of(r)
     # The latent rows at the presets' latent of 9 (experiments/latent9_rows.toml, a record): shown,
     # marked, where the table's file (now at the rule's latent) has no such cell yet.
-    record = {
-        (ds, v): {
-            "mean": float(r["score_mean"]),
-            "spread": float(r["score_spread"]),
-            "seeds": int(r["seeds"]),
-            "ess": float(r["ess_fraction"]) if r["ess_fraction"] else None,
-            "record": True,
-        }
-        for (ds, v), r in groups("latent9_rows").items()
-    }
-    for k, r in record.items():
-        rows.setdefault(k, r)
+    for k, r in groups("latent9_rows").items():
+        rows.setdefault(k, summary_of(r, record=True))
     out = [
         "| dataset | task | BC | MBOP | MOPP | L-MBOP | MBOP-E | L-MBOP-E | the paper: BC / MBOP / "
         "MOPP / L-MBOP / MBOP-E / L-MBOP-E | claims (a) (b) (c) (d) |",
