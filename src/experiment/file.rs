@@ -492,13 +492,7 @@ impl ExperimentFile {
 
     /// The variant names in order, each once (the table's columns).
     pub fn variant_names(&self) -> Vec<String> {
-        let mut names: Vec<String> = Vec::new();
-        for v in self.variants() {
-            if !names.contains(&v.name) {
-                names.push(v.name);
-            }
-        }
-        names
+        first_seen(self.variants().into_iter().map(|v| v.name))
     }
 
     /// The variant that makes `cell`: its name, covering its dataset.
@@ -716,4 +710,16 @@ impl ExperimentFile {
             .or_else(|| ds.meta.task.clone())
             .ok_or_else(|| format!("dataset '{}': its files name no task; set `task`", d.name))
     }
+}
+
+/// The distinct items in the order they first appear (the grid's order of rows). Quadratic,
+/// and fine for a grid's few dozen datasets; the items need no hash or order.
+pub(super) fn first_seen<T: PartialEq>(items: impl IntoIterator<Item = T>) -> Vec<T> {
+    let mut seen = Vec::new();
+    for item in items {
+        if !seen.contains(&item) {
+            seen.push(item);
+        }
+    }
+    seen
 }

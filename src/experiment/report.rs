@@ -6,6 +6,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use super::file::first_seen;
 use super::status::CellState;
 use super::{CellResult, ChangedCell, ExperimentFile, FigureKind, PickedExtrinsic};
 use crate::eval::trained::mean_std;
@@ -136,18 +137,6 @@ impl Report {
         }
         md
     }
-}
-
-/// The distinct items in the order they first appear (the grid's order of rows). Quadratic,
-/// and fine for a grid's few dozen datasets; the items need no hash or order.
-fn first_seen<T: PartialEq>(items: impl IntoIterator<Item = T>) -> Vec<T> {
-    let mut seen = Vec::new();
-    for item in items {
-        if !seen.contains(&item) {
-            seen.push(item);
-        }
-    }
-    seen
 }
 
 /// Reads the finished cells of `exp` under `out` and merges them.
