@@ -81,12 +81,13 @@ pub struct Report {
 impl Report {
     /// Seconds of training of the finished cells in the table, summed over the groups.
     pub fn train_secs(&self) -> f64 {
-        self.groups.iter().map(|g| g.train_secs).sum()
+        // A fold from +0.0: an empty sum of f64 is -0.0, which prints as "-0.00 h".
+        self.groups.iter().fold(0.0, |t, g| t + g.train_secs)
     }
 
     /// Seconds of evaluation of the finished cells in the table, summed over the groups.
     pub fn eval_secs(&self) -> f64 {
-        self.groups.iter().map(|g| g.eval_secs).sum()
+        self.groups.iter().fold(0.0, |t, g| t + g.eval_secs)
     }
 
     /// Where the training time went: a markdown table of minutes per stage and dataset, summed

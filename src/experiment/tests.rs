@@ -452,6 +452,27 @@ fn the_stage_minutes_table_has_rows_only_for_timed_datasets() {
     assert!(!t.contains("| old |") && !t.contains("-0.0"), "{t}");
 }
 
+/// A report with no finished cell sums its wall time to +0 ("0.00 h"), not to the empty f64
+/// sum's -0 ("-0.00 h").
+#[test]
+fn an_empty_report_has_zero_wall_time_not_minus_zero() {
+    let report = Report {
+        groups: Vec::new(),
+        finished: 0,
+        cells: 3,
+        picks: Vec::new(),
+        waiting: Vec::new(),
+        stage_timed: 0,
+        markdown: String::new(),
+        csv: String::new(),
+        stale: Vec::new(),
+    };
+    assert_eq!(
+        format!("{:.2} {:.2}", report.train_secs(), report.eval_secs()),
+        "0.00 0.00"
+    );
+}
+
 /// A run reads each dataset entry once: the second request is served without the file (the
 /// pick's measurement and up to three batches of cells ask for the same entry).
 #[test]
