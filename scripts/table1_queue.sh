@@ -8,8 +8,9 @@
 # and restored (save, restore), not queued.
 #
 #   scripts/table1_queue.sh restore            # committed results -> runs/$EXP (skipped cells)
-#   scripts/table1_queue.sh run LANE [LANES]   # run the pairs p with p % LANES == LANE (the DMC
-#                                              # tables remake their data first if it is missing)
+#   scripts/table1_queue.sh run LANE [LANES]   # run the pairs p with p % LANES == LANE, then
+#                                              # every other pair no lane holds (the DMC tables
+#                                              # remake their data first if it is missing)
 #   scripts/table1_queue.sh save               # runs/$EXP results -> experiments/results/$EXP,
 #                                              # with the table over them (report.md, report.csv)
 #
@@ -134,18 +135,28 @@ case "${1:-}" in
         ) 8> "runs/gen/$task.lock"
         ;;
     esac
-    for i in "${!PAIRS[@]}"; do
-      [ $((i % lanes)) -eq "$lane" ] || continue
+    # The lane's own share first, then the other lanes' pairs: a share whose cells are all
+    # current (ONLY_VARIANTS of a part of the table, say) finishes at once, and its lane then
+    # helps the others instead of idling. A pair runs under a lock (runs/$EXP.locks/), which a
+    # lane that finds it held skips; a killed lane's lock goes with its process.
+    order=()
+    for i in "${!PAIRS[@]}"; do [ $((i % lanes)) -eq "$lane" ] && order+=("$i"); done
+    for i in "${!PAIRS[@]}"; do [ $((i % lanes)) -eq "$lane" ] || order+=("$i"); done
+    mkdir -p "$OUT.locks"
+    for i in "${order[@]}"; do
       ds=${PAIRS[$i]%:*}
       seed=${PAIRS[$i]#*:}
       only=()
       for v in "${VARIANTS[@]}"; do only+=(--only "${ds}__${v}__seed${seed}"); done
-      echo "== $(date -u +%FT%TZ) $ds seed $seed"
-      # A kept cell whose inputs the file (or a preset) has changed since is measured again:
-      # the table is of the file as it is now (the kept copy is replaced at the save).
-      nice -n 19 "$BIN" experiment run "experiments/$EXP.toml" --out "$OUT" \
-        --cache runs/table1/cache --rerun-changed "${only[@]}"
-      save
+      (
+        flock -n 7 || { echo "== $(date -u +%FT%TZ) $ds seed $seed: another lane runs it"; exit 0; }
+        echo "== $(date -u +%FT%TZ) $ds seed $seed"
+        # A kept cell whose inputs the file (or a preset) has changed since is measured again:
+        # the table is of the file as it is now (the kept copy is replaced at the save).
+        nice -n 19 "$BIN" experiment run "experiments/$EXP.toml" --out "$OUT" \
+          --cache runs/table1/cache --rerun-changed "${only[@]}"
+        save
+      ) 7> "$OUT.locks/$ds-seed$seed.lock"
     done
     ;;
   *)
