@@ -7,6 +7,7 @@
 //! The runner knows nothing of recordings: a [`CellSink`] gets an observer per cell (the CLI
 //! passes the Rerun recorder of `viz/`).
 
+mod data_check;
 pub mod diff;
 pub mod extrinsic_score;
 mod file;
@@ -16,6 +17,7 @@ mod report;
 mod status;
 pub mod step_stats;
 
+pub use data_check::DataCheck;
 pub use file::{
     DatasetEntry, EvalSection, ExperimentFile, ExtrinsicEntry, ExtrinsicPick, FigureKind,
     PickedExtrinsic, ResolvedPicks, Sweep, Variant, path_safe,
@@ -545,7 +547,7 @@ pub(crate) fn resolve_picks_in(exp: &ExperimentFile, out: &Path) -> ResolvedPick
 /// A finished BC cell's score as the extrinsic pick reads it: none for a result made with
 /// other settings than the file's.
 pub(crate) fn pick_score(exp: &ExperimentFile, r: &CellResult) -> Option<f64> {
-    status::stale_keys(exp, r)
+    status::stale_keys(exp, r, None)
         .is_empty()
         .then_some(r.summary.mean_normalized_score)
 }

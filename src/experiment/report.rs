@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use super::file::first_seen;
 use super::status::CellState;
-use super::{CellResult, ChangedCell, ExperimentFile, FigureKind, PickedExtrinsic};
+use super::{CellResult, ChangedCell, DataCheck, ExperimentFile, FigureKind, PickedExtrinsic};
 use crate::eval::trained::mean_std;
 
 /// The cells of one (dataset, variant, swept value) over seeds.
@@ -140,11 +140,16 @@ impl Report {
     }
 }
 
-/// Reads the finished cells of `exp` under `out` and merges them.
-pub fn report(exp: &ExperimentFile, out: &Path) -> Result<(Report, Vec<CellResult>), String> {
+/// Reads the finished cells of `exp` under `out` and merges them; with `data`, a cell made on
+/// other data than the file's now is left out as stale (see [`super::cell_states`]).
+pub fn report(
+    exp: &ExperimentFile,
+    out: &Path,
+    data: Option<&DataCheck>,
+) -> Result<(Report, Vec<CellResult>), String> {
     // The extrinsic picks as the table's own BC cells decide them (a stale BC cell decides
     // nothing).
-    let (resolved, states) = super::status::cell_states(exp, out)?;
+    let (resolved, states) = super::status::cell_states(exp, out, data)?;
     let exp = &resolved.file;
     let cells = exp.cells();
     let mut results = Vec::new();

@@ -7,7 +7,7 @@ use std::path::Path;
 
 use serde::Serialize;
 
-use super::{Cell, CellResult, ExperimentFile, ResolvedPicks, read_result, result_path};
+use super::{Cell, CellResult, DataCheck, ExperimentFile, ResolvedPicks, read_result, result_path};
 
 /// One cell's state in an output folder.
 #[derive(Debug, Clone, PartialEq)]
@@ -75,9 +75,13 @@ impl<'a> CellLine<'a> {
 /// Every cell of `exp` in grid order with its state under `out`, and the file with the
 /// extrinsic picks the finished BC cells decide (the cells' configs are checked against it).
 /// A result that cannot be read is an error naming its file.
+///
+/// With `data` (the data the file names, as it reads now) a cell made on other data than that
+/// is stale too; without it only the file's settings are compared.
 pub fn cell_states(
     exp: &ExperimentFile,
     out: &Path,
+    data: Option<&DataCheck>,
 ) -> Result<(ResolvedPicks, Vec<(Cell, CellState)>), String> {
     // Each result is read once: the BC cells' decide the picks, then every cell's its state.
     // A cell's id, and so its result's path, does not depend on the picks.
@@ -88,8 +92,12 @@ pub fn cell_states(
             results.insert(c.id.clone(), read_result(&p).map_err(|e| e.to_string())?);
         }
     }
+    // A BC cell made on other data decides no pick, as one made with other settings.
     let resolved = super::resolve_picks_from(exp, out, &|c| {
-        results.get(&c.id).and_then(|r| super::pick_score(exp, r))
+        results
+            .get(&c.id)
+            .filter(|r| stale_keys(exp, r, data).is_empty())
+            .map(|r| r.summary.mean_normalized_score)
     });
     let mut states = Vec::new();
     for c in resolved.file.cells() {
@@ -99,7 +107,7 @@ pub fn cell_states(
                 if c.algo.extrinsic() && resolved.pending.iter().any(|(d, _)| d == &c.dataset) {
                     CellState::Waiting
                 } else {
-                    let changes = stale_keys(&resolved.file, &r);
+                    let changes = stale_keys(&resolved.file, &r, data);
                     if changes.is_empty() {
                         CellState::Finished(Box::new(r))
                     } else {
@@ -113,10 +121,14 @@ pub fn cell_states(
     Ok((resolved, states))
 }
 
-/// What differs between a result's stored inputs and the file's cell, as far as the file
-/// alone tells (config, evaluation settings, dataset and extrinsic names and paths; the data's
-/// fingerprint needs the data and is checked by `experiment run`).
-pub(crate) fn stale_keys(exp: &ExperimentFile, r: &CellResult) -> Vec<String> {
+/// What differs between a result's stored inputs and the file's cell: config, evaluation
+/// settings, dataset and extrinsic names and paths, and with `data` the data's fingerprint
+/// (`experiment run` checks it from the data it reads).
+pub(crate) fn stale_keys(
+    exp: &ExperimentFile,
+    r: &CellResult,
+    data: Option<&DataCheck>,
+) -> Vec<String> {
     let Some(stored) = &r.inputs else {
         return vec!["(the result was written before cells recorded their inputs)".into()];
     };
@@ -154,7 +166,7 @@ pub(crate) fn stale_keys(exp: &ExperimentFile, r: &CellResult) -> Vec<String> {
                 ext: &[(String, String)]| {
         serde_json::json!({"config": config, "eval": eval, "dataset": {"paths": paths}, "extrinsic": ext})
     };
-    crate::diff::differing_keys(
+    let mut changes = crate::diff::differing_keys(
         &pair(
             &stored.config,
             &stored.eval,
@@ -167,5 +179,9 @@ pub(crate) fn stale_keys(exp: &ExperimentFile, r: &CellResult) -> Vec<String> {
             &paths,
             &extrinsic,
         ),
-    )
+    );
+    if let Some(d) = data {
+        changes.extend(d.changes(exp, &r.cell, &stored.dataset));
+    }
+    changes
 }

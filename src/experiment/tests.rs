@@ -591,7 +591,7 @@ config = { planner = { extrinsic_beta = 0.5 } }
             "inputs": stored,
         }))
         .expect("a result");
-        status::stale_keys(&exp, &result)
+        status::stale_keys(&exp, &result, None)
     };
     // Measured before the key existed (no extrinsic_beta): the paper-mix variant's cell.
     assert_eq!(stale("l-mbop-e-paper-mix", None), Vec::<String>::new());
@@ -601,5 +601,80 @@ config = { planner = { extrinsic_beta = 0.5 } }
         1,
         "{:?}",
         stale("l-mbop-e", None)
+    );
+}
+
+/// With the data read (`DataCheck`), a finished cell made on other data than the file's now
+/// is stale, as `experiment run` finds it; without the data only the settings are compared,
+/// and an entry that cannot be read is named, not an error.
+#[test]
+fn a_cell_made_on_other_data_is_stale_when_the_data_is_read() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("x.hdf5");
+    let data = crate::dataset::tests::synthetic(&[3, 2]);
+    crate::dataset::write_d4rl(&data, &path).expect("write");
+    let exp = ExperimentFile::parse(FILE, "t.toml").expect("file");
+    let cell = exp
+        .cells()
+        .into_iter()
+        .find(|c| c.variant == "mbop")
+        .expect("an mbop cell");
+    let t = data.transitions();
+    let stored = CellInputs::new(
+        exp.config_of(&cell).expect("config"),
+        DatasetInputs {
+            name: "d".into(),
+            paths: vec!["x.hdf5".into()],
+            transitions: t.len(),
+            fingerprint: crate::algo::train::data_fingerprint(&t),
+        },
+        Vec::new(),
+        eval_inputs(&exp, &cell),
+    );
+    let result: CellResult = serde_json::from_value(serde_json::json!({
+        "cell": cell,
+        "summary": {"run": "r", "algo": "mbop", "task": "hopper", "episodes": [],
+            "mean_return": 0.0, "std_return": 0.0, "mean_normalized_score": 0.0,
+            "std_normalized_score": 0.0, "score_reference": "s", "wall_secs": 0.0,
+            "planning_ms_per_step": 0.0, "planning": null},
+        "converged_p_t": null,
+        "train_secs": 0.0,
+        "inputs": stored,
+    }))
+    .expect("a result");
+    let same = DataCheck::read(&exp, dir.path());
+    assert!(same.unread.is_empty(), "{:?}", same.unread);
+    assert_eq!(
+        status::stale_keys(&exp, &result, Some(&same)),
+        Vec::<String>::new()
+    );
+
+    // The data remade (another episode length): stale by fingerprint and count.
+    crate::dataset::write_d4rl(&crate::dataset::tests::synthetic(&[3, 3]), &path).expect("write");
+    let remade = DataCheck::read(&exp, dir.path());
+    let changes = status::stale_keys(&exp, &result, Some(&remade));
+    assert_eq!(changes.len(), 2, "{changes:?}");
+    assert!(
+        changes[0].starts_with("dataset.transitions: 5 -> 6"),
+        "{changes:?}"
+    );
+    assert!(
+        changes[1].starts_with("dataset.fingerprint: "),
+        "{changes:?}"
+    );
+    assert_eq!(
+        status::stale_keys(&exp, &result, None),
+        Vec::<String>::new()
+    );
+
+    // No data: the entry is named, and the cell judged by the settings alone.
+    std::fs::remove_file(&path).expect("remove");
+    let absent = DataCheck::read(&exp, dir.path());
+    assert_eq!(absent.unread.len(), 1);
+    assert_eq!(absent.unread[0].0, "d");
+    assert!(absent.unread[0].1.contains("x.hdf5"), "{:?}", absent.unread);
+    assert_eq!(
+        status::stale_keys(&exp, &result, Some(&absent)),
+        Vec::<String>::new()
     );
 }

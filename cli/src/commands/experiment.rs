@@ -13,8 +13,8 @@ use lmbope::algo::train::TrainEvent;
 use lmbope::eval::trained::EvalObserver;
 use lmbope::eval::{EpisodeResult, StepInfo};
 use lmbope::experiment::{
-    Cell, CellLine, CellResult, CellSink, CellState, ExperimentEvent, ExperimentFile, FigureKind,
-    Invocation, RunOptions, Shard, cell_states, report, run_experiment, slurm_script,
+    Cell, CellLine, CellResult, CellSink, CellState, DataCheck, ExperimentEvent, ExperimentFile,
+    FigureKind, Invocation, RunOptions, Shard, cell_states, report, run_experiment, slurm_script,
 };
 use lmbope::planner::StepReport;
 use lmbope_viz::{FigureView, Layout, Recorder};
@@ -117,6 +117,10 @@ pub struct CellsArgs {
     /// seed, and its state, score and changes) instead of the table.
     #[arg(long)]
     json: bool,
+    /// Compare the finished cells with the file's settings only, without reading the data to
+    /// check its fingerprint.
+    #[arg(long)]
+    no_data_check: bool,
 }
 
 /// Arguments of `experiment report`.
@@ -127,6 +131,45 @@ pub struct ReportArgs {
     /// The experiment file (default: the copy in OUT).
     #[arg(long)]
     file: Option<PathBuf>,
+    /// Compare the finished cells with the file's settings only, without reading the data to
+    /// check its fingerprint (a cell made on data remade since is then counted).
+    #[arg(long)]
+    no_data_check: bool,
+}
+
+/// The data a report or listing compares finished cells with (see [`DataCheck`]): read unless
+/// `skip`, with a warning for each entry whose files could not be read.
+fn data_check(exp: &ExperimentFile, file: &Path, skip: bool) -> Option<DataCheck> {
+    if skip {
+        return None;
+    }
+    let check = DataCheck::read(exp, &data_base(file));
+    for (name, why) in &check.unread {
+        eprintln!(
+            "lmbope: warning: dataset '{name}' not read ({why}): its cells are compared with \
+             the file's settings only, not with the data's fingerprint"
+        );
+    }
+    Some(check)
+}
+
+/// Where the dataset paths of `file` are relative to: the folder named in the header of the
+/// copy `experiment run` keeps in its output folder, or else the file's own folder.
+fn data_base(file: &Path) -> PathBuf {
+    let first = std::fs::read_to_string(file)
+        .ok()
+        .and_then(|t| t.lines().next().map(str::to_string))
+        .unwrap_or_default();
+    if first.starts_with("# copied from ")
+        && let Some(at) = first.rfind("(paths relative to ")
+        && let Some(base) = first[at + "(paths relative to ".len()..].strip_suffix(')')
+    {
+        return PathBuf::from(base);
+    }
+    file.parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."))
+        .to_path_buf()
 }
 
 /// Arguments of `experiment slurm`.
@@ -162,7 +205,8 @@ pub fn run(cmd: ExperimentCommand) -> Result<()> {
 fn list_cells(a: CellsArgs) -> Result<()> {
     let exp = ExperimentFile::read(&a.file).map_err(anyhow::Error::msg)?;
     let out = a.out.unwrap_or_else(|| default_out(&exp));
-    let (_, states) = cell_states(&exp, &out).map_err(anyhow::Error::msg)?;
+    let data = data_check(&exp, &a.file, a.no_data_check);
+    let (_, states) = cell_states(&exp, &out, data.as_ref()).map_err(anyhow::Error::msg)?;
     let mut counts: Vec<(&str, usize)> = CellState::NAMES.into_iter().map(|n| (n, 0)).collect();
     for (_, s) in &states {
         if let Some(c) = counts.iter_mut().find(|(n, _)| *n == s.name()) {
@@ -250,7 +294,9 @@ fn compare(a: CompareArgs) -> Result<()> {
     for (o, name) in a.outs.iter().zip(&names) {
         let file = o.join("experiment.toml");
         let exp = ExperimentFile::read(&file).map_err(anyhow::Error::msg)?;
-        let (rep, results) = report(&exp, o).map_err(anyhow::Error::msg)?;
+        // An overlay of folders: their cells are compared with their files' settings only
+        // (`experiment report` on a folder checks its data too).
+        let (rep, results) = report(&exp, o, None).map_err(anyhow::Error::msg)?;
         if !rep.stale.is_empty() {
             eprintln!(
                 "lmbope: warning: {}: {} stale cell(s) left out (see `experiment report`)",
@@ -750,7 +796,8 @@ fn make_report(a: ReportArgs) -> Result<()> {
         .clone()
         .unwrap_or_else(|| a.out.join("experiment.toml"));
     let exp = ExperimentFile::read(&file).map_err(anyhow::Error::msg)?;
-    let (rep, results) = report(&exp, &a.out).map_err(anyhow::Error::msg)?;
+    let data = data_check(&exp, &file, a.no_data_check);
+    let (rep, results) = report(&exp, &a.out, data.as_ref()).map_err(anyhow::Error::msg)?;
     if !rep.stale.is_empty() {
         eprintln!(
             "lmbope: warning: {} finished cell(s) left out of the report, made with other \
