@@ -580,18 +580,7 @@ config = { planner = { extrinsic_beta = 0.5 } }
             fingerprint: "e".into(),
         }];
         stored.eval = eval_inputs(&exp, &cell);
-        let result: CellResult = serde_json::from_value(serde_json::json!({
-            "cell": cell,
-            "summary": {"run": "r", "algo": "l-mbop-e", "task": "hopper", "episodes": [],
-                "mean_return": 0.0, "std_return": 0.0, "mean_normalized_score": 0.0,
-                "std_normalized_score": 0.0, "score_reference": "s", "wall_secs": 0.0,
-                "planning_ms_per_step": 0.0, "planning": null},
-            "converged_p_t": null,
-            "train_secs": 0.0,
-            "inputs": stored,
-        }))
-        .expect("a result");
-        status::stale_keys(&exp, &result, None)
+        status::stale_keys(&exp, &finished(&cell, "l-mbop-e", stored), None)
     };
     // Measured before the key existed (no extrinsic_beta): the paper-mix variant's cell.
     assert_eq!(stale("l-mbop-e-paper-mix", None), Vec::<String>::new());
@@ -631,17 +620,7 @@ fn a_cell_made_on_other_data_is_stale_when_the_data_is_read() {
         Vec::new(),
         eval_inputs(&exp, &cell),
     );
-    let result: CellResult = serde_json::from_value(serde_json::json!({
-        "cell": cell,
-        "summary": {"run": "r", "algo": "mbop", "task": "hopper", "episodes": [],
-            "mean_return": 0.0, "std_return": 0.0, "mean_normalized_score": 0.0,
-            "std_normalized_score": 0.0, "score_reference": "s", "wall_secs": 0.0,
-            "planning_ms_per_step": 0.0, "planning": null},
-        "converged_p_t": null,
-        "train_secs": 0.0,
-        "inputs": stored,
-    }))
-    .expect("a result");
+    let result = finished(&cell, "mbop", stored);
     let same = DataCheck::read(&exp, dir.path());
     assert!(same.unread.is_empty(), "{:?}", same.unread);
     assert_eq!(
@@ -677,4 +656,20 @@ fn a_cell_made_on_other_data_is_stale_when_the_data_is_read() {
         status::stale_keys(&exp, &result, Some(&absent)),
         Vec::<String>::new()
     );
+}
+
+/// A finished result of `cell` made from `inputs` (its scores zero): what the checks of stored
+/// inputs against a file read.
+fn finished(cell: &Cell, algo: &str, inputs: CellInputs) -> CellResult {
+    serde_json::from_value(serde_json::json!({
+        "cell": cell,
+        "summary": {"run": "r", "algo": algo, "task": "hopper", "episodes": [],
+            "mean_return": 0.0, "std_return": 0.0, "mean_normalized_score": 0.0,
+            "std_normalized_score": 0.0, "score_reference": "s", "wall_secs": 0.0,
+            "planning_ms_per_step": 0.0, "planning": null},
+        "converged_p_t": null,
+        "train_secs": 0.0,
+        "inputs": inputs,
+    }))
+    .expect("a result")
 }
