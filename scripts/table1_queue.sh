@@ -78,9 +78,11 @@ scores = os.path.join(src, "extrinsic")
 kept += [os.path.join("extrinsic", n)
          for n in (sorted(os.listdir(scores)) if os.path.isdir(scores) else [])
          if n.endswith(".json")]
+# Cells named in SKIP (space-separated ids) stay where they are.
+skip = set(os.environ.get("SKIP", "").split())
 for rel in kept:
     f = os.path.join(src, rel)
-    if not os.path.exists(f):
+    if not os.path.exists(f) or (rel.startswith("cells" + os.sep) and rel.split(os.sep)[1] in skip):
         continue
     with open(f) as fh:
         text = json.dumps(json.load(fh), separators=(",", ":")) + "\n"
@@ -102,7 +104,11 @@ save() { # the results, then the table over them (report.md, report.csv; report.
   mkdir -p "$KEEP"
   (
     flock 9
-    copy_results "$OUT" "$KEEP"
+    # A cell of runs/ made with other settings or data than the file's now (a leftover of an
+    # earlier preset, say) is not kept: the report would only name it as stale.
+    stale=$("$BIN" experiment cells "experiments/$EXP.toml" --out "$OUT" --state stale --json \
+      | python3 -c 'import json, sys; print(" ".join(json.loads(l)["id"] for l in sys.stdin if l.strip()))')
+    SKIP=$stale copy_results "$OUT" "$KEEP"
     "$BIN" experiment report "$KEEP" --file "experiments/$EXP.toml" > /dev/null
   ) 9> "$OUT.save.lock"
 }
