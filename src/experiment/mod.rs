@@ -540,14 +540,18 @@ pub(crate) fn resolve_picks_in(exp: &ExperimentFile, out: &Path) -> ResolvedPick
     resolve_picks_from(exp, out, &|c| {
         read_result(&result_path(out, c))
             .ok()
-            .and_then(|r| pick_score(exp, &r))
+            .and_then(|r| pick_score(exp, &r, None))
     })
 }
 
 /// A finished BC cell's score as the extrinsic pick reads it: none for a result made with
-/// other settings than the file's.
-pub(crate) fn pick_score(exp: &ExperimentFile, r: &CellResult) -> Option<f64> {
-    status::stale_keys(exp, r, None)
+/// other settings than the file's (or, with `data`, on other data).
+pub(crate) fn pick_score(
+    exp: &ExperimentFile,
+    r: &CellResult,
+    data: Option<&DataCheck>,
+) -> Option<f64> {
+    status::stale_keys(exp, r, data)
         .is_empty()
         .then_some(r.summary.mean_normalized_score)
 }

@@ -96,8 +96,7 @@ pub fn cell_states(
     let resolved = super::resolve_picks_from(exp, out, &|c| {
         results
             .get(&c.id)
-            .filter(|r| stale_keys(exp, r, data).is_empty())
-            .map(|r| r.summary.mean_normalized_score)
+            .and_then(|r| super::pick_score(exp, r, data))
     });
     let mut states = Vec::new();
     for c in resolved.file.cells() {
