@@ -153,6 +153,11 @@ fn data_check(exp: &ExperimentFile, file: &Path, skip: bool) -> Option<DataCheck
     Some(check)
 }
 
+/// The header of the copy of the experiment file that `experiment run` keeps in its output
+/// folder: `{COPY_HEADER}FILE{COPY_HEADER_BASE}BASE)`, BASE the folder its paths are relative to.
+const COPY_HEADER: &str = "# copied from ";
+const COPY_HEADER_BASE: &str = " (paths relative to ";
+
 /// Where the dataset paths of `file` are relative to: the folder named in the header of the
 /// copy `experiment run` keeps in its output folder, or else the file's own folder.
 fn data_base(file: &Path) -> PathBuf {
@@ -160,9 +165,9 @@ fn data_base(file: &Path) -> PathBuf {
         .ok()
         .and_then(|t| t.lines().next().map(str::to_string))
         .unwrap_or_default();
-    if first.starts_with("# copied from ")
-        && let Some(at) = first.rfind("(paths relative to ")
-        && let Some(base) = first[at + "(paths relative to ".len()..].strip_suffix(')')
+    if first.starts_with(COPY_HEADER)
+        && let Some(at) = first.rfind(COPY_HEADER_BASE)
+        && let Some(base) = first[at + COPY_HEADER_BASE.len()..].strip_suffix(')')
     {
         return PathBuf::from(base);
     }
@@ -615,7 +620,7 @@ fn run_cells(a: RunArgs) -> Result<()> {
         text
     };
     let text = format!(
-        "# copied from {} (paths relative to {})\n{text}",
+        "{COPY_HEADER}{}{COPY_HEADER_BASE}{})\n{text}",
         a.file.display(),
         abs_base.display()
     );
