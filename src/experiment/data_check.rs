@@ -7,7 +7,7 @@
 use std::collections::HashMap;
 use std::path::Path;
 
-use super::{Cell, ExperimentFile, size_of};
+use super::{Cell, ExperimentFile, data_print, size_of};
 
 /// The fingerprints of the data a file names, and the entries that could not be read.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -52,11 +52,10 @@ impl DataCheck {
                 if check.prints.contains_key(&key) {
                     continue;
                 }
-                let t = match size {
-                    Some(n) => ds.subsample(n, exp.data_seed).transitions(),
-                    None => ds.transitions(),
+                let print = match size {
+                    Some(n) => data_print(&ds.subsample(n, exp.data_seed)),
+                    None => data_print(&ds),
                 };
-                let print = (t.len(), crate::algo::train::data_fingerprint(&t));
                 check.prints.insert(key, print);
             }
         }

@@ -371,8 +371,7 @@ impl CellData {
                 d.cut.insert((c.dataset.clone(), n), cut);
             }
             if !d.prints.contains_key(&(c.dataset.clone(), size)) {
-                let t = d.get(&c.dataset, size)?.transitions();
-                let print = (t.len(), crate::algo::train::data_fingerprint(&t));
+                let print = data_print(d.get(&c.dataset, size)?);
                 d.prints.insert((c.dataset.clone(), size), print);
             }
         }
@@ -386,6 +385,13 @@ impl CellData {
         };
         ds.ok_or_else(|| ExperimentError::File(format!("no dataset '{name}'")))
     }
+}
+
+/// A dataset's transition count and fingerprint, as a cell's [`DatasetInputs`] stores them:
+/// the runner and [`DataCheck`] compare data through this one function.
+pub(crate) fn data_print(ds: &Dataset) -> (usize, String) {
+    let t = ds.transitions();
+    (t.len(), crate::algo::train::data_fingerprint(&t))
 }
 
 /// The evaluation settings of `cell` that shape its scores.

@@ -431,6 +431,9 @@ mod tests {
     #[test]
     fn gemm_forward_matches_burns_forward() {
         let dev = Default::default();
+        // Hold burn's process-wide generator while the weights are drawn (at their first use,
+        // the export), so that a seeded fit on another test thread is not disturbed.
+        let draws = crate::nn::seeded_fit::<CpuBackend>(&dev, 0);
         let mlp = MlpConfig {
             input: 11,
             hidden: vec![256, 256],
@@ -438,6 +441,7 @@ mod tests {
         }
         .init::<CpuBackend>(&dev);
         let infer = DenseMlp::from_named("net", &mlp.export("net")).expect("weights");
+        drop(draws);
         let n = 37;
         let x: Vec<f32> = (0..n * 11)
             .map(|i| ((i * 7919) % 113) as f32 / 50.0 - 1.0)

@@ -178,9 +178,14 @@ mod tests {
             hidden: vec![8, 8],
             output: 2,
         };
+        // Initial weights come from burn's process-wide generator: hold it, so that a seeded
+        // fit on another test thread does not see these draws among its own.
+        let draws = crate::nn::seeded_fit::<CpuBackend>(&dev, 0);
         let a: Mlp<CpuBackend> = cfg.init(&dev);
         let b: Mlp<CpuBackend> = cfg.init(&dev);
         let b = b.import("q", &a.export("q"), &dev).expect("import");
+        let exported = a.export("q");
+        drop(draws);
         let x = tensor2::<CpuBackend>(vec![0.1, -0.2, 0.3, 1.0, 0.5, -1.5], 2, 3, &dev);
         // Same weights; the transposed storage may change the summation order in the last bit.
         for (u, v) in to_vec(a.forward(x.clone()))
@@ -189,7 +194,6 @@ mod tests {
         {
             assert!((u - v).abs() < 1e-6, "{u} vs {v}");
         }
-        let t = a.export("q");
-        assert_eq!(t[0].shape, vec![8, 3], "PyTorch layout (out, in)");
+        assert_eq!(exported[0].shape, vec![8, 3], "PyTorch layout (out, in)");
     }
 }
