@@ -75,9 +75,9 @@ def one_step_errors(args, runs):
     return errors
 
 
-def choose(ensemble_h1, latents, threshold):
-    """latents: [(size, h1)] sorted by size -> (chosen size, why)."""
-    passing = [s for s, e in latents if e <= threshold * ensemble_h1]
+def choose(latents, threshold):
+    """latents: [(size, h1, within)] sorted by size -> (chosen size, why)."""
+    passing = [s for s, _, within in latents if within]
     if passing:
         return passing[0], f"the smallest size within {threshold}x the ensemble's error"
     best = min(latents, key=lambda x: x[1])[0]
@@ -119,7 +119,9 @@ def main():
 
     errors = one_step_errors(args, [ensemble, *latent_runs.values()])
     ens_h1, ens_hh = errors[ensemble]
-    chosen, why = choose(ens_h1, [(s, errors[r][0]) for s, r in latent_runs.items()],
+    # The threshold test once per size: the choice and choice.json read the same flag.
+    within = {s: errors[r][0] <= args.threshold * ens_h1 for s, r in latent_runs.items()}
+    chosen, why = choose([(s, errors[r][0], within[s]) for s, r in latent_runs.items()],
                          args.threshold)
     choice = {
         "dataset": args.dataset,
@@ -129,7 +131,7 @@ def main():
         "ensemble": {"run": ensemble, "state_mse_h1": ens_h1, "state_mse_h_last": ens_hh},
         "latents": [{"latent_dim": s, "run": r, "state_mse_h1": errors[r][0],
                      "state_mse_h_last": errors[r][1], "ratio": errors[r][0] / ens_h1,
-                     "within": errors[r][0] <= args.threshold * ens_h1}
+                     "within": within[s]}
                     for s, r in latent_runs.items()],
         "chosen": chosen,
         "why": why,
