@@ -7,6 +7,8 @@ product or its tests). Each table stands between its markers, and only that text
       experiments/results/{table1,table1_halfcheetah,table1_quadruped,table1_humanoid}/report.csv, with a column of
       the paper's claims that each row supports so far. A latent cell the files lack yet is taken
       from the record experiments/results/latent9_rows (the presets' latent of 9), marked ‡.
+  <!-- claims tally: experiments/results -->   ...   <!-- end -->
+      For each of those claims, the rows where it holds (yes, mean), fails and is not yet measured.
   <!-- component-swap table: experiments/results/component_swap -->   ...   <!-- end -->
       The component-swap table (issue 13, item 7).
   <!-- extrinsic-beta table: experiments/results/extrinsic_beta -->   ...   <!-- end -->
@@ -102,7 +104,16 @@ def summary_of(r, **extra):
     }
 
 
-def table1_20():
+CLAIMS = {
+    "a": "L-MBOP-E > the best of BC, MBOP and MOPP (Table I)",
+    "b": "L-MBOP > MBOP (V-B: the latent model helps)",
+    "c": "L-MBOP-E > L-MBOP (V-B: the extrinsic policy helps)",
+    "d": "L-MBOP-E > MBOP-E (V-B: the latent model helps the extrinsic arm too)",
+}
+
+
+def table1_cells():
+    """[(quality, task, {variant: summary or None}, {claim: verdict or None})] over the 20 rows."""
     rows = {}
     for exp in ["table1", "table1_halfcheetah", "table1_quadruped", "table1_humanoid"]:
         for (ds, v), r in groups(exp).items():
@@ -111,12 +122,7 @@ def table1_20():
     # marked, where the table's file (now at the rule's latent) has no such cell yet.
     for k, r in groups("latent9_rows").items():
         rows.setdefault(k, summary_of(r, record=True))
-    out = [
-        "| dataset | task | BC | MBOP | MOPP | L-MBOP | MBOP-E | L-MBOP-E | the paper: BC / MBOP / "
-        "MOPP / L-MBOP / MBOP-E / L-MBOP-E | claims (a) (b) (c) (d) |",
-        "|---" * 10 + "|",
-    ]
-    sym = {"yes": "yes", "mean": "mean", "no": "no", None: "-"}
+    out = []
     for q in QUALITIES:
         for t in TASKS:
             # The DMC files name their datasets by the short task (quadruped-random).
@@ -124,36 +130,69 @@ def table1_20():
             cell = {}
             for v in VARIANTS:
                 cell[v] = next((rows[(n, v)] for n in names if (n, v) in rows), None)
-            texts = []
-            for v in VARIANTS:
-                c = cell[v]
-                if c is None:
-                    texts.append("-")
-                    continue
-                s = f"{c['mean']:.1f}"
-                s += f" ± {c['spread']:.1f}" if c["seeds"] >= 2 else " (1 seed)"
-                if c["seeds"] == 2:
-                    s += " (2 seeds)"
-                if c["ess"] is not None:
-                    s += f" [{c['ess']:.2f}]"
-                if c.get("record"):
-                    s += " ‡"
-                texts.append(s)
-            paper = dict(zip(PAPER_ORDER, PAPER[(q, t)]))
-            ptext = " / ".join("-" if paper[v] is None else f"{paper[v]:.1f}" for v in VARIANTS)
             best_base = max(
                 (cell[v] for v in ["bc", "mbop", "mopp"] if cell[v] is not None),
                 key=lambda c: c["mean"],
                 default=None,
             )
             complete = all(cell[v] is not None for v in ["bc", "mbop", "mopp"])
-            claims = [
-                sym[compare(cell["l-mbop-e"], best_base if complete else None)],
-                sym[compare(cell["l-mbop"], cell["mbop"])],
-                sym[compare(cell["l-mbop-e"], cell["l-mbop"])],
-                sym[compare(cell["l-mbop-e"], cell["mbop-e"])],
-            ]
-            out.append(f"| {q} | {t} | " + " | ".join(texts) + f" | {ptext} | " + " ".join(claims) + " |")
+            claims = {
+                "a": compare(cell["l-mbop-e"], best_base if complete else None),
+                "b": compare(cell["l-mbop"], cell["mbop"]),
+                "c": compare(cell["l-mbop-e"], cell["l-mbop"]),
+                "d": compare(cell["l-mbop-e"], cell["mbop-e"]),
+            }
+            out.append((q, t, cell, claims))
+    return out
+
+
+def table1_20():
+    out = [
+        "| dataset | task | BC | MBOP | MOPP | L-MBOP | MBOP-E | L-MBOP-E | the paper: BC / MBOP / "
+        "MOPP / L-MBOP / MBOP-E / L-MBOP-E | claims (a) (b) (c) (d) |",
+        "|---" * 10 + "|",
+    ]
+    sym = {"yes": "yes", "mean": "mean", "no": "no", None: "-"}
+    for q, t, cell, claims in table1_cells():
+        texts = []
+        for v in VARIANTS:
+            c = cell[v]
+            if c is None:
+                texts.append("-")
+                continue
+            s = f"{c['mean']:.1f}"
+            s += f" ± {c['spread']:.1f}" if c["seeds"] >= 2 else " (1 seed)"
+            if c["seeds"] == 2:
+                s += " (2 seeds)"
+            if c["ess"] is not None:
+                s += f" [{c['ess']:.2f}]"
+            if c.get("record"):
+                s += " ‡"
+            texts.append(s)
+        paper = dict(zip(PAPER_ORDER, PAPER[(q, t)]))
+        ptext = " / ".join("-" if paper[v] is None else f"{paper[v]:.1f}" for v in VARIANTS)
+        verdicts = " ".join(sym[claims[k]] for k in "abcd")
+        out.append(f"| {q} | {t} | " + " | ".join(texts) + f" | {ptext} | {verdicts} |")
+    return "\n".join(out)
+
+
+def claims_tally():
+    """Per claim of Table I's last column: on how many of the 20 rows it holds beyond the
+    spreads, by the means only, or not, and on which rows ("-": rows still missing a cell)."""
+    rows = table1_cells()
+    out = [
+        "| claim | yes (beyond both spreads) | mean (by the means only) | no | not yet measured |",
+        "|---|---|---|---|---|",
+    ]
+    for k, text in CLAIMS.items():
+        by = collections.defaultdict(list)
+        for q, t, _, claims in rows:
+            by[claims[k]].append(f"{t}-{q}")
+        cells = []
+        for verdict in ["yes", "mean", "no", None]:
+            names = by[verdict]
+            cells.append(f"{len(names)}" + (f": {', '.join(names)}" if names and verdict else ""))
+        out.append(f"| ({k}) {text} | " + " | ".join(cells) + " |")
     return "\n".join(out)
 
 
@@ -266,6 +305,7 @@ def critic_sensitivity():
 
 TABLES = {
     "<!-- table1-20: experiments/results -->": table1_20,
+    "<!-- claims tally: experiments/results -->": claims_tally,
     "<!-- component-swap table: experiments/results/component_swap -->": component_swap,
     "<!-- extrinsic-beta table: experiments/results/extrinsic_beta -->": extrinsic_beta,
     "<!-- critic-sensitivity table: experiments/results/critic_sensitivity -->": critic_sensitivity,
