@@ -18,7 +18,7 @@ product or its tests). Each table stands between its markers, and only that text
     python3 scripts/readme_tables.py            # rewrites README.md in place
     python3 scripts/readme_tables.py --print    # prints the tables instead
 """
-import argparse, collections, csv, glob, json, os, re, sys
+import argparse, collections, csv, functools, glob, json, os, re, sys
 
 RESULTS = "experiments/results"
 # Our column order; the paper prints BC, MBOP, MOPP, L-MBOP-E, MBOP-E, L-MBOP.
@@ -112,8 +112,10 @@ CLAIMS = {
 }
 
 
+@functools.cache
 def table1_cells():
-    """[(quality, task, {variant: summary or None}, {claim: verdict or None})] over the 20 rows."""
+    """[(quality, task, {variant: summary or None}, {claim: verdict or None})] over the 20 rows
+    (read once: Table I and the claims tally both show them; neither changes them)."""
     rows = {}
     for exp in ["table1", "table1_halfcheetah", "table1_quadruped", "table1_humanoid"]:
         for (ds, v), r in groups(exp).items():
@@ -178,7 +180,8 @@ def table1_20():
 
 def claims_tally():
     """Per claim of Table I's last column: on how many of the 20 rows it holds beyond the
-    spreads, by the means only, or not, and on which rows ("-": rows still missing a cell)."""
+    spreads, by the means only, or not, and on which rows; rows still missing a cell are only
+    counted."""
     rows = table1_cells()
     out = [
         "| claim | yes (beyond both spreads) | mean (by the means only) | no | not yet measured |",
