@@ -712,6 +712,25 @@ fn changed_cells_are_refused_rerun_on_request_and_diffed() {
         result(&out)["summary"]["episodes"].as_array().map(Vec::len),
         Some(1)
     );
+    // A changed latent default: only the latent planner's cells changed (MBOP trains no
+    // latent model).
+    let text = std::fs::read_to_string(&file).expect("file");
+    let latent = "latent = { hidden = [16], max_epochs = 2 }";
+    assert!(text.contains(latent));
+    std::fs::write(
+        &file,
+        text.replace(latent, "latent = { hidden = [16], max_epochs = 3 }"),
+    )
+    .expect("write");
+    let e = crate::util::lmbope_err(&["experiment", "run", s(&file), "--out", s(&out)]);
+    assert!(
+        e.contains("4 finished cell(s)")
+            && e.contains("hmr__l-mbop-e__arms.sigma_m-0.5__seed0")
+            && !e.contains(cell)
+            && e.contains("config.latent.max_epochs: 2 -> 3"),
+        "{e}"
+    );
+    std::fs::write(&file, text).expect("write");
     // Two folders compared.
     let diff = lmbope_ok(&["experiment", "diff", s(&old), s(&out)]);
     assert!(

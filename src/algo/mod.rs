@@ -397,6 +397,22 @@ impl TrainConfig {
         c
     }
 
+    /// The config as `algo` reads it: the model section it never trains at its defaults (the
+    /// latent model but for the latent planners, the observation ensemble but for MBOP, MOPP
+    /// and MBOP-E; `bc` trains neither). Two configs whose forms here agree train the same
+    /// run, so that a shared layer's `latent` does not mark an MBOP cell as changed, nor its
+    /// `ensemble` an L-MBOP one.
+    pub fn as_read_by(&self, algo: Algo) -> Self {
+        let mut c = self.clone();
+        if !algo.latent() {
+            c.latent = LatentConfig::default();
+        }
+        if !algo.observation_model() {
+            c.ensemble = EnsembleConfig::default();
+        }
+        c
+    }
+
     /// The preset of `algo` with the keys of a TOML document laid over it (tables merge key
     /// by key), validated ([`Validate`]). Unknown keys are rejected with the list of valid
     /// ones; a value of the wrong type with its line and key.

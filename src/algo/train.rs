@@ -395,8 +395,14 @@ pub fn train_run(
             old.dataset_reference
                 .clone_from(&manifest.dataset_reference);
         }
-        if old != manifest {
-            let differ = crate::diff::differing_keys(&old, &manifest);
+        // The sections the algorithm never reads may differ (a run kept across a change of
+        // the latent default is still the same MBOP run).
+        let read = |m: &RunManifest| RunManifest {
+            config: m.config.as_read_by(m.algo),
+            ..m.clone()
+        };
+        if read(&old) != read(&manifest) {
+            let differ = crate::diff::differing_keys(&read(&old), &read(&manifest));
             return Err(RunError::Mismatch {
                 file: RunManifest::path(dir).display().to_string(),
                 detail: format!(

@@ -6,7 +6,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::algo::TrainConfig;
+use crate::algo::{Algo, TrainConfig};
 use crate::task::RewardOverride;
 
 /// A cell's dataset as it was trained on.
@@ -90,19 +90,33 @@ impl CellInputs {
         c
     }
 
-    /// The keys that differ from `now` (`config.planner.kappa: 3.0 -> 2.0`), the key itself
-    /// left out.
-    pub fn changes(&self, now: &Self) -> Vec<String> {
-        let strip = |c: &Self| Self {
+    /// The inputs as a cell of `algo` reads them: the config in its
+    /// [`TrainConfig::as_read_by`] form, no key (it hashes the config as stored).
+    fn as_read_by(&self, algo: Algo) -> Self {
+        Self {
+            config: self.config.as_read_by(algo),
             key: String::new(),
-            ..c.clone()
-        };
-        crate::diff::differing_keys(&strip(self), &strip(now))
+            ..self.clone()
+        }
+    }
+
+    /// Whether a cell of `algo` stored with these inputs is the cell `now` makes: equal but
+    /// for the sections `algo` never reads (a result kept across a change of the latent
+    /// default is still an MBOP cell's).
+    pub fn matches(&self, now: &Self, algo: Algo) -> bool {
+        self.as_read_by(algo) == now.as_read_by(algo)
+    }
+
+    /// The keys that differ from `now` (`config.planner.kappa: 3.0 -> 2.0`) in a cell of
+    /// `algo`, the key itself and the sections `algo` never reads left out.
+    pub fn changes(&self, now: &Self, algo: Algo) -> Vec<String> {
+        crate::diff::differing_keys(&self.as_read_by(algo), &now.as_read_by(algo))
     }
 
     /// Whether the trained run is still valid for `now`: only evaluation settings changed.
-    pub fn same_training(&self, now: &Self) -> bool {
-        self.config == now.config && self.dataset == now.dataset && self.extrinsic == now.extrinsic
+    pub fn same_training(&self, now: &Self, algo: Algo) -> bool {
+        let (a, b) = (self.as_read_by(algo), now.as_read_by(algo));
+        a.config == b.config && a.dataset == b.dataset && a.extrinsic == b.extrinsic
     }
 }
 

@@ -707,11 +707,11 @@ fn run_cells(
         }
         let old = read_result(&p)?;
         match &old.inputs {
-            Some(i) if i == now => {}
+            Some(i) if i.matches(now, cell.algo) => {}
             Some(i) => changed.push(ChangedCell {
                 cell: cell.id.clone(),
-                changes: i.changes(now),
-                retrain: !i.same_training(now),
+                changes: i.changes(now, cell.algo),
+                retrain: !i.same_training(now, cell.algo),
             }),
             None => changed.push(ChangedCell {
                 cell: cell.id.clone(),

@@ -132,7 +132,8 @@ pub(crate) fn stale_keys(
         return vec!["(the result was written before cells recorded their inputs)".into()];
     };
     let config = match exp.config_of(&r.cell) {
-        Ok(c) => super::inputs::canonical_config(c),
+        // Only what the cell's algorithm reads: a changed latent default leaves MBOP's alone.
+        Ok(c) => super::inputs::canonical_config(c).as_read_by(r.cell.algo),
         Err(e) => return vec![format!("(the file makes no config of this cell: {e})")],
     };
     let paths = exp
@@ -167,7 +168,7 @@ pub(crate) fn stale_keys(
     };
     let mut changes = crate::diff::differing_keys(
         &pair(
-            &stored.config,
+            &stored.config.as_read_by(r.cell.algo),
             &stored.eval,
             &stored.dataset.paths,
             &stored_ext,

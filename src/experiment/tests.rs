@@ -660,6 +660,75 @@ fn a_cell_made_on_other_data_is_stale_when_the_data_is_read() {
 
 /// A finished result of `cell` made from `inputs` (its scores zero): what the checks of stored
 /// inputs against a file read.
+/// A model section an algorithm never trains (the latent model of MBOP, the ensemble of
+/// L-MBOP-E) does not make its finished cells stale, in the runner's check or the report's;
+/// the section the algorithm trains does.
+#[test]
+fn a_section_the_algorithm_never_reads_does_not_make_its_cells_stale() {
+    let exp = ExperimentFile::parse(FILE, "t.toml").expect("file");
+    let cell_of = |algo: &str| {
+        exp.cells()
+            .into_iter()
+            .find(|c| c.variant == algo)
+            .expect("a cell")
+    };
+    let stored_with = |cell: &Cell, edit: &dyn Fn(&mut TrainConfig)| {
+        let mut config = exp.config_of(cell).expect("config");
+        edit(&mut config);
+        CellInputs::new(
+            config,
+            DatasetInputs {
+                name: "d".into(),
+                paths: vec!["x.hdf5".into()],
+                transitions: 10,
+                fingerprint: "f".into(),
+            },
+            exp.extrinsic_of(cell)
+                .into_iter()
+                .map(|n| ExtrinsicInputs {
+                    path: format!("{n}.safetensors"),
+                    name: n,
+                    fingerprint: "e".into(),
+                })
+                .collect(),
+            eval_inputs(&exp, cell),
+        )
+    };
+    let latent = |c: &mut TrainConfig| c.latent.latent_dim = 24;
+    let ensemble = |c: &mut TrainConfig| c.ensemble.heads = 7;
+    for (algo, unread, read) in [
+        (
+            "mbop",
+            &latent as &dyn Fn(&mut TrainConfig),
+            &ensemble as &dyn Fn(&mut TrainConfig),
+        ),
+        ("l-mbop-e", &ensemble, &latent),
+    ] {
+        let cell = cell_of(algo);
+        let now = stored_with(&cell, &|_| {});
+        let kept = stored_with(&cell, unread);
+        assert_ne!(kept.key, now.key, "the key hashes the config as stored");
+        assert!(kept.matches(&now, cell.algo), "{algo}");
+        assert!(kept.changes(&now, cell.algo).is_empty(), "{algo}");
+        assert!(kept.same_training(&now, cell.algo), "{algo}");
+        assert_eq!(
+            status::stale_keys(&exp, &finished(&cell, algo, kept), None),
+            Vec::<String>::new(),
+            "{algo}"
+        );
+        let changed = stored_with(&cell, read);
+        assert!(!changed.matches(&now, cell.algo), "{algo}");
+        assert!(!changed.same_training(&now, cell.algo), "{algo}");
+        let keys = changed.changes(&now, cell.algo);
+        assert_eq!(keys.len(), 1, "{algo}: {keys:?}");
+        assert_eq!(
+            status::stale_keys(&exp, &finished(&cell, algo, changed), None).len(),
+            1,
+            "{algo}"
+        );
+    }
+}
+
 fn finished(cell: &Cell, algo: &str, inputs: CellInputs) -> CellResult {
     serde_json::from_value(serde_json::json!({
         "cell": cell,

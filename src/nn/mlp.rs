@@ -183,9 +183,9 @@ mod tests {
         let draws = crate::nn::seeded_fit::<CpuBackend>(&dev, 0);
         let a: Mlp<CpuBackend> = cfg.init(&dev);
         let b: Mlp<CpuBackend> = cfg.init(&dev);
-        let b = b.import("q", &a.export("q"), &dev).expect("import");
-        let exported = a.export("q");
         drop(draws);
+        let exported = a.export("q");
+        let b = b.import("q", &exported, &dev).expect("import");
         let x = tensor2::<CpuBackend>(vec![0.1, -0.2, 0.3, 1.0, 0.5, -1.5], 2, 3, &dev);
         // Same weights; the transposed storage may change the summation order in the last bit.
         for (u, v) in to_vec(a.forward(x.clone()))
