@@ -165,6 +165,41 @@ fn every_variant_trains_saves_loads_and_plans_deterministically() {
     std::fs::write(&p, text.replace(checkpoint::LIBRARY_VERSION, "0.0.0-old")).expect("write");
     let e = LoadedRun::load(&bc_src).err().expect("refused").to_string();
     assert!(e.contains("run.json") && e.contains("0.0.0-old"), "{e}");
+    // A model section the algorithm never trains may differ: the run resumes as itself, nothing
+    // retrained; the section it trains may not.
+    let edit = |c: &mut TrainConfig, section: &str| match section {
+        "latent" => c.latent.latent_dim += 1,
+        _ => c.ensemble.heads += 1,
+    };
+    for (algo, unread, read) in [
+        (Algo::Mopp, "latent", "ensemble"),
+        (Algo::LMbopE, "ensemble", "latent"),
+    ] {
+        let dir = root.path().join(algo.name());
+        let mut inp = input(&ds, algo);
+        edit(&mut inp.config, unread);
+        let mut retrained = Vec::new();
+        train_run(&inp, &dir, &mut |e| {
+            if let train::TrainEvent::Done {
+                stage,
+                secs: Some(_),
+            } = e
+            {
+                retrained.push(stage.to_string());
+            }
+        })
+        .expect("resumes");
+        assert!(retrained.is_empty(), "{algo}: {retrained:?}");
+        let mut inp = input(&ds, algo);
+        edit(&mut inp.config, read);
+        let e = train_run(&inp, &dir, &mut |_| {})
+            .expect_err("refused")
+            .to_string();
+        assert!(
+            e.contains("another run") && e.contains(&format!("config.{read}.")),
+            "{algo}: {e}"
+        );
+    }
     // Another config in the same directory is refused before training.
     let ds2 = hopper_random(3, 20);
     let e = train_run(&input(&ds2, Algo::Bc), &root.path().join("bc"), &mut |_| {})
