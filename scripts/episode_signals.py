@@ -92,11 +92,12 @@ def main():
     for cell in cells:
         print(f"# {cell}")
         head = ["ep", "steps", "return", "p_t", "ESS"] + [f"p_t@{s}" for s in a.steps] \
-            + [f"R<={s}" for s in a.steps] + ["extrinsic steps"]
+            + [f"ESS@{s}" for s in a.steps] + [f"R<={s}" for s in a.steps] + ["extrinsic steps"]
         print(" | ".join(head))
         for r in (r for r in rows if r["cell"] == cell):
             cols = [str(r["episode"]), str(r["steps"]), f(r["return"], 1), f(r["mean_p_t"]),
                     f(r["mean_ess"], 1)] + [f(r["p_t_at"][s]) for s in a.steps] \
+                + [f(r["ess_at"][s], 1) for s in a.steps] \
                 + [f(r["reward_to"][s], 1) for s in a.steps] \
                 + [", ".join(f"{k} {v}" for k, v in r["extrinsic_steps"].items()) or "-"]
             print(" | ".join(cols))
