@@ -401,8 +401,9 @@ pub fn train_run(
             config: m.config.as_read_by(m.algo),
             ..m.clone()
         };
-        if read(&old) != read(&manifest) {
-            let differ = crate::diff::differing_keys(&read(&old), &read(&manifest));
+        let (old_read, now_read) = (read(&old), read(&manifest));
+        if old_read != now_read {
+            let differ = crate::diff::differing_keys(&old_read, &now_read);
             return Err(RunError::Mismatch {
                 file: RunManifest::path(dir).display().to_string(),
                 detail: format!(

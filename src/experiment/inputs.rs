@@ -115,8 +115,9 @@ impl CellInputs {
 
     /// Whether the trained run is still valid for `now`: only evaluation settings changed.
     pub fn same_training(&self, now: &Self, algo: Algo) -> bool {
-        let (a, b) = (self.as_read_by(algo), now.as_read_by(algo));
-        a.config == b.config && a.dataset == b.dataset && a.extrinsic == b.extrinsic
+        self.config.as_read_by(algo) == now.config.as_read_by(algo)
+            && self.dataset == now.dataset
+            && self.extrinsic == now.extrinsic
     }
 }
 

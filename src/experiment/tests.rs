@@ -658,8 +658,6 @@ fn a_cell_made_on_other_data_is_stale_when_the_data_is_read() {
     );
 }
 
-/// A finished result of `cell` made from `inputs` (its scores zero): what the checks of stored
-/// inputs against a file read.
 /// A model section an algorithm never trains (the latent model of MBOP, the ensemble of
 /// L-MBOP-E) does not make its finished cells stale, in the runner's check or the report's;
 /// the section the algorithm trains does.
@@ -729,6 +727,8 @@ fn a_section_the_algorithm_never_reads_does_not_make_its_cells_stale() {
     }
 }
 
+/// A finished result of `cell` made from `inputs` (its scores zero): what the checks of stored
+/// inputs against a file read.
 fn finished(cell: &Cell, algo: &str, inputs: CellInputs) -> CellResult {
     serde_json::from_value(serde_json::json!({
         "cell": cell,
