@@ -13,6 +13,10 @@ the two simulators there, so compare means over episodes and seeds, not episode 
     python -m venv .venv-peer && .venv-peer/bin/pip install d3rlpy==2.8.1 torch==2.5.1 h5py
     .venv-peer/bin/python scripts/bc_vs_d3rlpy.py ../shared/data/hopper/medium-expert.hdf5 \
         --ours runs/bc/medium-expert/default --episodes 10
+    # DMC (also: pip install mujoco==3.17.0 dm-control==1.0.50 safetensors)
+    .venv-peer/bin/python scripts/bc_vs_d3rlpy.py \
+        runs/gen/quadruped-walk/lmbope/quadruped-walk-medium-expert-v0 \
+        --ours runs/bc/quadruped-me --episodes 30 --ours-in-dmc
 
 d3rlpy runs with its defaults (deterministic policy, MSE, 2x256 MLP, Adam 1e-3, batch 100)
 for --steps gradient steps (20,000 as in the issue that asked for this); ours is `lmbope
