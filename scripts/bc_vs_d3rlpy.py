@@ -35,10 +35,15 @@ D4RL = {"hopper": (-20.272305, 3234.3), "walker2d": (1.629008, 4592.3),
 ENV = {"hopper": "Hopper-v5", "walker2d": "Walker2d-v5", "halfcheetah": "HalfCheetah-v5"}
 
 
+def minari_reference(folder):
+    """(task, R_min, R_max) from a Minari folder's metadata."""
+    meta = json.loads((folder / "data" / "metadata.json").read_text())
+    return meta["lmbope_task"], meta["ref_min_score"], meta["ref_max_score"]
+
+
 def minari_rows(folder):
     """(task, R_min, R_max, obs, act, rew, term, tout) of a Minari folder: each episode's
     observations lose their last row (the state after the last action)."""
-    meta = json.loads((folder / "data" / "metadata.json").read_text())
     obs, act, rew, term, tout = [], [], [], [], []
     with h5py.File(folder / "data" / "main_data.hdf5", "r") as f:
         for name in sorted(f, key=lambda n: int(n.split("_")[-1])):
@@ -52,8 +57,7 @@ def minari_rows(folder):
             term.append(te)
             tout.append(tr)
     cat = np.concatenate
-    return (meta["lmbope_task"], meta["ref_min_score"], meta["ref_max_score"], cat(obs),
-            cat(act), cat(rew), cat(term), cat(tout))
+    return (*minari_reference(folder), cat(obs), cat(act), cat(rew), cat(term), cat(tout))
 
 
 def dmc_scores(policy, task, lo, hi, episodes):
@@ -114,7 +118,7 @@ def ours_in_dmc(path, run, episodes):
     standardisation folded into the first layer, whose first act_dim outputs are the mean
     action, squashed by tanh where the run says so) scored in dm_control's suite, to tell the policy from the simulator."""
     from safetensors.numpy import load_file
-    task, lo, hi = minari_rows(path)[:3]
+    task, lo, hi = minari_reference(path)  # the rows are not needed here
     w = load_file(str(pathlib.Path(run) / "bc.safetensors"))
     layers = sorted({int(k.split(".")[1]) for k in w if k.split(".")[1].isdigit()})
     # bc.squash_mean: the net's first `tanh_outputs` outputs pass through tanh
