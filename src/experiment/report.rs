@@ -303,22 +303,35 @@ pub fn report(
     }
     // Which reference returns the scores stand on, per dataset (a DMC dataset's own, with
     // the task's beside them).
-    let mut references: Vec<(String, String)> = Vec::new();
+    // A second reference recorded without its returns (by a summary written before they were)
+    // is the same one as recorded with them: listed once, with them.
+    let mut references: Vec<Reference> = Vec::new();
     for r in &results {
         let s = &r.summary;
-        let primary = with_range(&s.score_reference, reference_range(s));
-        let text = match &s.other_normalization {
-            Some(o) => format!(
-                "{primary}; also by {} in report.csv",
-                with_range(&o.source, o.range)
-            ),
-            None => primary,
+        let entry = Reference {
+            dataset: r.cell.dataset.clone(),
+            primary: with_range(&s.score_reference, reference_range(s)),
+            other: s
+                .other_normalization
+                .as_ref()
+                .map(|o| (o.source.clone(), o.range)),
         };
-        let entry = (r.cell.dataset.clone(), text);
-        if !references.contains(&entry) {
-            references.push(entry);
-        }
+        entry.add_to(&mut references);
     }
+    let references: Vec<(String, String)> = references
+        .into_iter()
+        .map(|e| {
+            let text = match &e.other {
+                Some((source, range)) => format!(
+                    "{}; also by {} in report.csv",
+                    e.primary,
+                    with_range(source, *range)
+                ),
+                None => e.primary,
+            };
+            (e.dataset, text)
+        })
+        .collect();
     if !references.is_empty() {
         md.push_str("\nScores normalised with:\n\n");
         for (d, text) in &references {
@@ -375,6 +388,41 @@ pub fn report(
     ))
 }
 
+/// The reference returns one dataset's scores stand on, as report.md lists them.
+struct Reference {
+    dataset: String,
+    /// The primary reference with its returns.
+    primary: String,
+    /// The second reference's source and returns (None where a summary did not record them).
+    other: Option<(String, Option<(f64, f64)>)>,
+}
+
+impl Reference {
+    /// Whether `o` names the same references, a second one's returns missing in one of them
+    /// counting as equal.
+    fn same_as(&self, o: &Self) -> bool {
+        self.dataset == o.dataset
+            && self.primary == o.primary
+            && match (&self.other, &o.other) {
+                (None, None) => true,
+                (Some((a, ra)), Some((b, rb))) => {
+                    a == b && (ra.is_none() || rb.is_none() || ra == rb)
+                }
+                _ => false,
+            }
+    }
+
+    /// Adds the entry to `list` unless it is there; one there without the second reference's
+    /// returns is replaced by this one with them.
+    fn add_to(self, list: &mut Vec<Self>) {
+        match list.iter_mut().find(|e| e.same_as(&self)) {
+            Some(e) if e.other.as_ref().is_some_and(|(_, r)| r.is_none()) => *e = self,
+            Some(_) => {}
+            None => list.push(self),
+        }
+    }
+}
+
 /// The returns that score 0 and 100 in `s`: as recorded, or, in a summary written before they
 /// were, solved from two of its episodes with different returns (the score is linear in the
 /// return).
@@ -413,5 +461,36 @@ fn with_range(source: &str, range: Option<(f64, f64)>) -> String {
             sig(hi)
         ),
         None => source.to_string(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Reference;
+
+    fn entry(dataset: &str, other: Option<Option<(f64, f64)>>) -> Reference {
+        Reference {
+            dataset: dataset.into(),
+            primary: "metadata (0 = return 99.81, 100 = return 768.5)".into(),
+            other: other.map(|r| ("random mean / 1000".to_string(), r)),
+        }
+    }
+
+    #[test]
+    fn a_second_reference_without_its_returns_is_listed_once_with_them() {
+        let mut list = Vec::new();
+        entry("qme", Some(None)).add_to(&mut list);
+        entry("qme", Some(Some((99.81, 1000.0)))).add_to(&mut list);
+        entry("qme", Some(None)).add_to(&mut list);
+        assert_eq!(list.len(), 1);
+        assert_eq!(
+            list[0].other,
+            Some(("random mean / 1000".into(), Some((99.81, 1000.0))))
+        );
+        // Other returns, another dataset or no second reference: listed apart.
+        entry("qme", Some(Some((0.0, 1000.0)))).add_to(&mut list);
+        entry("qm", Some(Some((99.81, 1000.0)))).add_to(&mut list);
+        entry("qme", None).add_to(&mut list);
+        assert_eq!(list.len(), 4);
     }
 }
