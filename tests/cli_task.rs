@@ -174,6 +174,9 @@ fn a_closed_stdout_pipe_ends_the_output_quietly() {
         table.to_str().expect("utf-8 path"),
         "--out",
         nowhere.to_str().expect("utf-8 path"),
+        // Without the data (no ../shared/data) its warnings would be on stderr: not this
+        // test's matter.
+        "--no-data-check",
     ];
     for args in [
         &["task", "list"][..],
