@@ -290,6 +290,20 @@ fn experiment_runs_resumes_shards_and_records() {
     }
     let old = lmbope_ok(&["experiment", "report", s(&reuse)]);
     assert!(old.contains(range), "{old}");
+    // A result kept without its recording: the report says which cell has no tab.
+    let (unrecorded, _) = &want[0];
+    std::fs::remove_file(reuse.join("cells").join(unrecorded).join("recording.rrd"))
+        .expect("the cell was recorded");
+    let err = crate::util::lmbope(&["experiment", "report", s(&reuse)]);
+    let err = String::from_utf8_lossy(&err.stderr);
+    assert!(
+        err.contains(&format!(
+            "1 of {} finished cell(s) have no recording.rrd (kept without it), so report.rrd \
+             has no tab for them: {unrecorded}\n",
+            want.len()
+        )),
+        "{err}"
+    );
     // Each group's wall times: every group evaluated, and the run trained (cells that differ
     // from a trained one only in planning settings train nothing).
     let (mut trained, mut groups) = (0.0, 0);

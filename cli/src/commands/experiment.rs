@@ -919,6 +919,23 @@ fn make_report(a: ReportArgs) -> Result<()> {
         a.out.join("report.csv").display(),
         path.display()
     );
+    // A result kept without its recording (copied from another machine, or run with
+    // --no-record) has no tab in report.rrd: say which, so that a missing tab is not a mystery.
+    let unrecorded: Vec<&str> = results
+        .iter()
+        .map(|r| r.cell.id.as_str())
+        .filter(|id| !recordings.iter().any(|(r, _)| r == id))
+        .collect();
+    if !unrecorded.is_empty() {
+        eprintln!(
+            "lmbope: {} of {} finished cell(s) have no recording.rrd (kept without it), so \
+             report.rrd has no tab for them: {}{}",
+            unrecorded.len(),
+            results.len(),
+            unrecorded[..unrecorded.len().min(5)].join(", "),
+            if unrecorded.len() > 5 { ", ..." } else { "" }
+        );
+    }
     // Wall times vary from run to run, so they stay out of the table (and the CSV has them
     // per group).
     eprintln!(
