@@ -318,24 +318,10 @@ pub fn report(
         };
         entry.add_to(&mut references);
     }
-    let references: Vec<(String, String)> = references
-        .into_iter()
-        .map(|e| {
-            let text = match &e.other {
-                Some((source, range)) => format!(
-                    "{}; also by {} in report.csv",
-                    e.primary,
-                    with_range(source, *range)
-                ),
-                None => e.primary,
-            };
-            (e.dataset, text)
-        })
-        .collect();
     if !references.is_empty() {
         md.push_str("\nScores normalised with:\n\n");
-        for (d, text) in &references {
-            md.push_str(&format!("- {d}: {text}\n"));
+        for e in &references {
+            md.push_str(&e.line());
         }
     }
     if !stale.is_empty() {
@@ -410,6 +396,19 @@ impl Reference {
                 }
                 _ => false,
             }
+    }
+
+    /// `- DATASET: PRIMARY[; also by OTHER in report.csv]`, a line of report.md.
+    fn line(&self) -> String {
+        match &self.other {
+            Some((source, range)) => format!(
+                "- {}: {}; also by {} in report.csv\n",
+                self.dataset,
+                self.primary,
+                with_range(source, *range)
+            ),
+            None => format!("- {}: {}\n", self.dataset, self.primary),
+        }
     }
 
     /// Adds the entry to `list` unless it is there; one there without the second reference's

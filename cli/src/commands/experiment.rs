@@ -823,14 +823,15 @@ fn make_report(a: ReportArgs) -> Result<()> {
     lmbope::algo::checkpoint::write_atomic(&a.out.join("report.csv"), rep.csv.as_bytes())?;
     let figure = exp.name.clone();
     let (axis, xs) = exp.sweep_axis();
-    let recordings: Vec<(String, PathBuf)> = results
+    // A result kept without its recording (copied from another machine, or run with
+    // --no-record) has no tab in report.rrd; those are named below.
+    let (recordings, unrecorded): (Vec<(String, PathBuf)>, Vec<_>) = results
         .iter()
         .map(|r| {
             let f = a.out.join("cells").join(&r.cell.id).join("recording.rrd");
             (r.cell.id.clone(), f)
         })
-        .filter(|(_, f)| f.exists())
-        .collect();
+        .partition(|(_, f)| f.exists());
     let layout = Layout {
         figures: match exp.figure {
             FigureKind::Table => vec![],
@@ -919,14 +920,9 @@ fn make_report(a: ReportArgs) -> Result<()> {
         a.out.join("report.csv").display(),
         path.display()
     );
-    // A result kept without its recording (copied from another machine, or run with
-    // --no-record) has no tab in report.rrd: say which, so that a missing tab is not a mystery.
-    let unrecorded: Vec<&str> = results
-        .iter()
-        .map(|r| r.cell.id.as_str())
-        .filter(|id| !recordings.iter().any(|(r, _)| r == id))
-        .collect();
+    // Say which cells have no tab, so that a missing one is not a mystery.
     if !unrecorded.is_empty() {
+        let unrecorded: Vec<&str> = unrecorded.iter().map(|(id, _)| id.as_str()).collect();
         eprintln!(
             "lmbope: {} of {} finished cell(s) have no recording.rrd (kept without it), so \
              report.rrd has no tab for them: {}{}",
