@@ -120,6 +120,15 @@ fn entities(rrd: &Path) -> Option<serde_json::Value> {
     Some(serde_json::from_slice(&out.stdout).expect("json"))
 }
 
+/// The number of episodes in a cell's result.json.
+fn r_episodes(out: &Path, id: &str) -> u64 {
+    let r: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("cells").join(id).join("result.json")).expect("result"),
+    )
+    .expect("json");
+    r["summary"]["episodes"].as_array().expect("episodes").len() as u64
+}
+
 #[test]
 fn experiment_runs_resumes_shards_and_records() {
     let t = tempfile::tempdir().expect("tmp");
@@ -290,7 +299,8 @@ fn experiment_runs_resumes_shards_and_records() {
     }
     let old = lmbope_ok(&["experiment", "report", s(&reuse)]);
     assert!(old.contains(range), "{old}");
-    // A result kept without its recording: the report says which cell has no tab.
+    // A result kept without its recording: its tab in report.rrd is drawn from result.json
+    // (a note, scores per episode, per-step bands over episodes), and the report names it.
     let (unrecorded, _) = &want[0];
     std::fs::remove_file(reuse.join("cells").join(unrecorded).join("recording.rrd"))
         .expect("the cell was recorded");
@@ -298,12 +308,38 @@ fn experiment_runs_resumes_shards_and_records() {
     let err = String::from_utf8_lossy(&err.stderr);
     assert!(
         err.contains(&format!(
-            "1 of {} finished cell(s) have no recording.rrd (kept without it), so report.rrd \
-             has no tab for them: {unrecorded}\n",
+            "1 of {} finished cell(s) have no recording.rrd (kept without it): their tabs in \
+             report.rrd show what result.json holds",
             want.len()
-        )),
+        )) && err.contains(&format!("PCA maps: {unrecorded}\n")),
         "{err}"
     );
+    if let Some(e) = entities(&reuse.join("report.rrd")) {
+        let e = &e["entities"];
+        let rows = |suffix: &str| e[&format!("/cells/{unrecorded}/{suffix}")].as_u64();
+        for band in [
+            "bandit/p_t",
+            "ess",
+            "arm_return/bc",
+            "arm_return/extrinsic_0",
+        ] {
+            for part in ["mean", "upper", "lower"] {
+                assert!(
+                    rows(&format!("{band}/{part}")).is_some_and(|n| n > 0),
+                    "{band}: {e}"
+                );
+            }
+        }
+        assert_eq!(rows("note"), Some(1), "{e}");
+        // One score per episode, as the recording logged them.
+        let episodes = r_episodes(&reuse, unrecorded);
+        assert_eq!(rows("scores/return"), Some(episodes), "{e}");
+        assert_eq!(rows("bandit/p_t/episode_0"), None, "no traces: {e}");
+        // The other cell keeps its recording's traces.
+        let (recorded, _) = &want[1];
+        let path = format!("/cells/{recorded}/bandit/p_t/episode_0");
+        assert!(e[&path].as_u64().is_some_and(|n| n > 0), "{path}: {e}");
+    }
     // Each group's wall times: every group evaluated, and the run trained (cells that differ
     // from a trained one only in planning settings train nothing).
     let (mut trained, mut groups) = (0.0, 0);

@@ -14,6 +14,8 @@
 //! | `cells/<cell>/reward/episode_<i>`, `cells/<cell>/return/episode_<i>` | Scalars [step] | reward, running episode return |
 //! | `cells/<cell>/scores/return`, `.../normalized_score` | Scalars [episode] | per episode |
 //! | `cells/<cell>/training/<stage>/{train,validation}` | Scalars [train_<stage>] | loss per epoch (FQE: per logged gradient step), streamed while the stage trains |
+//! | `cells/<cell>/note` | TextDocument (static, markdown) | a cell kept without its recording: what its tab shows and where it came from |
+//! | `cells/<cell>/{bandit/p_t,ess,arm_return/<arm>}/{mean,upper,lower}` | Scalars [step] | such a cell: mean +- spread over its episodes, from its result |
 //! | `cells/<cell>/pca/latent`, `cells/<cell>/pca/observation` | Points2D (static) | visited states, red where the extrinsic arm's rollouts had the higher mean return |
 //! | `figures/<figure>/<series>/{mean,upper,lower}` | Scalars [swept value] | score against the swept value (on a sequence timeline named after the swept key), mean +- spread over seeds |
 //! | `figures/<figure>/heatmap` | Boxes2D (static) | one labelled cell per (row, column) |
@@ -30,6 +32,7 @@ use std::sync::Mutex;
 use lmbope::eval::pca::Pca;
 use lmbope::eval::trained::EvalObserver;
 use lmbope::eval::{EpisodeResult, StepInfo};
+use lmbope::experiment::step_stats::StepStats;
 use lmbope::planner::StepReport;
 use rerun::RecordingStream;
 
@@ -76,11 +79,22 @@ pub struct Layout {
     pub figures: Vec<(String, FigureView)>,
     /// Tables (under `tables/`).
     pub tables: Vec<String>,
-    /// Cells whose planner time series and PCA maps get views.
-    pub cells: Vec<String>,
+    /// One tab per cell, in this order.
+    pub cells: Vec<CellTab>,
     /// Summary views, (title, entity origin), in one tab: the per-step mean and spread of
     /// planner signals over episodes and seeds, overlaid across groups or experiments.
     pub summaries: Vec<(String, String)>,
+}
+
+/// A cell's tab: what its entities under `cells/<id>` hold decides its views.
+#[derive(Debug, Clone, PartialEq)]
+pub enum CellTab {
+    /// Logged while the cell ran ([`Recorder::log_step`] and the rest): per-episode planner
+    /// traces, training losses and PCA maps.
+    Recorded(String),
+    /// Drawn from a finished result kept without its recording ([`Recorder::log_kept_cell`]):
+    /// a note (with the per-episode scores) and per-step bands over episodes.
+    Kept(String),
 }
 
 /// States of one cell kept for its PCA maps.
@@ -148,7 +162,10 @@ fn blueprint(layout: &Layout) -> rerun::blueprint::Blueprint {
                 .into(),
         );
     }
-    for c in &layout.cells {
+    for tab in &layout.cells {
+        let c = match tab {
+            CellTab::Recorded(c) | CellTab::Kept(c) => c,
+        };
         let series = |title: &str, sub: &str| {
             ContainerLike::from(
                 TimeSeriesView::new(title)
@@ -163,8 +180,8 @@ fn blueprint(layout: &Layout) -> rerun::blueprint::Blueprint {
                     .with_contents(["$origin/**"]),
             )
         };
-        tabs.push(
-            Grid::new(vec![
+        let views = match tab {
+            CellTab::Recorded(_) => vec![
                 series("p_t and P(x_b >= x_c)", "bandit"),
                 series("mean rollout return per arm", "arm_return"),
                 series("episode return", "return"),
@@ -173,10 +190,18 @@ fn blueprint(layout: &Layout) -> rerun::blueprint::Blueprint {
                 series("training losses (timeline train_<stage>)", "training"),
                 map("PCA of latent states", "pca/latent"),
                 map("PCA of observations", "pca/observation"),
-            ])
-            .with_name(c.as_str())
-            .into(),
-        );
+            ],
+            CellTab::Kept(_) => vec![
+                ContainerLike::from(
+                    TextDocumentView::new("kept without its recording")
+                        .with_origin(format!("cells/{c}/note")),
+                ),
+                series("p_t, mean ± spread over episodes", "bandit"),
+                series("mean rollout return per arm, over episodes", "arm_return"),
+                series("MPPI effective sample size, over episodes", "ess"),
+            ],
+        };
+        tabs.push(Grid::new(views).with_name(c.as_str()).into());
     }
     let bp = Blueprint::new(Tabs::new(tabs)).with_auto_views(false);
     match layout.figures.iter().find_map(|(_, v)| match v {
@@ -309,6 +334,53 @@ impl Recorder {
             r.normalized_score,
         );
         let _ = self.rec.flush_blocking();
+    }
+
+    /// A finished cell kept without its recording, from what its result holds: `note`
+    /// (markdown) at `cells/<cell>/note`, each episode's scores as [`Self::log_episode`] logs
+    /// them, and each planner signal's per-step mean and spread over the episodes as a band
+    /// beside where the recording has one line per episode (`cells/<cell>/bandit/p_t/mean`,
+    /// `.../ess/mean`, `.../arm_return/<arm>/mean`, with `upper` and `lower`).
+    pub fn log_kept_cell(
+        &self,
+        cell: &str,
+        note: &str,
+        episodes: &[EpisodeResult],
+        stats: Option<&StepStats>,
+    ) {
+        let _ = self.rec.log_static(
+            format!("cells/{cell}/note"),
+            &rerun::TextDocument::new(note).with_media_type(rerun::MediaType::markdown()),
+        );
+        for (i, e) in episodes.iter().enumerate() {
+            self.log_episode(cell, i, e);
+        }
+        self.rec.reset_time();
+        for (signal, m) in stats.map(|s| &s.signals).into_iter().flatten() {
+            // Signal names are the recording's entity names, except p_t's (under `bandit`).
+            let sub = if signal == "p_t" {
+                "bandit/p_t"
+            } else {
+                signal.as_str()
+            };
+            let points: Vec<(i64, f64, f64)> = m
+                .mean_std()
+                .into_iter()
+                .map(|(step, mean, sd)| (step as i64, mean, sd))
+                .collect();
+            self.log_band(
+                &format!("cells/{cell}/{sub}"),
+                "step",
+                &format!("{signal} over {} episodes", episodes.len()),
+                &points,
+                // The extrinsic arms in the PCA maps' red, the rest in their blue.
+                if signal.starts_with("arm_return/extrinsic") {
+                    [220, 40, 40]
+                } else {
+                    [40, 90, 220]
+                },
+            );
+        }
     }
 
     /// PCA maps of the states `cell` visited so far (Fig. 4a/4b); returns the number of states.

@@ -542,7 +542,7 @@ fn record(a: RecordArgs) -> Result<()> {
         let layout = lmbope_viz::Layout {
             figures: vec![],
             tables: vec![],
-            cells: vec!["bench".into()],
+            cells: vec![lmbope_viz::CellTab::Recorded("bench".into())],
             summaries: vec![],
         };
         let rec = lmbope_viz::Recorder::create(

@@ -17,7 +17,7 @@ use lmbope::experiment::{
     FigureKind, Invocation, RunOptions, Shard, cell_states, report, run_experiment, slurm_script,
 };
 use lmbope::planner::StepReport;
-use lmbope_viz::{FigureView, Layout, Recorder};
+use lmbope_viz::{CellTab, FigureView, Layout, Recorder};
 
 /// Experiment subcommands.
 #[derive(Subcommand)]
@@ -471,7 +471,7 @@ impl RerunSink {
         let layout = Layout {
             figures: vec![],
             tables: vec![],
-            cells: vec![cell.id.clone()],
+            cells: vec![CellTab::Recorded(cell.id.clone())],
             summaries: vec![],
         };
         match Recorder::create(&dir.join("recording.rrd"), &self.app, &layout) {
@@ -744,6 +744,72 @@ fn summary_views() -> Vec<(String, String)> {
     ]
 }
 
+/// Where a finished cell's recording is, when it was kept.
+fn recording_of(out: &Path, r: &CellResult) -> PathBuf {
+    out.join("cells").join(&r.cell.id).join("recording.rrd")
+}
+
+/// The note in the tab of a cell kept without its recording: what the tab shows, what made
+/// the result, and how to get the recording back.
+fn kept_cell_note(r: &CellResult) -> String {
+    let s = &r.summary;
+    let mut md = format!(
+        "# {}\n\nThis cell's `recording.rrd` was not kept (the result was copied from another \
+         machine, or run with `--no-record`), so this tab shows what its `result.json` \
+         holds: the score of each episode (below) and, on timeline `step`, the mean and \
+         spread over its {} episodes of p_t, the MPPI effective sample size and each \
+         arm's mean rollout return. Step traces, training curves and PCA maps were only in the \
+         recording: `lmbope experiment run` of the same file into another folder, with this \
+         one's stage cache, makes them again.\n\n\
+         | | |\n|---|---|\n| normalised score | {:.1} ± {:.1} ({}) |\n| return | {:.1} ± {:.1} |\n",
+        r.cell.id,
+        s.episodes.len(),
+        s.mean_normalized_score,
+        s.std_normalized_score,
+        s.score_reference,
+        s.mean_return,
+        s.std_return,
+    );
+    if let Some(p) = &s.planning {
+        md.push_str(&format!(
+            "| ESS / N, mean p_t | {:.2}, {:.2} |\n",
+            p.mean_ess_fraction, p.mean_p_t
+        ));
+    }
+    md.push_str(&format!("| training | {:.0} s |\n", r.train_secs));
+    if let Some(p) = &r.provenance {
+        md.push_str(&format!(
+            "| made by | lmbope {}{} on {} ({}), {} to {} |\n",
+            p.git_commit,
+            if p.git_dirty == Some(true) {
+                " (dirty)"
+            } else {
+                ""
+            },
+            p.host,
+            p.cpu.as_deref().unwrap_or("cpu not recorded"),
+            p.started,
+            p.finished
+        ));
+    }
+    md.push_str("\n| episode | seed | return | normalised score | steps | ended by |\n|---|---|---|---|---|---|\n");
+    for (i, e) in s.episodes.iter().enumerate() {
+        md.push_str(&format!(
+            "| {i} | {} | {:.1} | {:.1} | {} | {} |\n",
+            e.seed,
+            e.episode_return,
+            e.normalized_score,
+            e.steps,
+            if e.terminated {
+                "termination"
+            } else {
+                "time limit"
+            }
+        ));
+    }
+    md
+}
+
 /// A group's name in entity paths: `dataset_variant[_value]`, path-safe.
 fn group_label(g: &lmbope::experiment::Group) -> String {
     let mut s = format!("{}_{}", g.dataset, g.variant);
@@ -824,14 +890,18 @@ fn make_report(a: ReportArgs) -> Result<()> {
     let figure = exp.name.clone();
     let (axis, xs) = exp.sweep_axis();
     // A result kept without its recording (copied from another machine, or run with
-    // --no-record) has no tab in report.rrd; those are named below.
-    let (recordings, unrecorded): (Vec<(String, PathBuf)>, Vec<_>) = results
+    // --no-record) gets a tab drawn from what result.json holds; those are named below.
+    let tabs: Vec<(CellTab, &CellResult)> = results
         .iter()
         .map(|r| {
-            let f = a.out.join("cells").join(&r.cell.id).join("recording.rrd");
-            (r.cell.id.clone(), f)
+            let id = r.cell.id.clone();
+            if recording_of(&a.out, r).exists() {
+                (CellTab::Recorded(id), r)
+            } else {
+                (CellTab::Kept(id), r)
+            }
         })
-        .partition(|(_, f)| f.exists());
+        .collect();
     let layout = Layout {
         figures: match exp.figure {
             FigureKind::Table => vec![],
@@ -844,7 +914,7 @@ fn make_report(a: ReportArgs) -> Result<()> {
             FigureKind::PtHeatmap => vec![(figure.clone(), FigureView::Map)],
         },
         tables: vec!["results".into()],
-        cells: recordings.iter().map(|(id, _)| id.clone()).collect(),
+        cells: tabs.iter().map(|(t, _)| t.clone()).collect(),
         summaries: summary_views(),
     };
     let rec = Recorder::create(
@@ -906,9 +976,19 @@ fn make_report(a: ReportArgs) -> Result<()> {
     }
     // The cells' own recordings (planner series, per-episode scores, PCA maps) go into the
     // report too, so that one file holds the whole experiment.
-    for (id, file) in &recordings {
-        rec.include(file)
-            .with_context(|| format!("copying cell {id}'s recording into the report"))?;
+    for (tab, r) in &tabs {
+        match tab {
+            CellTab::Recorded(id) => {
+                rec.include(&recording_of(&a.out, r))
+                    .with_context(|| format!("copying cell {id}'s recording into the report"))?;
+            }
+            CellTab::Kept(id) => rec.log_kept_cell(
+                id,
+                &kept_cell_note(r),
+                &r.summary.episodes,
+                r.step_stats.as_ref(),
+            ),
+        }
     }
     let path = rec.finish()?;
     out!("{}", rep.markdown);
@@ -920,16 +1000,24 @@ fn make_report(a: ReportArgs) -> Result<()> {
         a.out.join("report.csv").display(),
         path.display()
     );
-    // Say which cells have no tab, so that a missing one is not a mystery.
-    if !unrecorded.is_empty() {
-        let unrecorded: Vec<&str> = unrecorded.iter().map(|(id, _)| id.as_str()).collect();
+    // Say which tabs hold less, so that a missing trace is not a mystery.
+    let kept: Vec<&str> = tabs
+        .iter()
+        .filter_map(|(t, _)| match t {
+            CellTab::Kept(id) => Some(id.as_str()),
+            CellTab::Recorded(_) => None,
+        })
+        .collect();
+    if !kept.is_empty() {
         eprintln!(
-            "lmbope: {} of {} finished cell(s) have no recording.rrd (kept without it), so \
-             report.rrd has no tab for them: {}{}",
-            unrecorded.len(),
+            "lmbope: {} of {} finished cell(s) have no recording.rrd (kept without it): their \
+             tabs in report.rrd show what result.json holds (scores per episode, per-step mean \
+             and spread of p_t, ESS and arm returns), no step traces, training curves or PCA \
+             maps: {}{}",
+            kept.len(),
             results.len(),
-            unrecorded[..unrecorded.len().min(5)].join(", "),
-            if unrecorded.len() > 5 { ", ..." } else { "" }
+            kept[..kept.len().min(5)].join(", "),
+            if kept.len() > 5 { ", ..." } else { "" }
         );
     }
     // Wall times vary from run to run, so they stay out of the table (and the CSV has them
