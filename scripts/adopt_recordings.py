@@ -8,7 +8,8 @@ the same file again into another folder with the stage cache (training nothing),
 For every finished cell of SRC (result.json and recording.rrd) whose id DST holds without a
 recording, the episode returns of the two results are compared exactly. Where every episode
 is the same to the last digit, DST's folder is moved to DST.kept/<id> and SRC's folder takes
-its place; otherwise the cell is left alone and named. Run `lmbope experiment report DST`
+its place (its result's `summary.run` pointed at the new place); otherwise the cell is left
+alone and named. Run `lmbope experiment report DST`
 afterwards: it judges the adopted cells' inputs against DST's file as for any cell, and its
 time sums are then the re-evaluation's for those cells.
 """
@@ -20,6 +21,20 @@ def returns(path):
     with open(path) as f:
         r = json.load(f)
     return [e["episode_return"] for e in r["summary"]["episodes"]]
+
+
+def point_run_at(result, old, new):
+    """Makes a moved result's `summary.run` (its trained run's folder) name where the folder
+    is now: the runner wrote the re-evaluation's path. Writes through a temporary name."""
+    with open(result) as f:
+        r = json.load(f)
+    run = r["summary"]["run"]
+    if run.startswith(old.rstrip("/") + "/"):
+        r["summary"]["run"] = new.rstrip("/") + run[len(old.rstrip("/")):]
+        tmp = f"{result}.{os.getpid()}.tmp"
+        with open(tmp, "w") as f:
+            json.dump(r, f, indent=2)
+        os.replace(tmp, result)
 
 
 def main():
@@ -55,6 +70,7 @@ def main():
                 sys.exit(f"{os.path.join(kept, c)} exists: move it away first")
             os.rename(d, os.path.join(kept, c))
             os.rename(s, d)
+            point_run_at(os.path.join(d, "result.json"), os.path.join(a.src, "cells", c), d)
         adopted.append(c)
         print(f"{'equal' if a.dry_run else 'adopted'} {c} ({len(new)} episodes)")
     print(
