@@ -93,8 +93,13 @@ pub enum CellTab {
     /// traces, training losses and PCA maps.
     Recorded(String),
     /// Drawn from a finished result kept without its recording ([`Recorder::log_kept_cell`]):
-    /// a note (with the per-episode scores) and per-step bands over episodes.
-    Kept(String),
+    /// a note (with the per-episode scores) and, for a planner, per-step bands over episodes.
+    Kept {
+        /// The cell's id.
+        id: String,
+        /// Whether the result holds the planner's per-step signals (a BC cell's has none).
+        planner: bool,
+    },
 }
 
 /// States of one cell kept for its PCA maps.
@@ -164,7 +169,7 @@ fn blueprint(layout: &Layout) -> rerun::blueprint::Blueprint {
     }
     for tab in &layout.cells {
         let c = match tab {
-            CellTab::Recorded(c) | CellTab::Kept(c) => c,
+            CellTab::Recorded(c) | CellTab::Kept { id: c, .. } => c,
         };
         let series = |title: &str, sub: &str| {
             ContainerLike::from(
@@ -191,15 +196,20 @@ fn blueprint(layout: &Layout) -> rerun::blueprint::Blueprint {
                 map("PCA of latent states", "pca/latent"),
                 map("PCA of observations", "pca/observation"),
             ],
-            CellTab::Kept(_) => vec![
-                ContainerLike::from(
+            CellTab::Kept { planner, .. } => {
+                let mut v = vec![ContainerLike::from(
                     TextDocumentView::new("kept without its recording")
                         .with_origin(format!("cells/{c}/note")),
-                ),
-                series("p_t, mean ± spread over episodes", "bandit"),
-                series("mean rollout return per arm, over episodes", "arm_return"),
-                series("MPPI effective sample size, over episodes", "ess"),
-            ],
+                )];
+                if *planner {
+                    v.extend([
+                        series("p_t, mean ± spread over episodes", "bandit"),
+                        series("mean rollout return per arm, over episodes", "arm_return"),
+                        series("MPPI effective sample size, over episodes", "ess"),
+                    ]);
+                }
+                v
+            }
         };
         tabs.push(Grid::new(views).with_name(c.as_str()).into());
     }

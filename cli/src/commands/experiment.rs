@@ -753,17 +753,25 @@ fn recording_of(out: &Path, r: &CellResult) -> PathBuf {
 /// the result, and how to get the recording back.
 fn kept_cell_note(r: &CellResult) -> String {
     let s = &r.summary;
+    let planner = match &r.step_stats {
+        Some(st) if !st.signals.is_empty() => format!(
+            " and, on timeline `step`, the mean and spread over its {} episodes of p_t, the \
+             MPPI effective sample size and each arm's mean rollout return",
+            s.episodes.len()
+        ),
+        _ => String::new(),
+    };
     let mut md = format!(
         "# {}\n\nThis cell's `recording.rrd` was not kept (the result was copied from another \
          machine, or run with `--no-record`), so this tab shows what its `result.json` \
-         holds: the score of each episode (below) and, on timeline `step`, the mean and \
-         spread over its {} episodes of p_t, the MPPI effective sample size and each \
-         arm's mean rollout return. Step traces, training curves and PCA maps were only in the \
-         recording: `lmbope experiment run` of the same file into another folder, with this \
-         one's stage cache, makes them again.\n\n\
-         | | |\n|---|---|\n| normalised score | {:.1} ± {:.1} ({}) |\n| return | {:.1} ± {:.1} |\n",
+         holds: the score of each episode (below){planner}. Step traces, training curves and \
+         PCA maps were only in the recording. `lmbope experiment run` of the same file into \
+         another folder, with this one's stage cache, makes them again: to the last digit \
+         where the stages are cached or trained again on the same kind of CPU, as a new \
+         sample of the planner's scores where they are trained on another.\n\n\
+         | | this cell |\n|---|---|\n| normalised score | {:.1} ± {:.1} ({}) |\n\
+         | return | {:.1} ± {:.1} |\n",
         r.cell.id,
-        s.episodes.len(),
         s.mean_normalized_score,
         s.std_normalized_score,
         s.score_reference,
@@ -898,7 +906,8 @@ fn make_report(a: ReportArgs) -> Result<()> {
             if recording_of(&a.out, r).exists() {
                 (CellTab::Recorded(id), r)
             } else {
-                (CellTab::Kept(id), r)
+                let planner = r.step_stats.as_ref().is_some_and(|s| !s.signals.is_empty());
+                (CellTab::Kept { id, planner }, r)
             }
         })
         .collect();
@@ -982,7 +991,7 @@ fn make_report(a: ReportArgs) -> Result<()> {
                 rec.include(&recording_of(&a.out, r))
                     .with_context(|| format!("copying cell {id}'s recording into the report"))?;
             }
-            CellTab::Kept(id) => rec.log_kept_cell(
+            CellTab::Kept { id, .. } => rec.log_kept_cell(
                 id,
                 &kept_cell_note(r),
                 &r.summary.episodes,
@@ -1004,7 +1013,7 @@ fn make_report(a: ReportArgs) -> Result<()> {
     let kept: Vec<&str> = tabs
         .iter()
         .filter_map(|(t, _)| match t {
-            CellTab::Kept(id) => Some(id.as_str()),
+            CellTab::Kept { id, .. } => Some(id.as_str()),
             CellTab::Recorded(_) => None,
         })
         .collect();
