@@ -62,34 +62,12 @@ impl DataCheck {
         check
     }
 
-    /// What differs between a cell's stored data and the data now (`dataset.fingerprint: a ->
-    /// b`, `dataset.transitions: n -> m`); empty where they agree or the entry was not read.
-    pub fn changes(
-        &self,
-        exp: &ExperimentFile,
-        cell: &Cell,
-        stored: &super::DatasetInputs,
-    ) -> Vec<String> {
-        let Ok(size) = size_of(exp, cell) else {
-            return Vec::new();
-        };
-        let Some((transitions, fingerprint)) = self.prints.get(&(cell.dataset.clone(), size))
-        else {
-            return Vec::new();
-        };
-        let mut changes = Vec::new();
-        if stored.transitions != *transitions {
-            changes.push(format!(
-                "dataset.transitions: {} -> {transitions}",
-                stored.transitions
-            ));
-        }
-        if stored.fingerprint != *fingerprint {
-            changes.push(format!(
-                "dataset.fingerprint: {} -> {fingerprint}",
-                stored.fingerprint
-            ));
-        }
-        changes
+    /// The transitions and fingerprint of `cell`'s data as it reads now, as
+    /// [`super::DatasetInputs`] stores them; None where the entry was not read.
+    pub fn print_of(&self, exp: &ExperimentFile, cell: &Cell) -> Option<(usize, &str)> {
+        let size = size_of(exp, cell).ok()?;
+        self.prints
+            .get(&(cell.dataset.clone(), size))
+            .map(|(n, f)| (*n, f.as_str()))
     }
 }

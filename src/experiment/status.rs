@@ -122,7 +122,10 @@ pub fn cell_states(
 
 /// What differs between a result's stored inputs and the file's cell: config, evaluation
 /// settings, dataset and extrinsic names and paths, and with `data` the data's fingerprint
-/// (`experiment run` checks it from the data it reads).
+/// (`experiment run` checks it from the data it reads). The inputs the file makes now are
+/// compared as the runner compares them ([`CellInputs::changes`](super::CellInputs::changes)),
+/// what this check does not read (the data without `data`, the extrinsic actors' weights)
+/// taken as stored.
 pub(crate) fn stale_keys(
     exp: &ExperimentFile,
     r: &CellResult,
@@ -132,56 +135,49 @@ pub(crate) fn stale_keys(
         return vec!["(the result was written before cells recorded their inputs)".into()];
     };
     let config = match exp.config_of(&r.cell) {
-        // Only what the cell's algorithm reads: a changed latent default leaves MBOP's alone.
-        Ok(c) => super::inputs::canonical_config(c).as_read_by(r.cell.algo),
+        Ok(c) => c,
         Err(e) => return vec![format!("(the file makes no config of this cell: {e})")],
     };
-    let paths = exp
-        .datasets
-        .iter()
-        .find(|d| d.name == r.cell.dataset)
-        .map(|d| d.paths.clone())
-        .unwrap_or_default();
-    let extrinsic: Vec<(String, String)> = exp
+    let (transitions, fingerprint) = data
+        .and_then(|d| d.print_of(exp, &r.cell))
+        .unwrap_or((stored.dataset.transitions, &stored.dataset.fingerprint));
+    let dataset = super::DatasetInputs {
+        name: r.cell.dataset.clone(),
+        paths: exp
+            .datasets
+            .iter()
+            .find(|d| d.name == r.cell.dataset)
+            .map(|d| d.paths.clone())
+            .unwrap_or_default(),
+        transitions,
+        fingerprint: fingerprint.to_string(),
+    };
+    let extrinsic = exp
         .extrinsic_of(&r.cell)
         .into_iter()
-        .map(|n| {
+        .enumerate()
+        .map(|(i, name)| {
             let path = exp
                 .extrinsic
                 .iter()
-                .find(|e| e.name == n)
+                .find(|e| e.name == name)
                 .map(|e| e.path.clone())
                 .unwrap_or_default();
-            (n, path)
+            // The actor's weights are not read here: the stored fingerprint of the same entry
+            // stands for them, and any other entry differs by name or path anyway.
+            let fingerprint = stored
+                .extrinsic
+                .get(i)
+                .filter(|e| e.name == name && e.path == path)
+                .map(|e| e.fingerprint.clone())
+                .unwrap_or_else(|| "(not read)".into());
+            super::ExtrinsicInputs {
+                name,
+                path,
+                fingerprint,
+            }
         })
         .collect();
-    let stored_ext: Vec<(String, String)> = stored
-        .extrinsic
-        .iter()
-        .map(|e| (e.name.clone(), e.path.clone()))
-        .collect();
-    let pair = |config: &crate::algo::TrainConfig,
-                eval: &super::EvalInputs,
-                paths: &[String],
-                ext: &[(String, String)]| {
-        serde_json::json!({"config": config, "eval": eval, "dataset": {"paths": paths}, "extrinsic": ext})
-    };
-    let mut changes = crate::diff::differing_keys(
-        &pair(
-            &stored.config.as_read_by(r.cell.algo),
-            &stored.eval,
-            &stored.dataset.paths,
-            &stored_ext,
-        ),
-        &pair(
-            &config,
-            &super::eval_inputs(exp, &r.cell),
-            &paths,
-            &extrinsic,
-        ),
-    );
-    if let Some(d) = data {
-        changes.extend(d.changes(exp, &r.cell, &stored.dataset));
-    }
-    changes
+    let now = super::CellInputs::new(config, dataset, extrinsic, super::eval_inputs(exp, &r.cell));
+    stored.changes(&now, r.cell.algo)
 }

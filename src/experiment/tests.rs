@@ -565,7 +565,7 @@ config = { planner = { extrinsic_beta = 0.5 } }
 "#;
     let exp = ExperimentFile::parse(file, "t.toml").expect("parses");
     let cells = exp.cells();
-    let stale = |variant: &str, mix: Option<f64>| {
+    let stale_at = |variant: &str, mix: Option<f64>, path: &str| {
         let cell = cells
             .iter()
             .find(|c| c.variant == variant)
@@ -576,12 +576,17 @@ config = { planner = { extrinsic_beta = 0.5 } }
         let mut stored = inputs(config);
         stored.extrinsic = vec![ExtrinsicInputs {
             name: "low".into(),
-            path: "low.safetensors".into(),
+            path: path.into(),
             fingerprint: "e".into(),
         }];
         stored.eval = eval_inputs(&exp, &cell);
         status::stale_keys(&exp, &finished(&cell, "l-mbop-e", stored), None)
     };
+    let stale = |variant: &str, mix: Option<f64>| stale_at(variant, mix, "low.safetensors");
+    // The actor's file moved: one change, the extrinsic list (its weights are not read here).
+    let moved = stale_at("l-mbop-e", Some(0.0), "old/low.safetensors");
+    assert_eq!(moved.len(), 1, "{moved:?}");
+    assert!(moved[0].starts_with("extrinsic: "), "{moved:?}");
     // Measured before the key existed (no extrinsic_beta): the paper-mix variant's cell.
     assert_eq!(stale("l-mbop-e-paper-mix", None), Vec::<String>::new());
     assert_eq!(stale("l-mbop-e", Some(0.0)), Vec::<String>::new());
@@ -632,15 +637,13 @@ fn a_cell_made_on_other_data_is_stale_when_the_data_is_read() {
     crate::dataset::write_d4rl(&crate::dataset::tests::synthetic(&[3, 3]), &path).expect("write");
     let remade = DataCheck::read(&exp, dir.path());
     let changes = status::stale_keys(&exp, &result, Some(&remade));
+    // In key order, as the runner names them.
     assert_eq!(changes.len(), 2, "{changes:?}");
     assert!(
-        changes[0].starts_with("dataset.transitions: 5 -> 6"),
+        changes[0].starts_with("dataset.fingerprint: "),
         "{changes:?}"
     );
-    assert!(
-        changes[1].starts_with("dataset.fingerprint: "),
-        "{changes:?}"
-    );
+    assert_eq!(changes[1], "dataset.transitions: 5 -> 6", "{changes:?}");
     assert_eq!(
         status::stale_keys(&exp, &result, None),
         Vec::<String>::new()
