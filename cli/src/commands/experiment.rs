@@ -749,17 +749,23 @@ fn recording_of(out: &Path, r: &CellResult) -> PathBuf {
     out.join("cells").join(&r.cell.id).join("recording.rrd")
 }
 
+/// Whether a result holds the planner's per-step signals (a BC cell's holds none).
+fn has_planner_signals(r: &CellResult) -> bool {
+    r.step_stats.as_ref().is_some_and(|s| !s.signals.is_empty())
+}
+
 /// The note in the tab of a cell kept without its recording: what the tab shows, what made
 /// the result, and how to get the recording back.
 fn kept_cell_note(r: &CellResult) -> String {
     let s = &r.summary;
-    let planner = match &r.step_stats {
-        Some(st) if !st.signals.is_empty() => format!(
+    let planner = if has_planner_signals(r) {
+        format!(
             " and, on timeline `step`, the mean and spread over its {} episodes of p_t, the \
              MPPI effective sample size and each arm's mean rollout return",
             s.episodes.len()
-        ),
-        _ => String::new(),
+        )
+    } else {
+        String::new()
     };
     let mut md = format!(
         "# {}\n\nThis cell's `recording.rrd` was not kept (the result was copied from another \
@@ -906,7 +912,7 @@ fn make_report(a: ReportArgs) -> Result<()> {
             if recording_of(&a.out, r).exists() {
                 (CellTab::Recorded(id), r)
             } else {
-                let planner = r.step_stats.as_ref().is_some_and(|s| !s.signals.is_empty());
+                let planner = has_planner_signals(r);
                 (CellTab::Kept { id, planner }, r)
             }
         })
