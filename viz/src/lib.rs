@@ -32,7 +32,7 @@ use std::sync::Mutex;
 use lmbope::eval::pca::Pca;
 use lmbope::eval::trained::EvalObserver;
 use lmbope::eval::{EpisodeResult, StepInfo};
-use lmbope::experiment::step_stats::StepStats;
+use lmbope::experiment::step_stats::{Moments, StepStats};
 use lmbope::planner::StepReport;
 use rerun::RecordingStream;
 
@@ -49,14 +49,20 @@ pub enum VizError {
     },
 }
 
+/// The extrinsic arms' colour, in the PCA maps and a kept cell's bands.
+const EXTRINSIC_RED: [u8; 3] = [220, 40, 40];
+/// The BC arm's colour (and the other planner signals' in a kept cell's bands).
+const BC_BLUE: [u8; 3] = [40, 90, 220];
+
 /// Red where the extrinsic arm's rollouts had the higher mean return at a state, blue where
 /// the BC arm's did (or only BC was followed).
 fn state_color(extrinsic_better: bool) -> rerun::Color {
-    if extrinsic_better {
-        rerun::Color::from_rgb(220, 40, 40)
+    let [r, g, b] = if extrinsic_better {
+        EXTRINSIC_RED
     } else {
-        rerun::Color::from_rgb(40, 90, 220)
-    }
+        BC_BLUE
+    };
+    rerun::Color::from_rgb(r, g, b)
 }
 
 /// How a figure under `figures/<name>` is drawn.
@@ -373,21 +379,14 @@ impl Recorder {
             } else {
                 signal.as_str()
             };
-            let points: Vec<(i64, f64, f64)> = m
-                .mean_std()
-                .into_iter()
-                .map(|(step, mean, sd)| (step as i64, mean, sd))
-                .collect();
-            self.log_band(
+            self.log_step_band(
                 &format!("cells/{cell}/{sub}"),
-                "step",
                 &format!("{signal} over {} episodes", episodes.len()),
-                &points,
-                // The extrinsic arms in the PCA maps' red, the rest in their blue.
+                m,
                 if signal.starts_with("arm_return/extrinsic") {
-                    [220, 40, 40]
+                    EXTRINSIC_RED
                 } else {
-                    [40, 90, 220]
+                    BC_BLUE
                 },
             );
         }
@@ -476,6 +475,17 @@ impl Recorder {
         }
         // Later logs must not carry the swept value as their time.
         self.rec.reset_time();
+    }
+
+    /// A signal's per-step mean and spread ([`Moments::mean_std`]) as a [`Self::log_band`] on
+    /// the `step` timeline.
+    pub fn log_step_band(&self, base: &str, series: &str, m: &Moments, color: [u8; 3]) {
+        let points: Vec<(i64, f64, f64)> = m
+            .mean_std()
+            .into_iter()
+            .map(|(step, mean, sd)| (step as i64, mean, sd))
+            .collect();
+        self.log_band(base, "step", series, &points, color);
     }
 
     /// A heatmap: `values[r][c]` drawn as unit boxes labelled with the value (Fig. 3a).

@@ -860,18 +860,7 @@ fn log_step_bands(
     color: [u8; 3],
 ) {
     for (signal, m) in &stats.signals {
-        let pts: Vec<SeriesPoint> = m
-            .mean_std()
-            .into_iter()
-            .map(|(s, mean, sd)| (s as i64, mean, sd))
-            .collect();
-        rec.log_band(
-            &format!("summary/{signal}/{label}"),
-            "step",
-            label,
-            &pts,
-            color,
-        );
+        rec.log_step_band(&format!("summary/{signal}/{label}"), label, m, color);
     }
 }
 
