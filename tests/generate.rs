@@ -198,12 +198,68 @@ fn generate_makes_five_datasets_and_four_actors() {
     assert!(again.contains("summary:"), "{again}");
 }
 
+/// What a generation made, for comparing two runs: every evaluation's return, every kept
+/// and snapshot actor (weights and metadata), and every dataset's arrays.
+fn made(
+    out: &Path,
+) -> (
+    Vec<f64>,
+    Vec<(String, SacActor)>,
+    Vec<lmbope::dataset::Dataset>,
+) {
+    let curve = std::fs::read_to_string(out.join("sac/eval.jsonl"))
+        .expect("evals")
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<serde_json::Value>(l).expect("line")["mean_return"]
+                .as_f64()
+                .expect("return")
+        })
+        .collect();
+    let mut actors = Vec::new();
+    for dir in ["policies", "sac/actors"] {
+        let mut files: Vec<_> = std::fs::read_dir(out.join(dir))
+            .expect("actors")
+            .map(|e| e.expect("entry").path())
+            .collect();
+        files.sort();
+        for f in files {
+            let name = f.file_name().expect("name").to_string_lossy().into_owned();
+            actors.push((name, SacActor::load(&f).expect("actor")));
+        }
+    }
+    let datasets = [
+        "random",
+        "medium",
+        "medium-replay",
+        "medium-expert",
+        "expert",
+    ]
+    .iter()
+    .map(|q| {
+        read(
+            &out.join(format!("lmbope/hopper-{q}-v0")),
+            ReadOptions::default(),
+        )
+        .expect("dataset")
+    })
+    .collect();
+    (curve, actors, datasets)
+}
+
+/// A generation killed after its first checkpoint and resumed makes what one that ran
+/// straight through makes (same seed, same machine): the checkpoint cuts the running episodes
+/// and records the seeds of the next ones, so nothing of the resumed run depends on the kill.
 #[test]
-fn a_killed_generate_resumes() {
+fn a_killed_generate_resumes_as_if_never_stopped() {
     let _hdf5 = crate::util::hdf5_guard();
     let d = tempfile::tempdir().expect("tempdir");
     let out = d.path().join("gen");
     let cfg = write_config(d.path());
+    let straight = d.path().join("straight");
+    let mut straight_args = generate_args(straight.to_str().expect("utf-8"));
+    straight_args.push(&cfg);
+    lmbope_ok(&straight_args);
     let mut args = generate_args(out.to_str().expect("utf-8"));
     args.push(&cfg);
     let mut child = Command::new(env!("CARGO_BIN_EXE_lmbope"))
@@ -224,6 +280,32 @@ fn a_killed_generate_resumes() {
     let printed = lmbope_ok(&args);
     assert!(printed.contains("summary:"), "{printed}");
     check_outputs(&out);
+    let (curve, actors, datasets) = made(&out);
+    let (want_curve, want_actors, want_datasets) = made(&straight);
+    assert_eq!(curve, want_curve, "learning curve");
+    assert_eq!(actors.len(), want_actors.len());
+    for ((name, a), (_, b)) in actors.iter().zip(&want_actors) {
+        assert_eq!(a, b, "{name}");
+    }
+    for (mut a, mut b) in datasets.into_iter().zip(want_datasets) {
+        let quality = a.meta.quality.clone();
+        // The folders they were read from differ; the rest must not.
+        for m in [&mut a.meta, &mut b.meta] {
+            m.sources.clear();
+            if let Some(r) = &mut m.reference_scores {
+                r.source.clear();
+            }
+        }
+        assert_eq!(a.meta, b.meta, "{quality:?}");
+        assert_eq!(a.num_episodes(), b.num_episodes(), "{quality:?}");
+        for (i, (x, y)) in a.episodes().zip(b.episodes()).enumerate() {
+            assert_eq!(x.observations, y.observations, "{quality:?} episode {i}");
+            assert_eq!(x.actions, y.actions, "{quality:?} episode {i}");
+            assert_eq!(x.rewards, y.rewards, "{quality:?} episode {i}");
+            assert_eq!(x.terminations, y.terminations, "{quality:?} episode {i}");
+            assert_eq!(x.truncations, y.truncations, "{quality:?} episode {i}");
+        }
+    }
 }
 
 /// A generation's kept part (summary.json, generate.toml, policies/: what the repository keeps
@@ -337,4 +419,87 @@ fn experiment_generate_configs_parse() {
         }
     }
     assert!(n >= 1);
+}
+
+/// A run's kept part, taken while it runs (`data keep`: no replay buffer, only the actors
+/// that can still be picked), carries the run on in a new folder (another machine): SAC goes on
+/// from the portable checkpoint, medium-replay is trained again from step 0 (the training
+/// episodes stayed behind), and the recipe finishes. Keeping again into the same folder
+/// brings it up to date; a kept part of other settings is refused.
+#[test]
+fn an_unfinished_run_is_carried_on_from_its_kept_part() {
+    let _hdf5 = crate::util::hdf5_guard();
+    let d = tempfile::tempdir().expect("tempdir");
+    let out = d.path().join("gen");
+    let cfg = write_config(d.path());
+    let mut args = generate_args(out.to_str().expect("utf-8"));
+    args.push(&cfg);
+    args[7] = "300";
+    let kept = d.path().join("kept");
+    let kept_s = kept.to_str().expect("utf-8").to_string();
+    args.extend(["--keep-to", kept_s.as_str()]);
+    let printed = lmbope_ok(&args);
+    assert!(printed.contains("kept the finished run"), "{printed}");
+    assert!(kept.join("summary.json").exists());
+    assert!(kept.join("policies/sac-medium.safetensors").exists());
+    // The same folder as it stood at its last checkpoint, before the recipe's end.
+    std::fs::remove_file(out.join("summary.json")).expect("rm");
+    std::fs::remove_file(kept.join("summary.json")).expect("rm");
+    std::fs::remove_dir_all(kept.join("policies")).expect("rm");
+    let printed = lmbope_ok(&[
+        "data",
+        "keep",
+        "--from",
+        out.to_str().expect("utf-8"),
+        "--to",
+        &kept_s,
+        "--json",
+    ]);
+    let p: serde_json::Value = serde_json::from_str(&printed).expect("json");
+    assert_eq!(p["step"], 300);
+    assert_eq!(p["finished"], false, "{printed}");
+    assert!(p["bytes"].as_u64().expect("bytes") < 2_000_000, "{printed}");
+    assert!(!kept.join("sac/checkpoint/replay.bin").exists());
+    assert!(kept.join("sac/checkpoint/state.json").exists());
+    assert!(
+        out.join("sac/checkpoint/replay.bin").exists(),
+        "the run's own is left"
+    );
+    // Carry the run on to 900 steps in a new folder, from the kept part alone.
+    let mut settings = std::fs::read_to_string(kept.join("generate.toml")).expect("toml");
+    settings = settings.replace("total_steps = 300", "total_steps = 900");
+    std::fs::write(kept.join("generate.toml"), &settings).expect("toml");
+    let moved = d.path().join("moved");
+    let moved_s = moved.to_str().expect("utf-8");
+    let printed = lmbope_ok(&[
+        "data", "generate", "--task", "hopper", "--out", moved_s, "--kept", &kept_s,
+    ]);
+    assert!(printed.contains("summary:"), "{printed}");
+    check_outputs_made(&moved, false);
+    let summary: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(moved.join("summary.json")).expect("summary"),
+    )
+    .expect("json");
+    assert_eq!(summary["portable_resumes"], serde_json::json!([300]));
+    assert_eq!(summary["sac_steps"], 900);
+    let curve: Vec<u64> = summary["learning_curve"]
+        .as_array()
+        .expect("curve")
+        .iter()
+        .map(|p| p[0].as_u64().expect("step"))
+        .collect();
+    assert_eq!(curve, vec![300, 600, 900]);
+    // The learning curve's first point is the kept one, to the digit.
+    let kept_curve = std::fs::read_to_string(kept.join("sac/eval.jsonl")).expect("kept curve");
+    let kept_first: serde_json::Value =
+        serde_json::from_str(kept_curve.lines().next().expect("line")).expect("json");
+    assert_eq!(summary["learning_curve"][0][1], kept_first["mean_return"]);
+    // Settings of another run are refused by name.
+    std::fs::write(
+        kept.join("generate.toml"),
+        settings.replace("seed = 0", "seed = 5"),
+    )
+    .expect("toml");
+    let err = lmbope_err(&["data", "keep", "--from", moved_s, "--to", &kept_s]);
+    assert!(err.contains("another generation's settings"), "{err}");
 }

@@ -8,7 +8,9 @@
 //! `OUT/lmbope/`, so `MINARI_DATASETS_PATH=OUT` loads `lmbope/TASK-QUALITY-v0`.
 //!
 //! Every phase resumes: training from its checkpoint, and each output is written under a
-//! temporary name and skipped when it exists.
+//! temporary name and skipped when it exists. [`kept`] keeps the small part of a run (actors,
+//! learning curve, a portable checkpoint) where a repository can hold it, so that a run can be
+//! carried on from there on another machine.
 //!
 //! [`remake`] rebuilds the datasets of a kept generation (its `summary.json`, `generate.toml`
 //! and `policies/`, small enough for the repository) on a machine that lost the run: the kept
@@ -20,12 +22,17 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+pub mod kept;
+
 use crate::dataset::{
     Dataset, DatasetError, DatasetMeta, EpisodeData, MinariDescription, ReadOptions, read,
     read_d4rl, write_minari,
 };
 use crate::policy::{Policy, SacActor, SacPolicy, UniformRandom};
-use crate::sac::{EvalRecord, SacConfig, SacRunError, TrainEvent, read_evals, train_sac};
+use crate::sac::{
+    EvalRecord, SacConfig, SacRunError, TrainEvent, checkpoint_info, read_evals, train_sac,
+    train_sac_repeating,
+};
 use crate::task::{ReferenceScores, Task, TaskError, TaskFamily, VecTask};
 
 /// Settings of `data generate` (TOML section `[generate]`; SAC's in `[sac]`).
@@ -132,6 +139,11 @@ pub struct GenerateSummary {
     /// Set when the datasets were remade from a kept generation ([`remake`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub remade_from: Option<RemadeFrom>,
+    /// Steps at which SAC went on from a portable checkpoint (no replay buffer: the run was
+    /// carried over to another machine); a retrain repeats them. Empty for a run that kept
+    /// its buffer throughout.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub portable_resumes: Vec<usize>,
 }
 
 /// Where a remade generation came from, and how closely it matches.
@@ -202,6 +214,34 @@ pub fn generate<B: burn::tensor::backend::AutodiffBackend>(
     let spec = crate::task::spec(task)?;
     let mut actors = choose_actors(&evals, &file.generate, return_floor(&spec, &evals), out)?;
     measure_actors(task, &mut actors, file.sac.eval_episodes, out)?;
+    let info = checkpoint_info(&sac_dir)?;
+    let portable_resumes = info
+        .as_ref()
+        .map(|i| i.portable_resumes.clone())
+        .unwrap_or_default();
+    let medium_step = actors
+        .iter()
+        .find(|a| a.quality == "medium")
+        .map_or(0, |a| a.train_steps);
+    let replay_dir = match &info {
+        // Carried over from another machine: the training episodes before the restore stayed
+        // there, so medium-replay comes from SAC trained again up to the medium actor.
+        Some(i) if i.episodes_from > 0 && !medium_replay_made(out, task) => {
+            let dir = out.join("sac-replay");
+            let until = medium_step / file.sac.checkpoint_every * file.sac.checkpoint_every;
+            train_sac_repeating::<B>(
+                task,
+                &file.sac,
+                &portable_resumes,
+                until,
+                &dir,
+                device,
+                &mut |e| on_event(GenerateEvent::Train(e)),
+            )?;
+            dir
+        }
+        _ => sac_dir.clone(),
+    };
     let summary = GenerateSummary {
         task: task.to_string(),
         sac_steps: file.sac.total_steps,
@@ -210,13 +250,14 @@ pub fn generate<B: burn::tensor::backend::AutodiffBackend>(
         actors,
         datasets: Vec::new(),
         remade_from: None,
+        portable_resumes,
     };
     let summary = make_datasets(
         task,
         &file.generate,
         &spec,
         summary,
-        &sac_dir,
+        &replay_dir,
         out,
         on_event,
     )?;
@@ -272,9 +313,15 @@ pub fn remake<B: burn::tensor::backend::AutodiffBackend>(
     let mut sac = file.sac.clone();
     sac.total_steps = medium_step / sac.checkpoint_every * sac.checkpoint_every;
     let sac_dir = out.join("sac");
-    let run = train_sac::<B>(task, &sac, &sac_dir, device, &mut |e| {
-        on_event(GenerateEvent::Train(e))
-    })?;
+    let run = train_sac_repeating::<B>(
+        task,
+        &sac,
+        &old.portable_resumes,
+        sac.total_steps,
+        &sac_dir,
+        device,
+        &mut |e| on_event(GenerateEvent::Train(e)),
+    )?;
     let mut differences = Vec::new();
     for e in run.evals.iter().filter(|e| e.step <= sac.total_steps) {
         match old.learning_curve.iter().find(|(s, _)| *s == e.step) {
@@ -336,6 +383,7 @@ pub fn remake<B: burn::tensor::backend::AutodiffBackend>(
         datasets: Vec::new(),
         reference_scores: scores,
         remade_from: None,
+        portable_resumes: old.portable_resumes.clone(),
     };
     let mut summary = make_datasets(
         task,
@@ -372,6 +420,13 @@ pub fn remake<B: burn::tensor::backend::AutodiffBackend>(
     });
     write_summary(&summary, out)?;
     Ok(summary)
+}
+
+/// Whether `out` already holds the medium-replay dataset.
+fn medium_replay_made(out: &Path, task: &str) -> bool {
+    out.join("lmbope")
+        .join(format!("{task}-medium-replay-v0"))
+        .exists()
 }
 
 /// Equal up to the last digits JSON keeps (the kept summary is read back from text).

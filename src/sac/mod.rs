@@ -14,4 +14,7 @@ pub use config::SacConfig;
 pub use learner::{Batch, SacLearner, UpdateStats};
 pub use networks::{ActorNet, Critics, Temperature};
 pub use replay::ReplayBuffer;
-pub use train::{EvalRecord, SacRun, SacRunError, TrainEvent, read_evals, train_sac};
+pub use train::{
+    CheckpointInfo, EvalRecord, SacRun, SacRunError, TrainEvent, checkpoint_info,
+    mark_carried_over, read_evals, train_sac, train_sac_repeating,
+};

@@ -16,9 +16,17 @@
 //!   the replay buffer (`replay.bin`, with its fill and write position), and the step counter
 //!   and random-generator states (`state.json`).
 //!
-//! A run that is killed resumes from its last checkpoint: the environments start new episodes,
-//! and the episodes that were running at that checkpoint enter the record cut (as in
-//! `partial_*`).
+//! At every checkpoint the episodes still running end there (cut, their last step marked
+//! truncated: a truncation, so the critics still bootstrap through it) and the copies start
+//! new episodes from seeds the checkpoint records. A run that is killed therefore resumes from
+//! its last checkpoint exactly as a run that was never stopped goes on (same machine).
+//!
+//! A checkpoint without its replay buffer (`replay.bin`: hundreds of MB at 1M transitions,
+//! the one part too large for a repository) is a *portable* checkpoint: resumed from it, the
+//! run first refills the buffer with `max(learning_starts, batch_size)` steps of the actor's
+//! own sampled actions, without gradient steps, and then learns on. That run is not the one
+//! that would have gone on with the buffer; `state.json` lists the steps where it happened
+//! (`portable_resumes`), so that a retrain (medium-replay) can repeat them.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -104,6 +112,91 @@ struct State {
     rng: Pcg64Mcg,
     learner_rng: Pcg64Mcg,
     last_chunk_step: usize,
+    /// The seed each copy's current episode started from (every episode is at its first
+    /// step at a checkpoint); empty in checkpoints written before episodes were cut there.
+    #[serde(default)]
+    episode_seeds: Vec<u64>,
+    /// No gradient steps before this step: the buffer refills after a portable resume.
+    #[serde(default)]
+    refill_until: usize,
+    /// Steps at which the run resumed from a portable checkpoint (no replay buffer).
+    #[serde(default)]
+    portable_resumes: Vec<usize>,
+    /// The folder holds every training episode from this step on (`episodes/`); a run
+    /// restored from a kept part on another machine has none from before its restore.
+    #[serde(default)]
+    episodes_from: usize,
+}
+
+/// What a run folder's checkpoint says of where the run stands.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CheckpointInfo {
+    /// Environment steps done.
+    pub step: usize,
+    /// Steps at which the run resumed from a portable checkpoint (no replay buffer).
+    pub portable_resumes: Vec<usize>,
+    /// The folder's `episodes/` holds every training episode from this step on.
+    pub episodes_from: usize,
+}
+
+/// The checkpoint of the SAC run in `dir`, if it has one.
+pub fn checkpoint_info(dir: &Path) -> Result<Option<CheckpointInfo>, SacRunError> {
+    let p = dir.join("checkpoint").join("state.json");
+    if !p.exists() {
+        return Ok(None);
+    }
+    let s: State = serde_json::from_str(&std::fs::read_to_string(&p).map_err(|e| io_err(&p, e))?)
+        .map_err(|e| io_err(&p, e))?;
+    Ok(Some(CheckpointInfo {
+        step: s.step,
+        portable_resumes: s.portable_resumes,
+        episodes_from: s.episodes_from,
+    }))
+}
+
+/// Marks the checkpoint of the run in `dir` as carried over from another machine: its
+/// `episodes/` holds the training episodes from the checkpoint's step on only.
+pub fn mark_carried_over(dir: &Path) -> Result<usize, SacRunError> {
+    let p = dir.join("checkpoint").join("state.json");
+    let mut s: State =
+        serde_json::from_str(&std::fs::read_to_string(&p).map_err(|e| io_err(&p, e))?)
+            .map_err(|e| io_err(&p, e))?;
+    s.episodes_from = s.step;
+    let text = serde_json::to_string_pretty(&s).map_err(|e| io_err(&p, e))?;
+    crate::atomic_file::write(&p, text.as_bytes()).map_err(|e| io_err(&p, e))?;
+    Ok(s.step)
+}
+
+/// Trains SAC in `dir` up to `until` steps as a run that resumed from portable checkpoints at
+/// `resumes` did: up to each such step with the buffer, then on from there without it. On the
+/// same kind of machine this repeats that run's training episodes exactly (medium-replay of a
+/// run carried over from another machine).
+pub fn train_sac_repeating<B: AutodiffBackend>(
+    task: &str,
+    cfg: &SacConfig,
+    resumes: &[usize],
+    until: usize,
+    dir: &Path,
+    device: &B::Device,
+    on_event: &mut dyn FnMut(TrainEvent),
+) -> Result<SacRun, SacRunError> {
+    for &r in resumes.iter().filter(|&&r| r < until) {
+        let at_r = SacConfig {
+            total_steps: r,
+            ..cfg.clone()
+        };
+        train_sac::<B>(task, &at_r, dir, device, on_event)?;
+        let info = checkpoint_info(dir)?;
+        if info.is_some_and(|i| i.step == r && !i.portable_resumes.contains(&r)) {
+            let replay = dir.join("checkpoint").join("replay.bin");
+            std::fs::remove_file(&replay).map_err(|e| io_err(&replay, e))?;
+        }
+    }
+    let last = SacConfig {
+        total_steps: until,
+        ..cfg.clone()
+    };
+    train_sac::<B>(task, &last, dir, device, on_event)
 }
 
 /// The run's `config.json`.
@@ -123,6 +216,11 @@ pub enum TrainEvent {
     Eval(EvalRecord),
     /// Resumed from a checkpoint at this step.
     Resumed(usize),
+    /// Resumed from a portable checkpoint (no replay buffer) at this step: the buffer refills
+    /// with the actor's own actions until the second step, then learning goes on.
+    ResumedWithoutReplay(usize, usize),
+    /// A checkpoint was written at this step.
+    Checkpoint(usize),
 }
 
 type Recorder_ = BinFileRecorder<FullPrecisionSettings>;
@@ -161,6 +259,10 @@ pub fn train_sac<B: AutodiffBackend>(
             )));
         }
         old_sac = Some(old.sac);
+        if !dir.join("checkpoint").join("state.json").exists() {
+            // Killed before its first checkpoint: a fresh start, the same seeded run.
+            on_event(TrainEvent::Resumed(0));
+        }
     }
     if old_sac.as_ref() != Some(&run_cfg.sac) {
         // A new run, or one going on with other threads or step budget: record its settings.
@@ -180,27 +282,51 @@ pub fn train_sac<B: AutodiffBackend>(
         rng: Pcg64Mcg::seed_from_u64(cfg.seed ^ 0x5eed),
         learner_rng: learner.rng.clone(),
         last_chunk_step: 0,
+        episode_seeds: Vec::new(),
+        refill_until: 0,
+        portable_resumes: Vec::new(),
+        episodes_from: 0,
     };
     let mut finished = Dataset::new(d, a, episode_meta(task));
     let ckpt = dir.join("checkpoint");
     if ckpt.join("state.json").exists() {
-        state = load_checkpoint(&ckpt, &mut learner, &mut buffer, device)?;
-        // The episodes that were running at the checkpoint enter the record cut.
+        let with_replay;
+        (state, with_replay) = load_checkpoint(&ckpt, &mut learner, &mut buffer, device)?;
+        // Checkpoints written before episodes were cut there: the episodes that were running
+        // enter the record cut.
         let partial = dir
             .join("episodes")
             .join(format!("partial_{:08}.hdf5", state.step));
         if partial.exists() {
             finished.extend(&read_d4rl(&partial, ReadOptions::default())?)?;
         }
-        on_event(TrainEvent::Resumed(state.step));
+        if with_replay {
+            on_event(TrainEvent::Resumed(state.step));
+        } else {
+            if state.portable_resumes.last() != Some(&state.step) {
+                state.portable_resumes.push(state.step);
+                state.refill_until = state.step + cfg.learning_starts.max(cfg.batch_size);
+            }
+            on_event(TrainEvent::ResumedWithoutReplay(
+                state.step,
+                state.refill_until,
+            ));
+        }
     }
-    let mut evals = read_evals(&dir.join("eval.jsonl"))?;
-    evals.retain(|e| e.step <= state.step);
+    let evals_path = dir.join("eval.jsonl");
+    let mut evals = read_evals(&evals_path)?;
+    if evals.iter().any(|e| e.step > state.step) {
+        // Evaluations a killed run logged after its last checkpoint are made again.
+        evals.retain(|e| e.step <= state.step);
+        write_evals(&evals_path, &evals)?;
+    }
 
     let n = cfg.num_envs;
     let mut eval_envs = VecTask::new(task, cfg.eval_episodes, cfg.env_threads)?;
-    let seeds: Vec<u64> = (0..n).map(|_| next_seed(cfg, &mut state)).collect();
-    let mut obs = envs.reset(&seeds)?;
+    if state.episode_seeds.len() != n {
+        state.episode_seeds = (0..n).map(|_| next_seed(cfg, &mut state)).collect();
+    }
+    let mut obs = envs.reset(&state.episode_seeds)?;
     let mut running: Vec<EpisodeData> = vec![EpisodeData::default(); n];
     for (r, o) in running.iter_mut().zip(&obs) {
         r.observations.extend(o.iter().map(|&x| x as f32));
@@ -245,6 +371,7 @@ pub fn train_sac<B: AutodiffBackend>(
                 let done = std::mem::take(ep);
                 finished.push_episode(done, "training episode")?;
                 let seed = next_seed(cfg, &mut state);
+                state.episode_seeds[i] = seed;
                 obs[i] = envs.get_mut(i).reset(seed)?;
                 running[i]
                     .observations
@@ -252,7 +379,7 @@ pub fn train_sac<B: AutodiffBackend>(
             }
         }
         state.step += n;
-        if state.step >= cfg.learning_starts {
+        if state.step >= cfg.learning_starts && state.step > state.refill_until {
             for _ in 0..n {
                 let batch = buffer.sample(cfg.batch_size, &mut state.rng);
                 learner.update(&batch);
@@ -272,27 +399,31 @@ pub fn train_sac<B: AutodiffBackend>(
             let chunk = dir
                 .join("episodes")
                 .join(format!("chunk_{:08}.hdf5", state.step));
+            // The episodes still running end here (see the module's docs); a copy whose
+            // episode has just begun keeps it, so no seed is drawn twice.
+            for i in 0..n {
+                if running[i].rewards.is_empty() {
+                    continue;
+                }
+                let mut done = std::mem::take(&mut running[i]);
+                let last = done.rewards.len() - 1;
+                done.truncations[last] = true;
+                finished.push_episode(done, "training episode cut at a checkpoint")?;
+                let seed = next_seed(cfg, &mut state);
+                state.episode_seeds[i] = seed;
+                obs[i] = envs.get_mut(i).reset(seed)?;
+                running[i]
+                    .observations
+                    .extend(obs[i].iter().map(|&x| x as f32));
+            }
             if finished.num_episodes() > 0 {
                 write_d4rl(&finished, &chunk)?;
             }
             finished = Dataset::new(d, a, episode_meta(task));
-            let mut partial = Dataset::new(d, a, episode_meta(task));
-            for ep in running.iter().filter(|e| !e.rewards.is_empty()) {
-                let mut cut = ep.clone();
-                let last = cut.rewards.len() - 1;
-                cut.truncations[last] = true;
-                partial.push_episode(cut, "running episode")?;
-            }
-            if partial.num_episodes() > 0 {
-                write_d4rl(
-                    &partial,
-                    &dir.join("episodes")
-                        .join(format!("partial_{:08}.hdf5", state.step)),
-                )?;
-            }
             state.last_chunk_step = state.step;
             state.learner_rng = learner.rng.clone();
             save_checkpoint(&ckpt, &learner, &buffer, &state)?;
+            on_event(TrainEvent::Checkpoint(state.step));
         }
     }
     Ok(SacRun {
@@ -393,6 +524,16 @@ fn append_eval(path: &Path, rec: &EvalRecord) -> Result<(), SacRunError> {
     .map_err(|e| io_err(path, e))
 }
 
+/// Replaces `eval.jsonl` with `evals` (written under a temporary name, then renamed).
+fn write_evals(path: &Path, evals: &[EvalRecord]) -> Result<(), SacRunError> {
+    let mut text = String::new();
+    for e in evals {
+        text.push_str(&serde_json::to_string(e).map_err(|x| io_err(path, x))?);
+        text.push('\n');
+    }
+    crate::atomic_file::write(path, text.as_bytes()).map_err(|x| io_err(path, x))
+}
+
 /// The evaluations logged so far in `eval.jsonl` (none if absent).
 pub fn read_evals(path: &Path) -> Result<Vec<EvalRecord>, SacRunError> {
     if !path.exists() {
@@ -456,12 +597,14 @@ fn save_checkpoint<B: AutodiffBackend>(
     Ok(())
 }
 
+/// Loads a checkpoint into `l` and `buffer`; the flag says whether it held its replay buffer
+/// (a portable checkpoint does not, and `buffer` stays empty).
 fn load_checkpoint<B: AutodiffBackend>(
     ckpt: &Path,
     l: &mut SacLearner<B>,
     buffer: &mut ReplayBuffer,
     device: &B::Device,
-) -> Result<State, SacRunError> {
+) -> Result<(State, bool), SacRunError> {
     let rec = Recorder_::new();
     let e = |err: burn::record::RecorderError| io_err(ckpt, err);
     l.actor = l
@@ -500,11 +643,15 @@ fn load_checkpoint<B: AutodiffBackend>(
         .alpha_opt
         .clone()
         .load_record(Recorder::<B>::load(&rec, ckpt.join("alpha_opt"), device).map_err(e)?);
-    *buffer = ReplayBuffer::load(&ckpt.join("replay.bin")).map_err(|x| io_err(ckpt, x))?;
+    let replay = ckpt.join("replay.bin");
+    let with_replay = replay.exists();
+    if with_replay {
+        *buffer = ReplayBuffer::load(&replay).map_err(|x| io_err(&replay, x))?;
+    }
     let p = ckpt.join("state.json");
     let state: State =
         serde_json::from_str(&std::fs::read_to_string(&p).map_err(|x| io_err(&p, x))?)
             .map_err(|x| io_err(&p, x))?;
     l.rng = state.learner_rng.clone();
-    Ok(state)
+    Ok((state, with_replay))
 }

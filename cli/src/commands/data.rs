@@ -20,6 +20,24 @@ pub enum DataCommand {
     /// D4RL's recipe: train SAC, keep actors of four qualities, write random / medium /
     /// medium-replay / medium-expert / expert datasets (resumes when OUT holds a run).
     Generate(GenerateArgs),
+    /// Copies the small part of a generation (settings, learning curve, the actors that can
+    /// still be picked, a checkpoint without its replay buffer; once finished the summary and
+    /// the four actors) into a folder a repository can hold. Safe while the run goes on.
+    Keep(KeepArgs),
+}
+
+/// Arguments of `data keep`.
+#[derive(Args)]
+pub struct KeepArgs {
+    /// The generation's output folder (`data generate --out`).
+    #[arg(long)]
+    from: PathBuf,
+    /// The kept folder (experiments/results/generated/TASK).
+    #[arg(long)]
+    to: PathBuf,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
 }
 
 /// Arguments of `data generate`.
@@ -50,9 +68,16 @@ pub struct GenerateArgs {
     /// Remake the datasets of a kept generation (a folder with its summary.json,
     /// generate.toml and policies/, as in experiments/results/generated/TASK): its actors
     /// instead of new picks, and SAC trained again only up to the medium actor's step (for
-    /// medium-replay). The settings are KEPT/generate.toml's; --config, if given, must agree.
+    /// medium-replay). A kept part of a run that has not finished (no summary.json yet, a
+    /// portable checkpoint in sac/checkpoint) is carried on instead: SAC goes on from that
+    /// checkpoint (its replay buffer refills first) and the recipe finishes. The settings are
+    /// KEPT/generate.toml's; --config, if given, must agree.
     #[arg(long, conflicts_with_all = ["steps", "size", "eval_every", "seed"])]
     kept: Option<PathBuf>,
+    /// Keep the run's small part in this folder after every checkpoint and at the end (what
+    /// `data keep --from OUT --to DIR` copies).
+    #[arg(long)]
+    keep_to: Option<PathBuf>,
 }
 
 /// Arguments of `data info`.
@@ -94,7 +119,30 @@ pub fn run(cmd: DataCommand) -> Result<()> {
         DataCommand::Info(a) => info(a),
         DataCommand::Convert(a) => convert(a),
         DataCommand::Generate(a) => generate(a),
+        DataCommand::Keep(a) => keep(a),
     }
+}
+
+fn keep(a: KeepArgs) -> Result<()> {
+    let p = lmbope::generate::kept::keep(&a.from, &a.to)?;
+    if a.json {
+        outln!("{}", serde_json::to_string_pretty(&p)?);
+    } else {
+        outln!(
+            "kept {} at step {}: {} evaluations, {} actors that can still be picked{}, {:.1} MB",
+            a.to.display(),
+            p.step,
+            p.evaluations,
+            p.actor_steps.len(),
+            if p.finished {
+                ", the summary and the four chosen actors"
+            } else {
+                ""
+            },
+            p.bytes as f64 / 1e6
+        );
+    }
+    Ok(())
 }
 
 /// Reads and checks the inputs against their task, when the task is known.
@@ -279,11 +327,47 @@ fn generate(a: GenerateArgs) -> Result<()> {
     );
     bar.set_prefix("SAC");
     let dev = Default::default();
-    let mut on_event = |e: GenerateEvent| match e {
+    let carry_on = a
+        .kept
+        .as_deref()
+        .is_some_and(lmbope::generate::kept::is_unfinished);
+    if let (true, Some(k)) = (carry_on, &a.kept) {
+        let (step, restored) = lmbope::generate::kept::restore(k, &a.out)?;
+        if restored {
+            eprintln!(
+                "carrying on the unfinished run kept in {} from its checkpoint at step {step}",
+                k.display()
+            );
+        }
+    }
+    let keep_to = a.keep_to.clone();
+    let out_dir = a.out.clone();
+    let keep_now = move |bar: &ProgressBar| {
+        if let Some(k) = &keep_to {
+            match lmbope::generate::kept::keep(&out_dir, k) {
+                Ok(p) => bar.println(format!(
+                    "kept step {} in {} ({:.1} MB)",
+                    p.step,
+                    k.display(),
+                    p.bytes as f64 / 1e6
+                )),
+                Err(e) => bar.println(format!("warning: keeping in {}: {e}", k.display())),
+            }
+        }
+    };
+    let mut on_event = |e: GenerateEvent| {
+        match e {
         GenerateEvent::Train(TrainEvent::Step(s)) => bar.set_position(s as u64),
+        GenerateEvent::Train(TrainEvent::Resumed(0)) => bar.println(
+            "SAC had written no checkpoint yet: it starts again from step 0 (seeded, so as before)",
+        ),
         GenerateEvent::Train(TrainEvent::Resumed(s)) => {
             bar.println(format!("resumed SAC at step {s}"))
         }
+        GenerateEvent::Train(TrainEvent::ResumedWithoutReplay(s, until)) => bar.println(format!(
+            "resumed SAC at step {s} from a portable checkpoint (no replay buffer): the buffer refills with the actor's own actions until step {until}, then learning goes on"
+        )),
+        GenerateEvent::Train(TrainEvent::Checkpoint(_)) => keep_now(&bar),
         GenerateEvent::Train(TrainEvent::Eval(r)) => {
             bar.set_message(format!(
                 "eval {:.1} (score {:.1}, {:.0} steps/s)",
@@ -303,14 +387,24 @@ fn generate(a: GenerateArgs) -> Result<()> {
             bar.set_position(n as u64);
         }
         GenerateEvent::Skipped(q) => bar.println(format!("{q}: already made, kept")),
+    }
     };
     let summary = match &a.kept {
-        Some(k) => {
+        Some(k) if !carry_on => {
             remake::<lmbope::nn::TrainBackend>(&a.task, &file, k, &a.out, &dev, &mut on_event)?
         }
-        None => generate::<lmbope::nn::TrainBackend>(&a.task, &file, &a.out, &dev, &mut on_event)?,
+        _ => generate::<lmbope::nn::TrainBackend>(&a.task, &file, &a.out, &dev, &mut on_event)?,
     };
     bar.finish_and_clear();
+    if let Some(k) = &a.keep_to {
+        let p = lmbope::generate::kept::keep(&a.out, k)
+            .with_context(|| format!("keeping the finished run in {}", k.display()))?;
+        outln!(
+            "kept the finished run in {} ({:.1} MB)",
+            k.display(),
+            p.bytes as f64 / 1e6
+        );
+    }
     for act in &summary.actors {
         outln!(
             "actor {:<14} step {:>8}  return {:>9.1} (re-measured {:>9.1})  score {:>6.1}  {}",
