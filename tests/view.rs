@@ -10,12 +10,19 @@ use crate::util::{lmbope_err, lmbope_ok, repo};
 
 /// A GET over plain TCP: (status code, body).
 fn get(url: &str) -> (u16, Vec<u8>) {
+    let (code, _, body) = get_from(url, None);
+    (code, body)
+}
+
+/// A GET sent as a page of `origin` sends it (`Origin` header): (status code, headers, body).
+fn get_from(url: &str, origin: Option<&str>) -> (u16, String, Vec<u8>) {
     let rest = url.strip_prefix("http://").expect("http url");
     let (host, path) = rest
         .split_once('/')
         .map_or((rest, "/".to_string()), |(h, p)| (h, format!("/{p}")));
     let mut s = std::net::TcpStream::connect(host).expect("connect");
-    write!(s, "GET {path} HTTP/1.0\r\nHost: {host}\r\n\r\n").expect("request");
+    let origin = origin.map_or(String::new(), |o| format!("Origin: {o}\r\n"));
+    write!(s, "GET {path} HTTP/1.0\r\nHost: {host}\r\n{origin}\r\n").expect("request");
     let mut buf = Vec::new();
     s.read_to_end(&mut buf).expect("response");
     let split = buf
@@ -29,7 +36,7 @@ fn get(url: &str) -> (u16, Vec<u8>) {
         .nth(1)
         .and_then(|c| c.parse().ok())
         .expect("status");
-    (code, buf[split..].to_vec())
+    (code, head, buf[split..].to_vec())
 }
 
 /// Two consecutive free ports (the viewer's and the recordings'), away from `avoid` (ports
@@ -148,6 +155,27 @@ max_steps = 20
         get(&format!("http://127.0.0.1:{}/recording/7.rrd", port + 1)).0,
         404
     );
+    // The recordings may be read by the viewer's own page only, not by any page the
+    // browser has open.
+    let recording = format!("http://127.0.0.1:{}/recording/0.rrd", port + 1);
+    let viewer = format!("http://127.0.0.1:{port}");
+    let (_, head, _) = get_from(&recording, Some(&viewer));
+    let allow = |head: &str| {
+        head.lines()
+            .find_map(|l| l.strip_prefix("Access-Control-Allow-Origin: "))
+            .map(str::to_string)
+    };
+    assert_eq!(allow(&head), Some(viewer.clone()), "{head}");
+    for other in ["http://evil.example", "http://127.0.0.1:8000", "null"] {
+        let (code, head, _) = get_from(&recording, Some(other));
+        assert_eq!(code, 200);
+        assert_eq!(allow(&head), None, "{other}: {head}");
+    }
+    assert_eq!(
+        allow(&get_from(&recording, None).1),
+        None,
+        "no Origin, no CORS"
+    );
     // The same ports again: refused, naming the port.
     let e = lmbope_err(&[
         "view",
@@ -204,6 +232,75 @@ max_steps = 20
     );
     let e = lmbope_err(&["view", d.join("nothing").to_str().expect("utf-8")]);
     assert!(e.contains("no such recording"), "{e}");
+    // A finished recording's name on a file cut short, or on a file that is no recording at
+    // all, is refused; so is a cell's recording that links out of the folder.
+    let cut_final = d.join("cut.rrd");
+    std::fs::write(&cut_final, &bytes[..bytes.len() * 2 / 3]).expect("write");
+    let e = lmbope_err(&["view", cut_final.to_str().expect("utf-8")]);
+    assert!(e.contains("cut short") && e.contains("not served"), "{e}");
+    let foreign = d.join("hello.rrd");
+    std::fs::write(&foreign, "hello").expect("write");
+    for f in [foreign.as_path(), Path::new("/etc/passwd")] {
+        let e = lmbope_err(&["view", f.to_str().expect("utf-8")]);
+        assert!(e.contains("not a Rerun recording"), "{}: {e}", f.display());
+    }
+    let linked = d.join("linked");
+    std::fs::create_dir_all(linked.join("cells/x")).expect("mkdir");
+    std::os::unix::fs::symlink(out.join("report.rrd"), linked.join("cells/x/recording.rrd"))
+        .expect("symlink");
+    let o = Command::new(env!("CARGO_BIN_EXE_lmbope"))
+        .args(["view", linked.to_str().expect("utf-8")])
+        .output()
+        .expect("runs");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(
+        err.contains("leads out of") && err.contains("no report.rrd"),
+        "{err}"
+    );
+    // A report over a cell whose recording was cut short draws its tab from result.json and
+    // says so, naming the file.
+    let cell = std::fs::read_dir(out.join("cells"))
+        .expect("cells")
+        .next()
+        .expect("a cell")
+        .expect("entry")
+        .path()
+        .join("recording.rrd");
+    let whole = std::fs::read(&cell).expect("recording");
+    std::fs::write(&cell, &whole[..whole.len() / 2]).expect("cut");
+    let o = Command::new(env!("CARGO_BIN_EXE_lmbope"))
+        .args(["experiment", "report", out.to_str().expect("utf-8")])
+        .output()
+        .expect("runs");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        err.contains("cut short") && err.contains("recording.rrd") && err.contains("result.json"),
+        "{err}"
+    );
+    // report.rrd is now newer than every cell: no staleness warning; a cell finished after
+    // it is named.
+    std::thread::sleep(std::time::Duration::from_millis(20));
+    let result = cell.with_file_name("result.json");
+    let text = std::fs::read(&result).expect("result");
+    std::fs::write(&result, text).expect("touch");
+    std::fs::write(&cell, &whole).expect("restore");
+    let port = free_ports(&[port]);
+    let o = Command::new(env!("CARGO_BIN_EXE_lmbope"))
+        .args([
+            "view",
+            out.to_str().expect("utf-8"),
+            "--port",
+            &port.to_string(),
+            "--serve-secs",
+            "1",
+        ])
+        .output()
+        .expect("runs");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("older than 1 finished cell"), "{err}");
 }
 
 /// Headless Chromium opens the page; its screenshot must show the drawn blueprint (hundreds

@@ -563,6 +563,25 @@ impl Recorder {
     }
 }
 
+/// What is wrong with `path` as a finished recording, if anything: it must start with an RRD
+/// stream header and end with the stream footer the SDK writes when a recording is finished
+/// (a file cut short, or still being written, has none). Reads the header and the footer, not
+/// the messages.
+pub fn recording_problem(path: &Path) -> Result<Option<String>, VizError> {
+    let file = std::fs::File::open(path).map_err(|e| err(path, e))?;
+    Ok(
+        match futures_executor::block_on(re_log_encoding::read_rrd_footer(&file)) {
+            Ok(Some(_)) => None,
+            Ok(None) => Some(
+                "cut short or still being written: no RRD footer at its end (a finished \
+                 recording has one)"
+                    .into(),
+            ),
+            Err(e) => Some(format!("not a whole Rerun recording: {e}")),
+        },
+    )
+}
+
 /// How far a recording reads: its messages, and what stopped the decoder early when the file
 /// is truncated or still being written (None: it reads to its end).
 pub fn recording_extent(path: &Path) -> Result<(usize, Option<String>), VizError> {

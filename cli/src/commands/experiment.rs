@@ -894,18 +894,30 @@ fn make_report(a: ReportArgs) -> Result<()> {
     let (axis, xs) = exp.sweep_axis();
     // A result kept without its recording (copied from another machine, or run with
     // --no-record) gets a tab drawn from what result.json holds; those are named below.
-    let tabs: Vec<(CellTab, &CellResult)> = results
-        .iter()
-        .map(|r| {
-            let id = r.cell.id.clone();
-            if recording_of(&a.out, r).exists() {
-                (CellTab::Recorded(id), r)
-            } else {
-                let planner = has_planner_signals(r);
-                (CellTab::Kept { id, planner }, r)
-            }
-        })
-        .collect();
+    // A recording cut short (a full disk, a killed copy) or not a recording at all is left
+    // out the same way, and named.
+    let mut tabs: Vec<(CellTab, &CellResult)> = Vec::new();
+    for r in &results {
+        let id = r.cell.id.clone();
+        let file = recording_of(&a.out, r);
+        let whole = file.exists()
+            && match lmbope_viz::recording_problem(&file)? {
+                None => true,
+                Some(why) => {
+                    eprintln!(
+                        "lmbope: {}: {why}; cell {id}'s tab is drawn from its result.json",
+                        file.display()
+                    );
+                    false
+                }
+            };
+        if whole {
+            tabs.push((CellTab::Recorded(id), r));
+        } else {
+            let planner = has_planner_signals(r);
+            tabs.push((CellTab::Kept { id, planner }, r));
+        }
+    }
     let layout = Layout {
         figures: match exp.figure {
             FigureKind::Table => vec![],

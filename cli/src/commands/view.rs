@@ -30,17 +30,80 @@ pub struct ViewArgs {
     serve_secs: Option<u64>,
 }
 
-/// The recordings of `path`: the file itself, or a folder's report.rrd, else its cells'.
+/// Whether `p` is a recording still being written (`NAME.rrd.partial`).
+fn is_partial(p: &Path) -> bool {
+    p.extension().is_some_and(|e| e == "partial")
+}
+
+/// Why `f` is not served, if it is not: a file that is not a Rerun recording, or a finished
+/// recording (`.rrd`) cut short. A recording still being written (`.rrd.partial`) is served as
+/// far as it goes, with a note.
+fn refusal(f: &Path) -> Result<Option<String>> {
+    let (n, stop) = lmbope_viz::recording_extent(f)?;
+    if n == 0 {
+        return Ok(Some(format!(
+            "not a Rerun recording ({})",
+            stop.unwrap_or_else(|| "no messages".into())
+        )));
+    }
+    let problem = lmbope_viz::recording_problem(f)?;
+    if is_partial(f) {
+        if problem.is_some() || stop.is_some() {
+            eprintln!(
+                "note: {} is still being written or was cut short ({n} messages read{}): the \
+                 viewer shows what is there; reload the page for more",
+                f.display(),
+                stop.map_or(String::new(), |why| format!(", then: {why}"))
+            );
+        }
+        return Ok(None);
+    }
+    Ok(match (problem, stop) {
+        (None, None) => None,
+        (Some(p), _) => Some(format!(
+            "{p}; {n} messages read (a recording still being written is named .rrd.partial)"
+        )),
+        (None, Some(why)) => Some(format!("cut short after {n} messages: {why}")),
+    })
+}
+
+/// The recordings of `path`: the file itself, or a folder's report.rrd, else its cells'. Of a
+/// folder only files inside it are served (a link that leads out of it is not followed), and
+/// only whole recordings or ones still being written.
 fn recordings(path: &Path) -> Result<Vec<PathBuf>> {
     if path.is_file() {
+        if let Some(why) = refusal(path)? {
+            bail!("{}: {why}; not served", path.display());
+        }
         return Ok(vec![path.to_path_buf()]);
     }
     if !path.is_dir() {
         bail!("{}: no such recording or folder", path.display());
     }
+    let root = path
+        .canonicalize()
+        .with_context(|| format!("resolving {}", path.display()))?;
+    let served = |p: &Path| -> Result<bool> {
+        let inside = p.canonicalize().is_ok_and(|c| c.starts_with(&root));
+        if !inside {
+            eprintln!(
+                "warning: {} leads out of {} (a link): not served",
+                p.display(),
+                path.display()
+            );
+            return Ok(false);
+        }
+        if let Some(why) = refusal(p)? {
+            eprintln!("warning: {}: {why}; not served", p.display());
+            return Ok(false);
+        }
+        Ok(true)
+    };
     for name in ["report.rrd", "report.rrd.partial"] {
-        if path.join(name).is_file() {
-            return Ok(vec![path.join(name)]);
+        let p = path.join(name);
+        if p.is_file() && served(&p)? {
+            warn_if_stale(path, &p);
+            return Ok(vec![p]);
         }
     }
     let mut found = Vec::new();
@@ -50,7 +113,9 @@ fn recordings(path: &Path) -> Result<Vec<PathBuf>> {
             for name in ["recording.rrd", "recording.rrd.partial"] {
                 let p = e.path().join(name);
                 if p.is_file() {
-                    found.push(p);
+                    if served(&p)? {
+                        found.push(p);
+                    }
                     break;
                 }
             }
@@ -59,11 +124,57 @@ fn recordings(path: &Path) -> Result<Vec<PathBuf>> {
     found.sort();
     if found.is_empty() {
         bail!(
-            "{}: no report.rrd and no cells/*/recording.rrd in this folder",
+            "{}: no report.rrd and no cells/*/recording.rrd to serve in this folder",
             path.display()
         );
     }
     Ok(found)
+}
+
+/// Warns when cells finished after `report` was written: it does not show them.
+fn warn_if_stale(folder: &Path, report: &Path) {
+    let modified = |p: &Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
+    let Some(written) = modified(report) else {
+        return;
+    };
+    let newer = std::fs::read_dir(folder.join("cells"))
+        .map(|rd| {
+            rd.flatten()
+                .filter(|e| modified(&e.path().join("result.json")).is_some_and(|t| t > written))
+                .count()
+        })
+        .unwrap_or(0);
+    if newer > 0 {
+        eprintln!(
+            "warning: {} is older than {newer} finished cell(s), which it does not show; \
+             `lmbope experiment report {}` brings it up to date",
+            report.display(),
+            folder.display()
+        );
+    }
+}
+
+/// The `Origin` of a request, when it is the viewer's own (the viewer's port, on this machine
+/// or the address the servers listen on), so that no other web page the browser has open can
+/// read the recordings.
+fn viewer_origin(
+    req: &tiny_http::Request,
+    viewer_port: u16,
+    bind: std::net::IpAddr,
+) -> Option<String> {
+    let origin = req
+        .headers()
+        .iter()
+        .find(|h| h.field.equiv("Origin"))?
+        .value
+        .as_str();
+    let (host, port) = origin.strip_prefix("http://")?.rsplit_once(':')?;
+    if port.parse::<u16>().ok()? != viewer_port {
+        return None;
+    }
+    let local = ["127.0.0.1", "localhost", "[::1]"].contains(&host);
+    let bound = host == bind.to_string() || host == format!("[{bind}]");
+    (local || bound || bind.is_unspecified()).then(|| origin.to_string())
 }
 
 /// Percent-encodes a URL for a query value.
@@ -81,18 +192,6 @@ fn encode(s: &str) -> String {
 /// Runs `view`.
 pub fn run(a: ViewArgs) -> Result<()> {
     let files = recordings(&a.path)?;
-    for f in &files {
-        let (n, stop) = lmbope_viz::recording_extent(f)?;
-        let partial = f.extension().is_some_and(|e| e == "partial");
-        if stop.is_some() || partial {
-            eprintln!(
-                "note: {} is still being written or was cut short ({n} messages read{}): the \
-                 viewer shows what is there; reload the page for more",
-                f.display(),
-                stop.map_or(String::new(), |why| format!(", then: {why}"))
-            );
-        }
-    }
     let data_port = a
         .port
         .checked_add(1)
@@ -168,20 +267,27 @@ pub fn run(a: ViewArgs) -> Result<()> {
             .strip_prefix("/recording/")
             .and_then(|s| s.strip_suffix(".rrd"))
             .and_then(|s| s.parse::<usize>().ok());
-        let cors = tiny_http::Header::from_bytes(&b"Access-Control-Allow-Origin"[..], &b"*"[..])
-            .map_err(|()| anyhow::anyhow!("header"))?;
-        let response = match index.and_then(|i| files.get(i)) {
+        let header = |k: &str, v: &str| {
+            tiny_http::Header::from_bytes(k.as_bytes(), v.as_bytes())
+                .map_err(|()| anyhow::anyhow!("header {k}"))
+        };
+        let mut headers = vec![header("Vary", "Origin")?];
+        if let Some(origin) = viewer_origin(&req, a.port, bind) {
+            headers.push(header("Access-Control-Allow-Origin", &origin)?);
+        }
+        let mut response = match index.and_then(|i| files.get(i)) {
             // Read at each request: a recording still being written serves what is there.
             Some(f) => match std::fs::read(f) {
-                Ok(bytes) => tiny_http::Response::from_data(bytes).with_header(cors),
+                Ok(bytes) => tiny_http::Response::from_data(bytes),
                 Err(e) => tiny_http::Response::from_string(format!("{}: {e}", f.display()))
-                    .with_status_code(500)
-                    .with_header(cors),
+                    .with_status_code(500),
             },
             None => tiny_http::Response::from_string(format!("no recording at {url}"))
-                .with_status_code(404)
-                .with_header(cors),
+                .with_status_code(404),
         };
+        for h in headers {
+            response.add_header(h);
+        }
         // A browser that went away mid-transfer is no reason to stop serving.
         let _ = req.respond(response);
     }
