@@ -14,6 +14,7 @@ pub mod experiment;
 pub mod generate;
 pub mod model;
 pub mod nn;
+pub mod output_lock;
 pub mod planner;
 pub mod policy;
 pub mod sac;

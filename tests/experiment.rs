@@ -582,6 +582,112 @@ fn a_killed_run_resumes_without_losing_or_repeating_cells() {
     assert_eq!(results(&clean), after, "resumed run = uninterrupted run");
 }
 
+/// One run writes a folder at a time: a second is refused at once, naming the first's pid and
+/// command; the shards of a run go side by side (each cell run once); a folder that holds
+/// another experiment's results is refused unless asked to be reused.
+#[test]
+fn one_run_writes_a_folder_shards_share_it_and_another_experiment_is_refused() {
+    let t = tempfile::tempdir().expect("tmp");
+    let d = t.path();
+    let file = tiny_experiment(d);
+    let busy = d.join("busy");
+    // Long enough episodes that the first run is still going when the second starts.
+    let mut first = std::process::Command::new(env!("CARGO_BIN_EXE_lmbope"))
+        .args([
+            "experiment",
+            "run",
+            s(&file),
+            "--out",
+            s(&busy),
+            "--no-record",
+            "--episodes",
+            "20",
+            "--max-steps",
+            "300",
+        ])
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("spawn");
+    let lock = busy.join(".lmbope-run.lock");
+    while std::fs::read_to_string(&lock).map_or(true, |t| t.is_empty()) {
+        assert!(
+            first.try_wait().expect("wait").is_none(),
+            "the first run ended early"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    for extra in [&[][..], &["--shard", "0/2"][..]] {
+        let mut args = vec![
+            "experiment",
+            "run",
+            s(&file),
+            "--out",
+            s(&busy),
+            "--no-record",
+        ];
+        args.extend_from_slice(extra);
+        let err = crate::util::lmbope_err(&args);
+        assert!(
+            err.contains(&format!("is being written by pid {}", first.id()))
+                && err.contains("experiment run"),
+            "{err}"
+        );
+    }
+    assert!(
+        first.try_wait().expect("wait").is_none(),
+        "the refusals came while the first run went on"
+    );
+    let _ = first.kill();
+    let _ = first.wait();
+    // Two shards at once share the folder.
+    let sharded = d.join("sharded");
+    let shards: Vec<_> = ["0/2", "1/2"]
+        .iter()
+        .map(|sh| {
+            std::process::Command::new(env!("CARGO_BIN_EXE_lmbope"))
+                .args([
+                    "experiment",
+                    "run",
+                    s(&file),
+                    "--out",
+                    s(&sharded),
+                    "--no-record",
+                    "--shard",
+                    sh,
+                ])
+                .output_async()
+        })
+        .collect();
+    for sh in shards {
+        let o = sh.wait_with_output().expect("shard");
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    assert_eq!(results(&sharded).len(), 8, "every cell once");
+    // Another experiment's folder.
+    let other = d.join("other.toml");
+    let text = std::fs::read_to_string(&file).expect("read");
+    std::fs::write(&other, text.replace("name = \"tiny\"", "name = \"other\"")).expect("write");
+    let err = crate::util::lmbope_err(&["experiment", "run", s(&other), "--out", s(&sharded)]);
+    assert!(
+        err.contains("holds the results of experiment 'tiny'") && err.contains("--reuse-folder"),
+        "{err}"
+    );
+}
+
+/// Spawning with the output captured, for commands that run side by side.
+trait OutputAsync {
+    fn output_async(&mut self) -> std::process::Child;
+}
+
+impl OutputAsync for std::process::Command {
+    fn output_async(&mut self) -> std::process::Child {
+        self.stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("spawn")
+    }
+}
+
 #[test]
 fn the_demo_experiment_runs_at_a_tiny_size_and_its_recordings_hold_every_entity() {
     let t = tempfile::tempdir().expect("tmp");

@@ -3,6 +3,7 @@
 //! once, with their causes, and the process exits non-zero.
 
 mod commands;
+mod locked;
 mod output;
 
 use clap::{Parser, Subcommand};

@@ -155,6 +155,14 @@ pub enum ExperimentEvent<'a> {
     /// The datasets' `extrinsic_pick`s were decided by their BC cells (before the cells that
     /// use them start).
     Picked(&'a [PickedExtrinsic]),
+    /// Another process (a shard) is running this cell: this one waits for it, then keeps its
+    /// result.
+    WaitingFor {
+        /// The cell.
+        cell: &'a Cell,
+        /// Who runs it (`pid 123: lmbope experiment run ...`).
+        holder: &'a str,
+    },
 }
 
 /// Errors of experiments.
@@ -182,6 +190,9 @@ pub enum ExperimentError {
     /// Evaluation failed.
     #[error(transparent)]
     Eval(#[from] crate::eval::EvalError),
+    /// A cell's lock could not be taken.
+    #[error(transparent)]
+    Lock(#[from] crate::output_lock::LockError),
     /// Finished cells no longer match the experiment file.
     #[error(
         "{} finished cell(s) of {out} no longer match the experiment file (what differs, \
@@ -758,13 +769,28 @@ fn run_cells(
             on_event(ExperimentEvent::Skipped(cell));
             continue;
         }
+        // One process runs a cell (two shards may both need a BC cell): the other waits for
+        // it and keeps its result.
+        let dir = out.join("cells").join(&cell.id);
+        let mut holder = None;
+        let _cell_lock = crate::output_lock::OutputLock::exclusive_waiting(
+            &dir,
+            ".lmbope-cell.lock",
+            &mut |h| holder = Some(h.to_string()),
+        )?;
+        if let Some(h) = &holder {
+            on_event(ExperimentEvent::WaitingFor { cell, holder: h });
+        }
+        if res_path.exists() {
+            on_event(ExperimentEvent::Skipped(cell));
+            continue;
+        }
         on_event(ExperimentEvent::Cell {
             cell,
             position,
             total,
         });
         let started = provenance::now_utc();
-        let dir = out.join("cells").join(&cell.id);
         let entry = exp
             .datasets
             .iter()

@@ -142,7 +142,14 @@ pub fn run(a: EvalArgs) -> Result<()> {
         log_dir: None,
         memory_limit_mb: a.memory_limit_mb,
     };
-    let s = evaluate_into(&run, &cfg, &out, &PrintEpisodes { quiet: a.json })?;
+    let s = crate::locked::with_output_lock(&out, ".lmbope-eval.lock", || {
+        Ok(evaluate_into(
+            &run,
+            &cfg,
+            &out,
+            &PrintEpisodes { quiet: a.json },
+        )?)
+    })?;
     if a.json {
         let json = serde_json::to_string_pretty(&s)?;
         outln!("{json}");

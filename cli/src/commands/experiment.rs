@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
 use crate::output::{out, outln};
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use lmbope::algo::train::TrainEvent;
@@ -100,6 +100,10 @@ pub struct RunArgs {
     /// settings) no longer match the file; without it such a folder is refused.
     #[arg(long)]
     rerun_changed: bool,
+    /// Add this experiment's cells to a folder that holds another experiment's (its
+    /// experiment.toml names another experiment); without it such a folder is refused.
+    #[arg(long)]
+    reuse_folder: bool,
 }
 
 /// Arguments of `experiment cells`.
@@ -577,7 +581,47 @@ fn run_cells(a: RunArgs) -> Result<()> {
         None => Shard::ALL,
     };
     let out = a.out.clone().unwrap_or_else(|| default_out(&exp));
+    let existed = out.exists();
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    // One run writes a folder at a time; the shards of one run side by side, each alone in
+    // its shard.
+    let locks = (|| -> Result<_, lmbope::output_lock::LockError> {
+        use lmbope::output_lock::OutputLock;
+        Ok(match &a.shard {
+            None => (OutputLock::exclusive(&out, ".lmbope-run.lock")?, None),
+            Some(_) => (
+                OutputLock::shared(&out, ".lmbope-run.lock")?,
+                Some(OutputLock::exclusive(
+                    &out,
+                    &format!(".lmbope-shard-{}-of-{}.lock", shard.index, shard.count),
+                )?),
+            ),
+        })
+    })();
+    let _locks = match locks {
+        Ok(l) => l,
+        Err(e) => {
+            if !existed {
+                let _ = std::fs::remove_dir_all(&out);
+            }
+            return Err(e.into());
+        }
+    };
+    // A folder another experiment file made holds its cells, not this one's.
+    let copy_path = out.join("experiment.toml");
+    if copy_path.exists() && !a.reuse_folder {
+        let theirs = ExperimentFile::read(&copy_path).map_err(anyhow::Error::msg)?;
+        if theirs.name != exp.name {
+            bail!(
+                "{} holds the results of experiment '{}' ({}), not '{}': choose another --out, \
+                 or pass --reuse-folder to add this experiment's cells to it",
+                out.display(),
+                theirs.name,
+                copy_path.display(),
+                exp.name
+            );
+        }
+    }
     // The file travels with its results, so `report OUT` needs nothing else; every shard
     // writes the same bytes, through a temporary name of its own. It is written once the
     // finished cells are known to match it, so a refused rerun leaves the old copy.
@@ -682,6 +726,12 @@ fn run_cells(a: RunArgs) -> Result<()> {
         ExperimentEvent::Skipped(cell) => {
             bar.inc(1);
             bar.println(format!("{}: finished before, kept", cell.id));
+        }
+        ExperimentEvent::WaitingFor { cell, holder } => {
+            bar.println(format!(
+                "{}: being run by {holder}; waiting for its result",
+                cell.id
+            ));
         }
         ExperimentEvent::Episode(r) => {
             episodes += 1;
@@ -870,6 +920,15 @@ fn make_report(a: ReportArgs) -> Result<()> {
         .clone()
         .unwrap_or_else(|| a.out.join("experiment.toml"));
     let exp = ExperimentFile::read(&file).map_err(anyhow::Error::msg)?;
+    // One report at a time writes report.*; runs and their shards may go on meanwhile.
+    let _lock = if a.out.is_dir() {
+        Some(lmbope::output_lock::OutputLock::exclusive(
+            &a.out,
+            ".lmbope-report.lock",
+        )?)
+    } else {
+        None
+    };
     let data = data_check(&exp, &file, a.no_data_check);
     let (rep, results) = report(&exp, &a.out, data.as_ref()).map_err(anyhow::Error::msg)?;
     if !rep.stale.is_empty() {

@@ -122,45 +122,48 @@ pub fn run(a: TrainArgs) -> Result<()> {
     let start = std::time::Instant::now();
     let mut bar: Option<ProgressBar> = None;
     let quiet = a.quiet;
-    train_run(&input, &a.out, &mut |e| match e {
-        TrainEvent::Start { stage, epochs } => {
-            if quiet {
-                eprintln!("{stage}: training");
-                return;
+    let out = a.out.clone();
+    crate::locked::with_output_lock(&out, ".lmbope-train.lock", || {
+        Ok(train_run(&input, &a.out, &mut |e| match e {
+            TrainEvent::Start { stage, epochs } => {
+                if quiet {
+                    eprintln!("{stage}: training");
+                    return;
+                }
+                let b = ProgressBar::new(epochs as u64);
+                if let Ok(s) = ProgressStyle::with_template(
+                    "{prefix:>10} [{bar:30}] {pos}/{len} {msg} ({elapsed})",
+                ) {
+                    b.set_style(s.progress_chars("=> "));
+                }
+                b.set_prefix(stage.to_string());
+                bar = Some(b);
             }
-            let b = ProgressBar::new(epochs as u64);
-            if let Ok(s) = ProgressStyle::with_template(
-                "{prefix:>10} [{bar:30}] {pos}/{len} {msg} ({elapsed})",
-            ) {
-                b.set_style(s.progress_chars("=> "));
+            TrainEvent::Epoch { loss, .. } => {
+                if let Some(b) = &bar {
+                    b.inc(1);
+                    b.set_message(format!(
+                        "train {:.4} val {:.4}",
+                        loss.train, loss.validation
+                    ));
+                }
             }
-            b.set_prefix(stage.to_string());
-            bar = Some(b);
-        }
-        TrainEvent::Epoch { loss, .. } => {
-            if let Some(b) = &bar {
-                b.inc(1);
-                b.set_message(format!(
-                    "train {:.4} val {:.4}",
-                    loss.train, loss.validation
-                ));
+            TrainEvent::Cached { stage } => eprintln!("{stage}: taken from the cache"),
+            TrainEvent::Damaged { stage, detail } => {
+                eprintln!(
+                    "{stage}: the finished stage's file failed its check, training again: {detail}"
+                )
             }
-        }
-        TrainEvent::Cached { stage } => eprintln!("{stage}: taken from the cache"),
-        TrainEvent::Damaged { stage, detail } => {
-            eprintln!(
-                "{stage}: the finished stage's file failed its check, training again: {detail}"
-            )
-        }
-        TrainEvent::Done { stage, secs } => {
-            if let Some(b) = bar.take() {
-                b.finish();
+            TrainEvent::Done { stage, secs } => {
+                if let Some(b) = bar.take() {
+                    b.finish();
+                }
+                match secs {
+                    Some(s) => eprintln!("{stage}: done in {s:.1} s"),
+                    None => eprintln!("{stage}: already trained, kept"),
+                }
             }
-            match secs {
-                Some(s) => eprintln!("{stage}: done in {s:.1} s"),
-                None => eprintln!("{stage}: already trained, kept"),
-            }
-        }
+        })?)
     })?;
     eprintln!(
         "trained {} on {} in {:.1} s -> {}",
