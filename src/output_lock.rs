@@ -72,7 +72,8 @@ fn holder_of(path: &Path) -> String {
 }
 
 fn open(dir: &Path, name: &str) -> Result<(File, PathBuf), LockError> {
-    std::fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
+    std::fs::create_dir_all(dir)
+        .map_err(|e| io(dir, format!("cannot make the output folder: {e}")))?;
     let path = dir.join(name);
     let file = OpenOptions::new()
         .read(true)

@@ -428,11 +428,38 @@ fn settings_are_checked_before_work_from_the_command_line() {
         ("--rollouts", "0", "planner.rollouts = 0"),
         ("--horizon", "0", "planner.horizon = 0"),
         ("--k-q", "0", "arms.k_q = 0"),
-        ("--rollouts", "100000000", "MiB"),
+        // Sizes whose products overflowed (a panic in a debug build, a wrapped size in a
+        // release one) are refused by name.
+        (
+            "--rollouts",
+            "9223372036854775807",
+            "planner.rollouts = 9223372036854775807",
+        ),
+        (
+            "--horizon",
+            "18446744073709551615",
+            "planner.horizon = 18446744073709551615",
+        ),
+        (
+            "--k-q",
+            "18446744073709551615",
+            "arms.k_q = 18446744073709551615",
+        ),
+        ("--episodes", "100000000000", "episodes = 100000000000"),
+        ("--threads", "100000000000", "threads = 100000000000"),
     ] {
         let e = lmbope_err(&["eval", &run, flag, value]);
         assert!(e.contains(key), "{flag} {value}: {e}");
     }
+    let e = lmbope_err(&[
+        "eval",
+        &run,
+        "--rollouts",
+        "1000000",
+        "--memory-limit-mb",
+        "64",
+    ]);
+    assert!(e.contains("planner.rollouts") && e.contains("MiB"), "{e}");
     assert!(!d.join("run/eval/eval.json").exists(), "no phantom result");
     // A truncated stage file: refused by eval with its path, retrained by train.
     let bc = d.join("run/bc.safetensors");
@@ -446,6 +473,17 @@ fn settings_are_checked_before_work_from_the_command_line() {
         out.status.success() && log.contains("bc: the finished stage's file failed"),
         "{log}"
     );
+    // The largest seed runs (the episodes' seeds wrap).
+    lmbope_ok(&[
+        "eval",
+        &run,
+        "--episodes",
+        "2",
+        "--max-steps",
+        "3",
+        "--seed",
+        "18446744073709551615",
+    ]);
     // Logs of an earlier evaluation go; the summary records the settings.
     lmbope_ok(&["eval", &run, "--episodes", "3", "--max-steps", "5"]);
     let json = lmbope_ok(&[

@@ -205,6 +205,12 @@ pub struct ArmConfig {
 impl Validate for ArmConfig {
     fn check(&self, c: &mut Checker) {
         c.count("k_q", self.k_q, 1);
+        c.count_at_most(
+            "k_q",
+            self.k_q,
+            crate::planner::MAX_ROLLOUTS,
+            "a step's buffers grow with it",
+        );
         c.real("sigma_m", self.sigma_m, Real::AtLeast(0.0));
         c.count("value_samples", self.value_samples, 1);
     }

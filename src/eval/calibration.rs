@@ -280,8 +280,8 @@ pub fn calibrate_run_critics(
                     ExtrinsicPolicy::Mlp(p) => Box::new(p.clone()),
                 };
                 for ep in 0..task_episodes as u64 {
-                    let mut o = task.reset(seed + ep)?;
-                    policy.reset(seed + ep);
+                    let mut o = task.reset(seed.wrapping_add(ep))?;
+                    policy.reset(seed.wrapping_add(ep));
                     let (mut obs, mut acts, mut next, mut rewards) =
                         (vec![], vec![], vec![], vec![]);
                     let terminated = loop {

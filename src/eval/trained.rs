@@ -18,11 +18,12 @@ use crate::validation::{Checker, InvalidSettings, Validate};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct EvalConfig {
-    /// Episodes. Valid: >= 1. Default 10.
+    /// Episodes. Valid: 1 to [`MAX_EPISODES`]. Default 10.
     pub episodes: usize,
-    /// Episodes run at once (threads). Valid: >= 1. Default 2.
+    /// Episodes run at once (threads). Valid: 1 to [`MAX_EPISODES`]. Default 2.
     pub threads: usize,
-    /// Seed of episode `i` is `seed + i`. Default 1000 (apart from training seeds).
+    /// Seed of episode `i` is `seed + i` (wrapping past `u64::MAX`). Default 1000 (apart from
+    /// training seeds).
     pub seed: u64,
     /// Score with this reward (the episodes run in its task) and, when `reward_in_rollouts`,
     /// plan with it too (zero-shot, New-Reward). Default none.
@@ -43,6 +44,9 @@ pub struct EvalConfig {
     pub memory_limit_mb: u64,
 }
 
+/// The most episodes one evaluation runs.
+pub const MAX_EPISODES: usize = 1_000_000;
+
 /// The ranges of the evaluation's counts, shared by [`EvalConfig`] and an experiment's
 /// `[eval]`: episodes, threads and max steps >= 1, a memory limit >= 1 MiB.
 pub fn check_eval_counts(
@@ -53,7 +57,19 @@ pub fn check_eval_counts(
     memory_limit_mb: u64,
 ) {
     c.count("episodes", episodes, 1);
+    c.count_at_most(
+        "episodes",
+        episodes,
+        MAX_EPISODES,
+        "every episode's result is held in memory",
+    );
     c.count("threads", threads, 1);
+    c.count_at_most(
+        "threads",
+        threads,
+        MAX_EPISODES,
+        "one thread an episode at most",
+    );
     if let Some(m) = max_steps {
         c.count("max_steps", m, 1);
     }
@@ -278,7 +294,7 @@ pub fn evaluate_run(
         (0..cfg.episodes)
             .into_par_iter()
             .map(|i| {
-                let seed = cfg.seed + i as u64;
+                let seed = cfg.seed.wrapping_add(i as u64);
                 let mut task = crate::task::make(&task_name)?;
                 let (low, high) = (spec.action_low.clone(), spec.action_high.clone());
                 let log = cfg
@@ -442,4 +458,57 @@ pub fn evaluate_into(
         }
     })?;
     Ok(summary)
+}
+
+#[cfg(test)]
+mod size_tests {
+    use super::*;
+    use crate::algo::{Algo, TrainConfig};
+    use crate::validation::Validate;
+    use proptest::prelude::*;
+
+    proptest! {
+        /// Any value of the evaluation's and the planner's sizes and seed, over their whole
+        /// integer ranges: the checks answer (no overflow, no panic), and what they accept
+        /// fits the memory limit.
+        #[test]
+        fn every_size_is_checked_without_a_panic(
+            episodes in any::<usize>(),
+            threads in any::<usize>(),
+            seed in any::<u64>(),
+            max_steps in proptest::option::of(any::<usize>()),
+            rollouts in any::<usize>(),
+            horizon in any::<usize>(),
+            k_q in any::<usize>(),
+            memory_limit_mb in any::<u64>(),
+            algo in proptest::sample::select(vec![Algo::Mbop, Algo::LMbopE, Algo::Mopp]),
+        ) {
+            let mut train = TrainConfig::default();
+            train.arms.k_q = k_q;
+            train.planner.rollouts = rollouts;
+            train.planner.horizon = horizon;
+            let cfg = EvalConfig {
+                episodes,
+                threads,
+                seed,
+                max_steps,
+                planner: Some(train.planner.clone()),
+                memory_limit_mb,
+                ..EvalConfig::default()
+            };
+            let valid = cfg.validate().is_ok() && train.validate().is_ok();
+            let sizes = train.plan_sizes(algo, 11, 3);
+            let fits = train
+                .planner
+                .check_memory(&sizes, threads.min(episodes), memory_limit_mb);
+            if valid && fits.is_ok() {
+                let need = train.planner.buffer_bytes(&sizes) as u128
+                    * threads.min(episodes).max(1) as u128;
+                prop_assert!(need <= (memory_limit_mb as u128) << 20);
+            }
+            if let Err(e) = fits {
+                prop_assert!(!e.key.is_empty());
+            }
+        }
+    }
 }

@@ -128,7 +128,7 @@ pub fn ensure_score(
         let r = crate::eval::run_episode_scored(
             &mut task,
             policy.as_mut(),
-            eval.seed + i as u64,
+            eval.seed.wrapping_add(i as u64),
             max_steps,
             req.reference,
         )

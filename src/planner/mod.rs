@@ -221,10 +221,10 @@ fn is_zero(n: &usize) -> bool {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PlannerConfig {
-    /// Rollouts per step, N. Valid: >= 1 (and within the memory limit, see
+    /// Rollouts per step, N. Valid: 1 to [`MAX_ROLLOUTS`] (and within the memory limit, see
     /// [`PlannerConfig::buffer_bytes`]). Default 100.
     pub rollouts: usize,
-    /// Horizon, H. Valid: >= 1. Default 10.
+    /// Horizon, H. Valid: 1 to [`MAX_HORIZON`] (and within the memory limit). Default 10.
     pub horizon: usize,
     /// MPPI inverse temperature kappa, applied to returns on the scale `return_scale` says
     /// (default: in units of the step's spread of returns, so that kappa means the same on
@@ -287,7 +287,19 @@ pub struct PlannerConfig {
 impl Validate for PlannerConfig {
     fn check(&self, c: &mut Checker) {
         c.count("rollouts", self.rollouts, 1);
+        c.count_at_most(
+            "rollouts",
+            self.rollouts,
+            MAX_ROLLOUTS,
+            "a step's buffers grow with it",
+        );
         c.count("horizon", self.horizon, 1);
+        c.count_at_most(
+            "horizon",
+            self.horizon,
+            MAX_HORIZON,
+            "a step's buffers grow with it",
+        );
         c.real("kappa", self.kappa, Real::AtLeast(0.0));
         c.real("beta", self.beta, Real::Closed(0.0, 1.0));
         if let Some(b) = self.extrinsic_beta {
@@ -339,6 +351,13 @@ impl PlannerConfig {
     }
 }
 
+/// The most rollouts a step may plan with: far above any useful planner, low enough that no
+/// size of a step's buffers overflows.
+pub const MAX_ROLLOUTS: usize = 1 << 20;
+
+/// The longest horizon a step may plan over (episodes are at most a few thousand steps).
+pub const MAX_HORIZON: usize = 1 << 16;
+
 /// The sizes that decide a planning step's buffers (see [`PlannerConfig::buffer_bytes`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PlanSizes {
@@ -359,17 +378,26 @@ impl PlannerConfig {
     /// An upper estimate of the bytes one planning step holds at once: the plans
     /// (N x H x act_dim), the rollouts' states, observations and actions with their per-arm
     /// copies, and two activation buffers of the widest layer for `rows_per_rollout` rows a
-    /// rollout (f32 throughout; per-rollout returns and reports in f64).
+    /// rollout (f32 throughout; per-rollout returns and reports in f64). Saturates at
+    /// `u64::MAX` instead of overflowing, so that any size, however large, is refused by
+    /// [`Self::check_memory`] rather than wrapped to a small one.
     pub fn buffer_bytes(&self, s: &PlanSizes) -> u64 {
-        let n = self.rollouts as u64;
-        let (sd, od, ad) = (s.state_dim as u64, s.obs_dim as u64, s.act_dim as u64);
-        let plans = self.horizon as u64 * ad;
+        let (n, sd, od, ad) = (
+            self.rollouts as u64,
+            s.state_dim as u64,
+            s.obs_dim as u64,
+            s.act_dim as u64,
+        );
+        let sum = |xs: &[u64]| xs.iter().fold(0u64, |a, &x| a.saturating_add(x));
+        let plans = (self.horizon as u64).saturating_mul(ad);
         // z and next z, observation rows and decoded ones, prev and step actions, gathered
         // copies of all three for the arms.
-        let rollout = 3 * sd + 3 * od + 3 * ad;
+        let rollout = sum(&[3 * sd, 3 * od, 3 * ad]);
         let rows = s.rows_per_rollout.max(1) as u64;
-        let activations = rows * (2 * s.widest_layer as u64 + sd + od + 2 * ad + 1);
-        4 * n * (plans + rollout + activations) + 8 * 4 * n
+        let width = sum(&[(s.widest_layer as u64).saturating_mul(2), sd, od, 2 * ad, 1]);
+        let activations = rows.saturating_mul(width);
+        let per_rollout = sum(&[plans, rollout, activations]).saturating_mul(4);
+        sum(&[n.saturating_mul(per_rollout), n.saturating_mul(32)])
     }
 }
 
@@ -382,14 +410,40 @@ impl PlannerConfig {
         episodes_at_once: usize,
         limit_mb: u64,
     ) -> Result<(), crate::validation::InvalidSetting> {
-        let need = self.buffer_bytes(sizes) * episodes_at_once.max(1) as u64;
+        let need = self
+            .buffer_bytes(sizes)
+            .saturating_mul(episodes_at_once.max(1) as u64);
         let need_mb = need.div_ceil(1 << 20);
         if need_mb <= limit_mb {
             return Ok(());
         }
+        // The key furthest above its default is the one to name.
+        let defaults = Self::default();
+        let ratio = |v: usize, d: usize| v as f64 / d.max(1) as f64;
+        let (key, value) = [
+            (
+                "planner.rollouts",
+                ratio(self.rollouts, defaults.rollouts),
+                self.rollouts,
+            ),
+            (
+                "planner.horizon",
+                ratio(self.horizon, defaults.horizon),
+                self.horizon,
+            ),
+            (
+                "arms.k_q (rows a network runs per rollout)",
+                ratio(sizes.rows_per_rollout, 10),
+                sizes.rows_per_rollout,
+            ),
+        ]
+        .into_iter()
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|(k, _, v)| (k, v))
+        .unwrap_or(("planner.rollouts", self.rollouts));
         Err(crate::validation::InvalidSetting {
-            key: "planner.rollouts".into(),
-            value: self.rollouts.to_string(),
+            key: key.into(),
+            value: value.to_string(),
             expected: format!(
                 "a planner that fits the memory limit: N = {} rollouts x H = {} with {} \
                  episode(s) at once need about {need_mb} MiB of buffers, over the limit of \
