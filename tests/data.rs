@@ -338,6 +338,35 @@ fn minari_and_d4rl_round_trip() {
     )
     .expect_err("name");
     assert!(bad.to_string().contains("NAME-vN"), "{bad}");
+    // Reference scores that cannot normalise a score are refused by file and key.
+    let meta = m.join("data/metadata.json");
+    let text = std::fs::read_to_string(&meta).expect("metadata");
+    let mut j: serde_json::Value = serde_json::from_str(&text).expect("json");
+    for (lo, hi, want) in [
+        (
+            serde_json::json!(5.0),
+            serde_json::json!(5.0),
+            "expected ref_min_score < ref_max_score",
+        ),
+        (
+            serde_json::json!(9.0),
+            serde_json::json!(1.0),
+            "expected ref_min_score < ref_max_score",
+        ),
+        (
+            serde_json::json!(0.0),
+            serde_json::json!("high"),
+            "ref_max_score = \"high\": expected a finite number",
+        ),
+    ] {
+        j["ref_min_score"] = lo;
+        j["ref_max_score"] = hi;
+        std::fs::write(&meta, j.to_string()).expect("write");
+        let e = read(&m, ReadOptions::default())
+            .expect_err("refused")
+            .to_string();
+        assert!(e.contains("metadata.json") && e.contains(want), "{e}");
+    }
 }
 
 #[test]

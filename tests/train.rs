@@ -295,6 +295,20 @@ fn bad_inputs_are_refused_with_the_file_and_what_was_expected() {
         e.contains("walker.safetensors") && e.contains("obs_dim 11"),
         "{e}"
     );
+    // A NaN weight is refused by file before any training.
+    let mut nan = actor(11, 3);
+    nan.mean.weight[0] = f32::NAN;
+    nan.save(&d.join("nan.safetensors")).expect("save");
+    let e = with(&[
+        "--algo",
+        "l-mbop-e",
+        "--extrinsic",
+        &p(d, "nan.safetensors"),
+    ]);
+    assert!(
+        e.contains("nan.safetensors") && e.contains("expected finite weights"),
+        "{e}"
+    );
     std::fs::write(d.join("junk.safetensors"), b"not a tensor file").expect("write");
     let e = with(&[
         "--algo",

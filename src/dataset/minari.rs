@@ -98,13 +98,7 @@ pub fn read_minari(path: &Path, opts: ReadOptions) -> Result<Dataset, DatasetErr
             .map(str::to_string)
             .or_else(|| meta.env_id.as_deref().and_then(task_of_id))
             .or_else(|| meta.dataset_id.as_deref().and_then(task_of_id));
-        if let (Some(lo), Some(hi)) = (m["ref_min_score"].as_f64(), m["ref_max_score"].as_f64()) {
-            meta.reference_scores = Some(ReferenceScores {
-                min: lo,
-                max: hi,
-                source: format!("Minari metadata of {}", meta_path.display()),
-            });
-        }
+        meta.reference_scores = reference_scores(m, &meta_path)?;
     }
     let mut ds: Option<Dataset> = None;
     for (_, name) in &names {
@@ -189,6 +183,36 @@ pub fn read_minari(path: &Path, opts: ReadOptions) -> Result<Dataset, DatasetErr
 }
 
 /// The Minari id of a dataset folder `.../NAMESPACE/NAME-vN`: `NAMESPACE/NAME-vN`.
+/// The reference scores of a Minari metadata file, when it has them: both numbers, finite,
+/// and `ref_min_score < ref_max_score` (a normalised score divides by their difference).
+fn reference_scores(m: &Value, meta_path: &Path) -> Result<Option<ReferenceScores>, DatasetError> {
+    let (lo, hi) = (&m["ref_min_score"], &m["ref_max_score"]);
+    if lo.is_null() && hi.is_null() {
+        return Ok(None);
+    }
+    let bad = |detail: String| DatasetError::Hdf5 {
+        file: meta_path.display().to_string(),
+        detail,
+    };
+    let number = |key: &str, v: &Value| {
+        v.as_f64()
+            .filter(|x| x.is_finite())
+            .ok_or_else(|| bad(format!("{key} = {v}: expected a finite number")))
+    };
+    let (min, max) = (number("ref_min_score", lo)?, number("ref_max_score", hi)?);
+    if min >= max {
+        return Err(bad(format!(
+            "ref_min_score = {min}, ref_max_score = {max}: expected ref_min_score < \
+             ref_max_score (scores are normalised by their difference)"
+        )));
+    }
+    Ok(Some(ReferenceScores {
+        min,
+        max,
+        source: format!("Minari metadata of {}", meta_path.display()),
+    }))
+}
+
 fn dataset_id(out: &Path) -> Result<String, DatasetError> {
     let bad = |why: &str| DatasetError::Write {
         path: out.display().to_string(),

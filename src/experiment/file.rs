@@ -322,6 +322,28 @@ impl ExperimentFile {
         if exp.seeds.is_empty() {
             return Err(format!("{what}: `seeds` is empty"));
         }
+        // Cells are named by their dataset's name: two entries of one name would be one cell
+        // folder each, and half of them never found.
+        for (i, d) in exp.datasets.iter().enumerate() {
+            if exp.datasets[..i].iter().any(|e| e.name == d.name) {
+                return Err(format!(
+                    "{what}: [[datasets]] #{}: name '{}' is taken by an earlier entry; \
+                     expected a name of its own",
+                    i + 1,
+                    d.name
+                ));
+            }
+        }
+        for (i, e) in exp.extrinsic.iter().enumerate() {
+            if exp.extrinsic[..i].iter().any(|x| x.name == e.name) {
+                return Err(format!(
+                    "{what}: [[extrinsic]] #{}: name '{}' is taken by an earlier entry; \
+                     expected a name of its own",
+                    i + 1,
+                    e.name
+                ));
+            }
+        }
         let mut c = Checker::new();
         c.section("eval", &exp.eval);
         c.finish().map_err(|e| format!("{what}: {e}"))?;

@@ -37,6 +37,22 @@ fn the_grid_is_datasets_variants_values_seeds_with_configs_laid_in_order() {
 }
 
 #[test]
+fn two_entries_of_one_name_are_refused() {
+    let twice = FILE.replace(
+        "[[extrinsic]]\nname = \"low\"",
+        "[[datasets]]\nname = \"d\"\npaths = [\"y.hdf5\"]\n[[extrinsic]]\nname = \"low\"",
+    );
+    let e = ExperimentFile::parse(&twice, "t.toml").expect_err("two datasets named d");
+    assert!(
+        e.contains("t.toml") && e.contains("[[datasets]] #2: name 'd'"),
+        "{e}"
+    );
+    let twice = FILE.replace("name = \"high\"", "name = \"low\"");
+    let e = ExperimentFile::parse(&twice, "t.toml").expect_err("two extrinsic named low");
+    assert!(e.contains("[[extrinsic]] #2: name 'low'"), "{e}");
+}
+
+#[test]
 fn bad_files_name_the_problem() {
     let e = ExperimentFile::parse(&FILE.replace("algos", "algoz"), "t.toml").expect_err("key");
     assert!(e.contains("t.toml") && e.contains("algoz"), "{e}");

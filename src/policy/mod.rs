@@ -27,6 +27,18 @@ impl ExtrinsicPolicy {
             return MlpPolicy::from_onnx(path).map(Self::Mlp);
         }
         let f = crate::nn::TensorFile::read(path).map_err(|e| e.to_string())?;
+        // A policy with a NaN or infinite weight acts NaN somewhere: refused here, by file,
+        // not at the first such action mid-evaluation.
+        for t in &f.tensors {
+            if let Some(i) = t.data.iter().position(|x| !x.is_finite()) {
+                return Err(format!(
+                    "{}: tensor {} holds {} at index {i}: expected finite weights",
+                    path.display(),
+                    t.name,
+                    t.data[i]
+                ));
+            }
+        }
         if f.metadata.get("kind").map(String::as_str) == Some(MLP_KIND) {
             let net = DenseMlp::from_named("p", &f.tensors)
                 .map_err(|e| format!("{}: {e}", path.display()))?;
