@@ -660,7 +660,13 @@ fn one_run_writes_a_folder_shards_share_it_and_another_experiment_is_refused() {
         .collect();
     for sh in shards {
         let o = sh.wait_with_output().expect("shard");
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let log = String::from_utf8_lossy(&o.stderr);
+        assert!(o.status.success(), "{log}");
+        // Output to a file (a Slurm log) still says how far the run is.
+        assert!(
+            log.contains("/4 cells,") && log.contains("elapsed, ~"),
+            "{log}"
+        );
     }
     assert_eq!(results(&sharded).len(), 8, "every cell once");
     // Another experiment's folder.

@@ -73,6 +73,22 @@ macro_rules! out {
 
 pub(crate) use {out, outln};
 
+/// A progress line above `bar`, or on stderr where the bar is not drawn (output redirected to
+/// a file, a Slurm log): indicatif's own `println` prints nothing for a hidden bar.
+pub fn progress_line(bar: &indicatif::ProgressBar, line: impl AsRef<str>) {
+    if bar.is_hidden() {
+        eprintln!("{}", line.as_ref());
+    } else {
+        bar.println(line);
+    }
+}
+
+/// `h:mm:ss` of a duration in seconds.
+pub fn clock(secs: f64) -> String {
+    let s = secs.max(0.0).round() as u64;
+    format!("{}:{:02}:{:02}", s / 3600, s / 60 % 60, s % 60)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

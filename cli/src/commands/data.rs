@@ -345,49 +345,71 @@ fn generate(a: GenerateArgs) -> Result<()> {
     let keep_now = move |bar: &ProgressBar| {
         if let Some(k) = &keep_to {
             match lmbope::generate::kept::keep(&out_dir, k) {
-                Ok(p) => bar.println(format!(
-                    "kept step {} in {} ({:.1} MB)",
-                    p.step,
-                    k.display(),
-                    p.bytes as f64 / 1e6
-                )),
-                Err(e) => bar.println(format!("warning: keeping in {}: {e}", k.display())),
+                Ok(p) => crate::output::progress_line(
+                    bar,
+                    format!(
+                        "kept step {} in {} ({:.1} MB)",
+                        p.step,
+                        k.display(),
+                        p.bytes as f64 / 1e6
+                    ),
+                ),
+                Err(e) => crate::output::progress_line(
+                    bar,
+                    format!("warning: keeping in {}: {e}", k.display()),
+                ),
             }
         }
     };
-    let mut on_event = |e: GenerateEvent| {
-        match e {
+    let mut on_event = |e: GenerateEvent| match e {
         GenerateEvent::Train(TrainEvent::Step(s)) => bar.set_position(s as u64),
-        GenerateEvent::Train(TrainEvent::Resumed(0)) => bar.println(
+        GenerateEvent::Train(TrainEvent::Resumed(0)) => crate::output::progress_line(
+            &bar,
             "SAC had written no checkpoint yet: it starts again from step 0 (seeded, so as before)",
         ),
         GenerateEvent::Train(TrainEvent::Resumed(s)) => {
-            bar.println(format!("resumed SAC at step {s}"))
+            crate::output::progress_line(&bar, format!("resumed SAC at step {s}"))
         }
-        GenerateEvent::Train(TrainEvent::ResumedWithoutReplay(s, until)) => bar.println(format!(
-            "resumed SAC at step {s} from a portable checkpoint (no replay buffer): the buffer refills with the actor's own actions until step {until}, then learning goes on"
-        )),
+        GenerateEvent::Train(TrainEvent::ResumedWithoutReplay(s, until)) => {
+            crate::output::progress_line(
+                &bar,
+                format!(
+                    "resumed SAC at step {s} from a portable checkpoint (no replay buffer): the buffer refills with the actor's own actions until step {until}, then learning goes on"
+                ),
+            )
+        }
         GenerateEvent::Train(TrainEvent::Checkpoint(_)) => keep_now(&bar),
         GenerateEvent::Train(TrainEvent::Eval(r)) => {
             bar.set_message(format!(
                 "eval {:.1} (score {:.1}, {:.0} steps/s)",
                 r.mean_return, r.normalized_score, r.steps_per_sec
             ));
-            bar.println(format!(
-                "step {:>8}: deterministic return {:.1} +- {:.1}",
-                r.step, r.mean_return, r.std_return
-            ));
+            let left = (bar.length().unwrap_or(0) as f64 - r.step as f64).max(0.0);
+            crate::output::progress_line(
+                &bar,
+                format!(
+                    "step {:>8}: deterministic return {:.1} +- {:.1} ({:.0} steps/s, {} elapsed, ~{} left)",
+                    r.step,
+                    r.mean_return,
+                    r.std_return,
+                    r.steps_per_sec,
+                    crate::output::clock(r.wall_secs),
+                    crate::output::clock(left / r.steps_per_sec.max(1e-9))
+                ),
+            );
         }
         GenerateEvent::Collect(q, n, total) => {
             if bar.prefix() != q {
+                crate::output::progress_line(&bar, format!("collecting {q}: {total} transitions"));
                 bar.set_prefix(q);
                 bar.set_length(total as u64);
                 bar.set_message("");
             }
             bar.set_position(n as u64);
         }
-        GenerateEvent::Skipped(q) => bar.println(format!("{q}: already made, kept")),
-    }
+        GenerateEvent::Skipped(q) => {
+            crate::output::progress_line(&bar, format!("{q}: already made, kept"))
+        }
     };
     let summary = match &a.kept {
         Some(k) if !carry_on => {

@@ -698,14 +698,19 @@ fn run_cells(a: RunArgs) -> Result<()> {
     }
     bar.set_prefix("cells");
     let mut episodes = 0usize;
+    let mut ran = 0usize;
+    let started = std::time::Instant::now();
     let results = run_experiment(&exp, base, &out, shard, &opts, sink_ref, &mut |e| match e {
         ExperimentEvent::InputsChecked { rerun } => {
             for c in rerun {
-                bar.println(format!(
-                    "{}: changed, run again ({})",
-                    c.cell,
-                    c.changes.first().cloned().unwrap_or_default()
-                ));
+                crate::output::progress_line(
+                    &bar,
+                    format!(
+                        "{}: changed, run again ({})",
+                        c.cell,
+                        c.changes.first().cloned().unwrap_or_default()
+                    ),
+                );
             }
             let written = std::fs::write(&tmp, &text).and_then(|()| std::fs::rename(&tmp, &copy));
             if let Err(e) = written {
@@ -720,18 +725,18 @@ fn run_cells(a: RunArgs) -> Result<()> {
         }
         ExperimentEvent::Picked(picks) => {
             for p in picks {
-                bar.println(p.describe());
+                crate::output::progress_line(&bar, p.describe());
             }
         }
         ExperimentEvent::Skipped(cell) => {
             bar.inc(1);
-            bar.println(format!("{}: finished before, kept", cell.id));
+            crate::output::progress_line(&bar, format!("{}: finished before, kept", cell.id));
         }
         ExperimentEvent::WaitingFor { cell, holder } => {
-            bar.println(format!(
-                "{}: being run by {holder}; waiting for its result",
-                cell.id
-            ));
+            crate::output::progress_line(
+                &bar,
+                format!("{}: being run by {holder}; waiting for its result", cell.id),
+            );
         }
         ExperimentEvent::Episode(r) => {
             episodes += 1;
@@ -742,15 +747,26 @@ fn run_cells(a: RunArgs) -> Result<()> {
         }
         ExperimentEvent::Finished(r) => {
             bar.inc(1);
-            bar.println(format!(
-                "{}: score {:.1} ± {:.1} over {} episodes{}",
-                r.cell.id,
-                r.summary.mean_normalized_score,
-                r.summary.std_normalized_score,
-                episodes,
-                r.converged_p_t
-                    .map_or(String::new(), |p| format!(", converged p_t {p:.2}"))
-            ));
+            ran += 1;
+            // Elapsed time and an estimate from the cells run so far, for logs read later.
+            let elapsed = started.elapsed().as_secs_f64();
+            let left = bar.length().unwrap_or(0).saturating_sub(bar.position());
+            crate::output::progress_line(
+                &bar,
+                format!(
+                    "{}: score {:.1} ± {:.1} over {} episodes{} [{}/{} cells, {} elapsed, ~{} left]",
+                    r.cell.id,
+                    r.summary.mean_normalized_score,
+                    r.summary.std_normalized_score,
+                    episodes,
+                    r.converged_p_t
+                        .map_or(String::new(), |p| format!(", converged p_t {p:.2}")),
+                    bar.position(),
+                    bar.length().unwrap_or(0),
+                    crate::output::clock(elapsed),
+                    crate::output::clock(elapsed / ran as f64 * left as f64)
+                ),
+            );
         }
     })?;
     bar.finish_and_clear();
