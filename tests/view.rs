@@ -64,6 +64,21 @@ impl Drop for Served {
     }
 }
 
+/// `view PATH` serving for a second: its exit status and what it said.
+fn view_for_a_second(path: &Path, port: u16) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_lmbope"))
+        .args([
+            "view",
+            path.to_str().expect("utf-8"),
+            "--port",
+            &port.to_string(),
+            "--serve-secs",
+            "1",
+        ])
+        .output()
+        .expect("runs")
+}
+
 /// Starts `view` and returns the process and the URL it printed.
 fn serve(path: &Path, port: u16) -> (Served, String) {
     let mut child = Command::new(env!("CARGO_BIN_EXE_lmbope"))
@@ -213,17 +228,7 @@ max_steps = 20
     let cut = d.join("cut.rrd.partial");
     std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).expect("write");
     let port = free_ports(&[port]);
-    let o = Command::new(env!("CARGO_BIN_EXE_lmbope"))
-        .args([
-            "view",
-            cut.to_str().expect("utf-8"),
-            "--port",
-            &port.to_string(),
-            "--serve-secs",
-            "1",
-        ])
-        .output()
-        .expect("runs");
+    let o = view_for_a_second(&cut, port);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{err}");
     assert!(
@@ -287,17 +292,7 @@ max_steps = 20
     std::fs::write(&result, text).expect("touch");
     std::fs::write(&cell, &whole).expect("restore");
     let port = free_ports(&[port]);
-    let o = Command::new(env!("CARGO_BIN_EXE_lmbope"))
-        .args([
-            "view",
-            out.to_str().expect("utf-8"),
-            "--port",
-            &port.to_string(),
-            "--serve-secs",
-            "1",
-        ])
-        .output()
-        .expect("runs");
+    let o = view_for_a_second(&out, port);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{err}");
     assert!(err.contains("older than 1 finished cell"), "{err}");

@@ -242,6 +242,25 @@ impl Default for EvalSection {
     }
 }
 
+/// Refuses the first `[[section]]` entry whose name an earlier entry has.
+fn unique_names<'a>(
+    what: &str,
+    section: &str,
+    names: impl Iterator<Item = &'a str>,
+) -> Result<(), String> {
+    let mut seen = std::collections::HashSet::new();
+    for (i, n) in names.enumerate() {
+        if !seen.insert(n) {
+            return Err(format!(
+                "{what}: [[{section}]] #{}: name '{n}' is taken by an earlier entry; expected a \
+                 name of its own",
+                i + 1
+            ));
+        }
+    }
+    Ok(())
+}
+
 fn default_seeds() -> Vec<u64> {
     vec![0, 1, 2]
 }
@@ -322,28 +341,18 @@ impl ExperimentFile {
         if exp.seeds.is_empty() {
             return Err(format!("{what}: `seeds` is empty"));
         }
-        // Cells are named by their dataset's name: two entries of one name would be one cell
-        // folder each, and half of them never found.
-        for (i, d) in exp.datasets.iter().enumerate() {
-            if exp.datasets[..i].iter().any(|e| e.name == d.name) {
-                return Err(format!(
-                    "{what}: [[datasets]] #{}: name '{}' is taken by an earlier entry; \
-                     expected a name of its own",
-                    i + 1,
-                    d.name
-                ));
-            }
-        }
-        for (i, e) in exp.extrinsic.iter().enumerate() {
-            if exp.extrinsic[..i].iter().any(|x| x.name == e.name) {
-                return Err(format!(
-                    "{what}: [[extrinsic]] #{}: name '{}' is taken by an earlier entry; \
-                     expected a name of its own",
-                    i + 1,
-                    e.name
-                ));
-            }
-        }
+        // Cells are named by their dataset's name (and arms by their extrinsic's): two entries
+        // of one name would share one cell folder, and half of them never be found.
+        unique_names(
+            what,
+            "datasets",
+            exp.datasets.iter().map(|d| d.name.as_str()),
+        )?;
+        unique_names(
+            what,
+            "extrinsic",
+            exp.extrinsic.iter().map(|e| e.name.as_str()),
+        )?;
         let mut c = Checker::new();
         c.section("eval", &exp.eval);
         c.finish().map_err(|e| format!("{what}: {e}"))?;

@@ -370,12 +370,7 @@ pub fn train_sac<B: AutodiffBackend>(
             if s.terminated || s.truncated {
                 let done = std::mem::take(ep);
                 finished.push_episode(done, "training episode")?;
-                let seed = next_seed(cfg, &mut state);
-                state.episode_seeds[i] = seed;
-                obs[i] = envs.get_mut(i).reset(seed)?;
-                running[i]
-                    .observations
-                    .extend(obs[i].iter().map(|&x| x as f32));
+                obs[i] = next_episode(i, cfg, &mut state, &mut envs, &mut running[i])?;
             }
         }
         state.step += n;
@@ -409,12 +404,7 @@ pub fn train_sac<B: AutodiffBackend>(
                 let last = done.rewards.len() - 1;
                 done.truncations[last] = true;
                 finished.push_episode(done, "training episode cut at a checkpoint")?;
-                let seed = next_seed(cfg, &mut state);
-                state.episode_seeds[i] = seed;
-                obs[i] = envs.get_mut(i).reset(seed)?;
-                running[i]
-                    .observations
-                    .extend(obs[i].iter().map(|&x| x as f32));
+                obs[i] = next_episode(i, cfg, &mut state, &mut envs, &mut running[i])?;
             }
             if finished.num_episodes() > 0 {
                 write_d4rl(&finished, &chunk)?;
@@ -438,6 +428,22 @@ fn episode_meta(task: &str) -> DatasetMeta {
         policy: Some("sac replay buffer".into()),
         ..Default::default()
     }
+}
+
+/// Starts copy `i`'s next episode from the next seed (recorded for a checkpoint) into the
+/// empty `running` record, returning its first observation.
+fn next_episode(
+    i: usize,
+    cfg: &SacConfig,
+    state: &mut State,
+    envs: &mut VecTask,
+    running: &mut EpisodeData,
+) -> Result<Vec<f64>, SacRunError> {
+    let seed = next_seed(cfg, state);
+    state.episode_seeds[i] = seed;
+    let obs = envs.get_mut(i).reset(seed)?;
+    running.observations.extend(obs.iter().map(|&x| x as f32));
+    Ok(obs)
 }
 
 fn next_seed(cfg: &SacConfig, state: &mut State) -> u64 {
