@@ -287,6 +287,16 @@ fn a_killed_generate_resumes_as_if_never_stopped() {
     for ((name, a), (_, b)) in actors.iter().zip(&want_actors) {
         assert_eq!(a, b, "{name}");
     }
+    same_datasets(datasets, want_datasets);
+}
+
+/// The datasets of two generations hold the same episodes and metadata (but for the folders
+/// they were read from).
+fn same_datasets(
+    datasets: Vec<lmbope::dataset::Dataset>,
+    want_datasets: Vec<lmbope::dataset::Dataset>,
+) {
+    assert_eq!(datasets.len(), want_datasets.len());
     for (mut a, mut b) in datasets.into_iter().zip(want_datasets) {
         let quality = a.meta.quality.clone();
         // The folders they were read from differ; the rest must not.
@@ -372,6 +382,8 @@ fn a_kept_generation_is_remade_as_it_was() {
         Some(medium_step)
     );
     assert_eq!(b["remade_from"]["differences"], serde_json::json!([]));
+    // The remade files hold the kept ones' every transition.
+    same_datasets(made(&remade).2, made(&out).2);
     // A remake with other settings would not be the kept datasets.
     let other = d.path().join("other.toml");
     std::fs::write(&other, "[sac]\nhidden = [16, 16]\n").expect("config");
