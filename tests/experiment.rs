@@ -678,6 +678,36 @@ fn one_run_writes_a_folder_shards_share_it_and_another_experiment_is_refused() {
         err.contains("holds the results of experiment 'tiny'") && err.contains("--reuse-folder"),
         "{err}"
     );
+    // An extrinsic policy of another task's shape is refused before any cell runs (it was
+    // refused at the first cell with an extrinsic arm, after the others).
+    let mut walker = lmbope::policy::SacActor::load(
+        &repo().join("experiments/demo_data/sac-medium.safetensors"),
+    )
+    .expect("actor");
+    walker.hidden[0].inp = 17;
+    walker.hidden[0].weight = vec![0.0; walker.hidden[0].out * 17];
+    walker.save(&d.join("walker.safetensors")).expect("save");
+    let wrong = d.join("wrong.toml");
+    std::fs::write(
+        &wrong,
+        text.replace("name = \"tiny\"", "name = \"wrong\"").replace(
+            &format!(
+                "{}/sac-medium.safetensors",
+                repo().join("experiments/demo_data").display()
+            ),
+            &d.join("walker.safetensors").display().to_string(),
+        ),
+    )
+    .expect("write");
+    let fresh = d.join("fresh");
+    let err = crate::util::lmbope_err(&["experiment", "run", s(&wrong), "--out", s(&fresh)]);
+    assert!(
+        err.contains("'sac-medium'")
+            && err.contains("maps 17 observations")
+            && err.contains("no cell was run"),
+        "{err}"
+    );
+    assert!(results(&fresh).is_empty());
 }
 
 /// Spawning with the output captured, for commands that run side by side.

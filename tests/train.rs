@@ -438,6 +438,8 @@ fn settings_are_checked_before_work_from_the_command_line() {
         ("--max-steps", "0", "max_steps = 0"),
         ("--threads", "0", "threads = 0"),
         ("--kappa", "nan", "planner.kappa = NaN"),
+        // A negative number is a value to judge, not another flag.
+        ("--kappa", "-2", "planner.kappa = -2"),
         ("--beta", "2", "planner.beta = 2"),
         ("--rollouts", "0", "planner.rollouts = 0"),
         ("--horizon", "0", "planner.horizon = 0"),

@@ -430,6 +430,53 @@ pub fn read_result(path: &Path) -> Result<CellResult, ExperimentError> {
     serde_json::from_str(&text).map_err(|e| io(e.to_string()))
 }
 
+/// Every extrinsic policy a selected cell may use (each candidate of a pick) maps its dataset's
+/// observations to its actions: refused before any cell runs, not at the first cell with an
+/// extrinsic arm, after the others.
+fn check_extrinsic_fits(
+    exp: &ExperimentFile,
+    base: &Path,
+    reads: &DatasetReads,
+    cells: &[Cell],
+) -> Result<(), ExperimentError> {
+    let mut dims: HashMap<String, (usize, usize)> = HashMap::new();
+    for c in cells.iter().filter(|c| c.algo.extrinsic()) {
+        let Some(entry) = exp.datasets.iter().find(|d| d.name == c.dataset) else {
+            continue;
+        };
+        let ds = reads.get(exp, entry, base)?;
+        for name in exp.extrinsic_of(c) {
+            // A name with no [[extrinsic]] entry is refused where the cell's inputs are read.
+            let Some(e) = exp.extrinsic.iter().find(|e| e.name == name) else {
+                continue;
+            };
+            let (obs, act) = match dims.get(&name) {
+                Some(&d) => d,
+                None => {
+                    let p = ExtrinsicPolicy::load(&base.join(&e.path))
+                        .map_err(ExperimentError::File)?;
+                    let d = (p.obs_dim(), p.act_dim());
+                    dims.insert(name.clone(), d);
+                    d
+                }
+            };
+            if (obs, act) != (ds.obs_dim(), ds.act_dim()) {
+                return Err(ExperimentError::File(format!(
+                    "{}: [[extrinsic]] '{name}' ({}) maps {obs} observations to {act} actions, \
+                     but dataset '{}' has obs_dim {} and act_dim {} (cell {}); no cell was run",
+                    exp.name,
+                    e.path,
+                    entry.name,
+                    ds.obs_dim(),
+                    ds.act_dim(),
+                    c.id
+                )));
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Runs the cells of `shard` that have no result yet. Every input is read and checked first;
 /// finished cells whose stored inputs differ from what the file makes of them now are refused
 /// ([`ExperimentError::Changed`]) or, with `opts.rerun_changed`, cleared and run again.
@@ -466,6 +513,7 @@ pub fn run_experiment(
         )));
     }
     let reads = DatasetReads::default();
+    check_extrinsic_fits(exp, base, &reads, &cells)?;
     if !exp.has_picks() {
         return run_cells(exp, base, &reads, out, &cells, opts, sink, on_event);
     }

@@ -56,18 +56,18 @@ pub struct EvalArgs {
     #[arg(long)]
     horizon: Option<usize>,
     /// MPPI inverse temperature kappa instead of the run's.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     kappa: Option<f64>,
     /// The scale kappa applies to instead of the run's: `spread` (returns over their spread
     /// across the step's rollouts) or `raw` (reward units, the paper's form).
     #[arg(long, value_parser = ["spread", "raw"])]
     return_scale: Option<String>,
     /// Mixing with the previous plan, beta, instead of the run's.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     beta: Option<f64>,
     /// Mixing with the previous plan for the extrinsic arms' rollouts instead of the run's
     /// (`planner.extrinsic_beta`; the BC arm keeps beta).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     extrinsic_beta: Option<f64>,
     /// Probe rollouts every arm gets at each step before the Thompson draws, instead of the
     /// run's (`planner.bandit_min_rollouts`, an exploration floor: the probes feed the bandit,
@@ -78,7 +78,7 @@ pub struct EvalArgs {
     #[arg(long)]
     k_q: Option<usize>,
     /// BC proposal std scale sigma_M instead of the run's.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     sigma_m: Option<f64>,
     /// Where the summary (eval.json) and per-episode MCAP logs go (default RUN/eval).
     #[arg(long)]
