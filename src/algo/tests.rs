@@ -882,9 +882,10 @@ fn evaluation_settings_are_checked_recorded_and_logs_replaced() {
         &run,
         &EvalConfig {
             planner: Some(crate::planner::PlannerConfig {
-                rollouts: 50_000_000,
+                rollouts: crate::planner::MAX_ROLLOUTS,
                 ..run.manifest.config.planner.clone()
             }),
+            memory_limit_mb: 64,
             ..eval_cfg()
         },
         &NoObserver,
