@@ -361,6 +361,7 @@ fn generate(a: GenerateArgs) -> Result<()> {
             }
         }
     };
+    let mut refill_until = 0usize;
     let mut on_event = |e: GenerateEvent| match e {
         GenerateEvent::Train(TrainEvent::Step(s)) => bar.set_position(s as u64),
         GenerateEvent::Train(TrainEvent::Resumed(0)) => crate::output::progress_line(
@@ -371,6 +372,7 @@ fn generate(a: GenerateArgs) -> Result<()> {
             crate::output::progress_line(&bar, format!("resumed SAC at step {s}"))
         }
         GenerateEvent::Train(TrainEvent::ResumedWithoutReplay(s, until)) => {
+            refill_until = until;
             crate::output::progress_line(
                 &bar,
                 format!(
@@ -385,16 +387,25 @@ fn generate(a: GenerateArgs) -> Result<()> {
                 r.mean_return, r.normalized_score, r.steps_per_sec
             ));
             let left = (bar.length().unwrap_or(0) as f64 - r.step as f64).max(0.0);
+            // A window of the refill after a portable resume had no gradient steps: its speed
+            // says nothing of the learning's.
+            let estimate = if r.step <= refill_until {
+                "no estimate while the replay buffer refills".to_string()
+            } else {
+                format!(
+                    "~{} left",
+                    crate::output::clock(left / r.steps_per_sec.max(1e-9))
+                )
+            };
             crate::output::progress_line(
                 &bar,
                 format!(
-                    "step {:>8}: deterministic return {:.1} +- {:.1} ({:.0} steps/s, {} elapsed, ~{} left)",
+                    "step {:>8}: deterministic return {:.1} +- {:.1} ({:.0} steps/s, {} elapsed, {estimate})",
                     r.step,
                     r.mean_return,
                     r.std_return,
                     r.steps_per_sec,
                     crate::output::clock(r.wall_secs),
-                    crate::output::clock(left / r.steps_per_sec.max(1e-9))
                 ),
             );
         }
