@@ -19,7 +19,7 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 
 use super::GenerateError;
-use crate::sac::{EvalRecord, read_evals};
+use crate::sac::{EvalRecord, read_evals, write_evals};
 
 /// What [`keep`] copied.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -96,15 +96,6 @@ fn copy_portable(from: &Path, to: &Path) -> Result<Option<()>, GenerateError> {
     std::fs::rename(&tmp, to).map_err(|e| at(to, e))?;
     let _ = std::fs::remove_dir_all(&old);
     Ok(Some(()))
-}
-
-fn write_curve(path: &Path, evals: &[EvalRecord]) -> Result<(), GenerateError> {
-    let mut text = String::new();
-    for e in evals {
-        text.push_str(&serde_json::to_string(e).map_err(other)?);
-        text.push('\n');
-    }
-    crate::atomic_file::write(path, text.as_bytes()).map_err(|e| at(path, e))
 }
 
 fn folder_bytes(dir: &Path) -> u64 {
@@ -195,7 +186,7 @@ pub fn keep(out: &Path, kept: &Path) -> Result<KeptProgress, GenerateError> {
     for e in &mut evals {
         e.actor = format!("actors/step_{:08}.safetensors", e.step);
     }
-    write_curve(&kept_sac.join("eval.jsonl"), &evals)?;
+    write_evals(&kept_sac.join("eval.jsonl"), &evals)?;
     let summary = out.join("summary.json");
     let finished = summary.exists();
     if finished {
@@ -275,7 +266,7 @@ pub fn restore(kept: &Path, out: &Path) -> Result<(usize, bool), GenerateError> 
             .display()
             .to_string();
     }
-    write_curve(&sac.join("eval.jsonl"), &evals)?;
+    write_evals(&sac.join("eval.jsonl"), &evals)?;
     let tmp = crate::atomic_file::temp_sibling(&sac.join("checkpoint"));
     let _ = std::fs::remove_dir_all(&tmp);
     std::fs::create_dir_all(&tmp).map_err(|e| at(&tmp, e))?;

@@ -16,5 +16,5 @@ pub use networks::{ActorNet, Critics, Temperature};
 pub use replay::ReplayBuffer;
 pub use train::{
     CheckpointInfo, EvalRecord, SacRun, SacRunError, TrainEvent, checkpoint_info,
-    mark_carried_over, read_evals, train_sac, train_sac_repeating,
+    mark_carried_over, read_evals, train_sac, train_sac_repeating, write_evals,
 };

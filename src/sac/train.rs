@@ -531,7 +531,7 @@ fn append_eval(path: &Path, rec: &EvalRecord) -> Result<(), SacRunError> {
 }
 
 /// Replaces `eval.jsonl` with `evals` (written under a temporary name, then renamed).
-fn write_evals(path: &Path, evals: &[EvalRecord]) -> Result<(), SacRunError> {
+pub fn write_evals(path: &Path, evals: &[EvalRecord]) -> Result<(), SacRunError> {
     let mut text = String::new();
     for e in evals {
         text.push_str(&serde_json::to_string(e).map_err(|x| io_err(path, x))?);
