@@ -6,6 +6,7 @@ mod data;
 mod experiment;
 mod generate;
 mod parity;
+mod results;
 mod train;
 mod util;
 mod view;

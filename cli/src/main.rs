@@ -37,6 +37,9 @@ enum Command {
     /// Experiments: grids of cells from a TOML file, reports, Slurm scripts.
     #[command(subcommand)]
     Experiment(commands::experiment::ExperimentCommand),
+    /// Writes the results page (docs/results.md: Table I beside the paper, the claims judged)
+    /// from the kept experiments; --check fails where the page is out of date.
+    Results(commands::results::ResultsArgs),
     /// The small embedded demo: a short random-policy episode on every task.
     Demo(commands::demo::DemoArgs),
     /// Serves a recording (or an experiment folder) in Rerun's web viewer over HTTP, for a
@@ -54,6 +57,7 @@ fn main() {
         Command::Eval(a) => commands::eval::run(a),
         Command::ModelReport(a) => commands::model_report::run(a),
         Command::Experiment(c) => commands::experiment::run(c),
+        Command::Results(a) => commands::results::run(a),
         Command::Demo(a) => commands::demo::run(a),
         Command::View(a) => commands::view::run(a),
     };

@@ -14,6 +14,7 @@ mod file;
 pub mod inputs;
 pub mod provenance;
 mod report;
+pub mod results_page;
 mod status;
 pub mod step_stats;
 
@@ -22,7 +23,7 @@ pub use file::{
     DatasetEntry, EvalSection, ExperimentFile, ExtrinsicEntry, ExtrinsicPick, FigureKind,
     PickedExtrinsic, ResolvedPicks, Sweep, Variant, path_safe,
 };
-pub use report::{Group, Report, report};
+pub use report::{Group, Report, mean_sample_std, report};
 pub use status::{CellLine, CellState, cell_states};
 
 use std::cell::RefCell;

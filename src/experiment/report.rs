@@ -24,7 +24,8 @@ pub struct Group {
     pub seeds: Vec<u64>,
     /// Mean over seeds of each seed's mean normalised score.
     pub score_mean: f64,
-    /// Standard deviation over seeds (over episodes when one seed finished).
+    /// Sample standard deviation over seeds' means (n - 1: the seeds are a sample of training
+    /// runs); over episodes when one seed finished.
     pub score_spread: f64,
     /// Mean over seeds of the converged p_t, when planned with a bandit.
     pub converged_p_t: Option<f64>,
@@ -140,6 +141,21 @@ impl Report {
     }
 }
 
+/// Mean and sample standard deviation (n - 1 in the denominator, so that three seeds do not
+/// understate the spread of training runs); the deviation of one value is 0.
+pub fn mean_sample_std(v: &[f64]) -> (f64, f64) {
+    let n = v.len();
+    if n == 0 {
+        return (0.0, 0.0);
+    }
+    let m = v.iter().sum::<f64>() / n as f64;
+    if n == 1 {
+        return (m, 0.0);
+    }
+    let ss = v.iter().map(|x| (x - m).powi(2)).sum::<f64>();
+    (m, (ss / (n - 1) as f64).sqrt())
+}
+
 /// Reads the finished cells of `exp` under `out` and merges them; with `data`, a cell made on
 /// other data than the file's now is left out as stale (see [`super::cell_states`]).
 pub fn report(
@@ -184,7 +200,7 @@ pub fn report(
             continue;
         }
         let means: Vec<f64> = rs.iter().map(|r| r.summary.mean_normalized_score).collect();
-        let (score_mean, mut score_spread) = mean_std(&means);
+        let (score_mean, mut score_spread) = mean_sample_std(&means);
         if rs.len() == 1 {
             score_spread = rs[0].summary.std_normalized_score;
         }
@@ -225,7 +241,7 @@ pub fn report(
     }
     let variants = exp.variant_names();
     let mut md = format!(
-        "# {}\n\n{}\n\nNormalised score, mean ± spread over seeds (episodes in brackets), and for \
+        "# {}\n\n{}\n\nNormalised score, mean ± sample std over seeds' means (episodes in brackets; one seed: the std over its episodes), and for \
          planners the mean MPPI effective sample size over N (ESS/N; 1: uniform weights); {} \
          of {} cells finished.\n\n",
         exp.name,
@@ -465,7 +481,19 @@ fn with_range(source: &str, range: Option<(f64, f64)>) -> String {
 
 #[cfg(test)]
 mod tests {
-    use super::Reference;
+    use super::{Reference, mean_sample_std};
+
+    #[test]
+    fn the_spread_over_seeds_is_the_sample_std() {
+        // 1, 2, 3: population std 0.816, sample std 1.
+        let (m, s) = mean_sample_std(&[1.0, 2.0, 3.0]);
+        assert!(
+            (m - 2.0).abs() < 1e-12 && (s - 1.0).abs() < 1e-12,
+            "{m} {s}"
+        );
+        assert_eq!(mean_sample_std(&[4.0]), (4.0, 0.0));
+        assert_eq!(mean_sample_std(&[]), (0.0, 0.0));
+    }
 
     fn entry(dataset: &str, other: Option<Option<(f64, f64)>>) -> Reference {
         Reference {

@@ -5,6 +5,7 @@ pub mod demo;
 pub mod eval;
 pub mod experiment;
 pub mod model_report;
+pub mod results;
 pub mod task;
 pub mod train;
 pub mod view;
