@@ -27,10 +27,39 @@ fn the_committed_results_page_is_what_the_kept_results_make() {
 }
 
 #[test]
+fn a_readme_without_the_claims_block_is_named() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let readme = dir.path().join("README.md");
+    std::fs::write(&readme, "# a README without the block\n").expect("write");
+    let page = dir.path().join("results.md");
+    let out = results(&[
+        "--out",
+        page.to_str().expect("utf-8 path"),
+        "--readme",
+        readme.to_str().expect("utf-8 path"),
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("README.md") && err.contains("<!-- results:claims -->"),
+        "{err}"
+    );
+    assert!(
+        !page.exists(),
+        "nothing is written when the README cannot take the block"
+    );
+}
+
+#[test]
 fn a_page_that_drifted_is_named_with_its_first_differing_line() {
     let dir = tempfile::tempdir().expect("temp dir");
     let page = dir.path().join("results.md");
-    let fresh = results(&["--out", page.to_str().expect("utf-8 path")]);
+    let fresh = results(&[
+        "--out",
+        page.to_str().expect("utf-8 path"),
+        "--readme",
+        "none",
+    ]);
     assert!(
         fresh.status.success(),
         "{}",
@@ -47,7 +76,13 @@ fn a_page_that_drifted_is_named_with_its_first_differing_line() {
         ),
     )
     .expect("edit");
-    let out = results(&["--check", "--out", page.to_str().expect("utf-8 path")]);
+    let out = results(&[
+        "--check",
+        "--out",
+        page.to_str().expect("utf-8 path"),
+        "--readme",
+        "none",
+    ]);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(

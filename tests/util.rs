@@ -42,7 +42,7 @@ pub fn shared_data() -> Option<PathBuf> {
         return Some(p);
     }
     let msg = format!(
-        "reference data missing: {} (see the README, 'Reference data')",
+        "reference data missing: {} (see the README, 'Development')",
         p.display()
     );
     if std::env::var_os("CI").is_some() {

@@ -188,7 +188,7 @@ impl Default for TruncatedValueConfig {
 pub struct ArmConfig {
     /// Candidate actions per BC proposal, K_Q: the one of highest Q_b is kept (1: plain
     /// samples, no critic call). Valid: >= 1. Default 3, measured where planning matters
-    /// (README, 'Planners that plan'): L-MBOP-E on hopper-medium-expert, 3 seeds x 10
+    /// (docs/history/notebook-2026-12.md, 'Planners that plan'): L-MBOP-E on hopper-medium-expert, 3 seeds x 10
     /// episodes, 93.8 +- 3.6 at K_Q 3 against 81.8 +- 18.8 at K_Q 1 (one seed's BC arm left the
     /// expert mode); K_Q 10 gains no more there and loses 7 points on medium-replay. The `mbop`
     /// preset keeps 1, MBOP's plain BC samples (its paper's; its truncated-return value was not
@@ -381,7 +381,7 @@ impl TrainConfig {
             }
             // The BC alone acts with its mean, fitted by MSE (d3rlpy's and MBOP's loss): over
             // ten or more training seeds on every hopper quality it is level with or above
-            // d3rlpy's BC and the beta-NLL 0.5 it replaced (README "Planners that plan":
+            // d3rlpy's BC and the beta-NLL 0.5 it replaced (docs/history/notebook-2026-12.md "Planners that plan":
             // random 3.7 against d3rlpy's 3.7 and the beta-NLL's 2.5, medium-replay 13.0 /
             // 12.8 / 11.8). The std only matters where it samples. The planners keep the plain
             // likelihood they were measured with.
@@ -391,7 +391,7 @@ impl TrainConfig {
                 c.arms.k_q = 1;
             }
             // The paper mixes every arm's rollouts with the previous plan (Algorithm 1, line
-            // 11); mixed, a better extrinsic policy's return is mostly lost (README, "Mixing
+            // 11); mixed, a better extrinsic policy's return is mostly lost (docs/history/notebook-2026-12.md, "Mixing
             // with the previous plan": walker2d-random L-MBOP-E 5.8 against 22.9 unmixed,
             // 3 seeds; no loss where the BC arm leads). `extrinsic_beta = 0.5` is the paper's.
             Algo::MbopE | Algo::LMbopE => c.planner.extrinsic_beta = Some(0.0),

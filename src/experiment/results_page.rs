@@ -560,10 +560,47 @@ impl Table1 {
     }
 }
 
-/// The whole results page for the manifest at `manifest` (`experiments/results.toml`), as
-/// `lmbope results` writes it.
-pub fn results_page(manifest: &Path) -> Result<String, ResultsPageError> {
-    let t = table1(manifest)?;
+/// The markers around the README's block of claim counts, which `lmbope results` rewrites.
+pub const README_BLOCK: (&str, &str) = ("<!-- results:claims -->", "<!-- results:end -->");
+
+impl Table1 {
+    /// Per claim, on how many rows it holds beyond the spreads, by the means only, or not, and
+    /// the rows not measured: the README's short form of [`Table1::claims_markdown`].
+    pub fn claims_counts_markdown(&self) -> String {
+        let mut md = String::from(
+            "| the paper's claim | rows where it holds beyond both spreads | by the means only | \
+             not | not measured |\n|---|---|---|---|---|\n",
+        );
+        for (k, c) in self.paper.claims.iter().enumerate() {
+            let count =
+                |v: Option<Verdict>| self.rows.iter().filter(|r| r.verdicts[k].0 == v).count();
+            let _ = writeln!(
+                md,
+                "| ({}) {} | {} | {} | {} | {} |",
+                c.id,
+                c.text,
+                count(Some(Verdict::Beyond)),
+                count(Some(Verdict::MeanOnly)),
+                count(Some(Verdict::No)),
+                count(None)
+            );
+        }
+        md
+    }
+}
+
+/// `text` with what stands between the markers [`README_BLOCK`] replaced by `block`; None
+/// where the markers are missing or out of order.
+pub fn with_readme_block(text: &str, block: &str) -> Option<String> {
+    let (start, end) = README_BLOCK;
+    let a = text.find(start)? + start.len();
+    let b = a + text[a..].find(end)?;
+    Some(format!("{}\n{}{}", &text[..a], block, &text[b..]))
+}
+
+/// The whole results page of `t`, read through the manifest at `manifest`
+/// (`experiments/results.toml`), as `lmbope results` writes it.
+pub fn results_page(t: &Table1, manifest: &Path) -> String {
     let mut md = String::from("# Results\n\n");
     let _ = writeln!(
         md,
@@ -593,7 +630,7 @@ pub fn results_page(manifest: &Path) -> Result<String, ResultsPageError> {
     md.push_str(&t.claims_markdown());
     md.push_str("\n## What the rows stand on\n\n");
     md.push_str(&t.sources_markdown());
-    Ok(md)
+    md
 }
 
 #[cfg(test)]
