@@ -155,3 +155,17 @@ fn the_papers_numbers_are_the_papers_table() {
     assert_eq!((seen, table.rows.len()), (20, 20));
     assert!(order.iter().all(|v| TABLE1_VARIANTS.contains(v)));
 }
+
+#[test]
+fn the_committed_configuration_reference_is_what_the_code_makes() {
+    let out = Command::new(env!("CARGO_BIN_EXE_lmbope"))
+        .args(["config-reference", "--check"])
+        .current_dir(repo())
+        .output()
+        .expect("the lmbope binary runs");
+    assert!(
+        out.status.success(),
+        "docs/guide/configuration.md is out of date (run `lmbope config-reference`): {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}

@@ -40,6 +40,9 @@ enum Command {
     /// Writes the results page (docs/results.md: Table I beside the paper, the claims judged)
     /// from the kept experiments; --check fails where the page is out of date.
     Results(commands::results::ResultsArgs),
+    /// Writes the configuration reference (docs/guide/configuration.md) from the documented
+    /// config structs; --check fails where the page is out of date.
+    ConfigReference(commands::config_reference::ConfigReferenceArgs),
     /// The small embedded demo: a short random-policy episode on every task.
     Demo(commands::demo::DemoArgs),
     /// Serves a recording (or an experiment folder) in Rerun's web viewer over HTTP, for a
@@ -58,6 +61,7 @@ fn main() {
         Command::ModelReport(a) => commands::model_report::run(a),
         Command::Experiment(c) => commands::experiment::run(c),
         Command::Results(a) => commands::results::run(a),
+        Command::ConfigReference(a) => commands::config_reference::run(a),
         Command::Demo(a) => commands::demo::run(a),
         Command::View(a) => commands::view::run(a),
     };

@@ -7,6 +7,9 @@
 //! process, a socket) stays an error.
 
 use std::io::{self, StdoutLock, Write};
+use std::path::Path;
+
+use anyhow::Context as _;
 
 /// Marks a failed write to stdout whose reader has closed the pipe.
 #[derive(Debug)]
@@ -87,6 +90,43 @@ pub fn progress_line(bar: &indicatif::ProgressBar, line: impl AsRef<str>) {
 pub fn clock(secs: f64) -> String {
     let s = secs.max(0.0).round() as u64;
     format!("{}:{:02}:{:02}", s / 3600, s / 60 % 60, s % 60)
+}
+
+/// The first line where `old` and `new` differ, as (line number, old line, new line).
+fn first_difference<'a>(old: &'a str, new: &'a str) -> Option<(usize, &'a str, &'a str)> {
+    let n = old.lines().count().max(new.lines().count());
+    let pad = std::iter::repeat("");
+    old.lines()
+        .chain(pad.clone())
+        .zip(new.lines().chain(pad))
+        .take(n)
+        .enumerate()
+        .find(|(_, (a, b))| a != b)
+        .map(|(i, (a, b))| (i + 1, a, b))
+}
+
+/// Writes `text` to `path` (whole or not at all), or with `check` fails where the file holds
+/// something else, naming the first differing line and `command`, which writes it.
+pub fn write_or_check(path: &Path, text: &str, check: bool, command: &str) -> anyhow::Result<()> {
+    if !check {
+        lmbope::algo::checkpoint::write_atomic(path, text.as_bytes())?;
+        outln!("wrote {}", path.display());
+        return Ok(());
+    }
+    let now =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    if let Some((line, old, new)) = first_difference(&now, text) {
+        anyhow::bail!(
+            "{} differs from what {command} writes now, first at line {line}:\n  file: {old}\n  \
+             now:  {new}\nrun `{command}` to write it",
+            path.display()
+        );
+    }
+    outln!(
+        "{} is what the code and the kept results make now",
+        path.display()
+    );
+    Ok(())
 }
 
 #[cfg(test)]

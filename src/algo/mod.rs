@@ -20,6 +20,7 @@
 
 pub mod agent;
 pub mod checkpoint;
+pub mod reference;
 pub mod train;
 
 use serde::{Deserialize, Serialize};
@@ -136,7 +137,7 @@ impl Algo {
 }
 
 /// The critic that gives the BC arm's rollouts their terminal value.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case")]
 pub enum BcCritic {
     /// MBOP's regression of the truncated return on (x_t, a_t) ([`TruncatedValueConfig`]).
@@ -153,7 +154,7 @@ impl std::fmt::Display for Algo {
 
 /// MBOP's truncated-return value: a regression of `sum_{k < horizon} gamma^k r_{t+k}`
 /// (inside the episode) on (s_t, a_t).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct TruncatedValueConfig {
     /// Steps summed. Valid: >= 1. Default 10.
@@ -183,7 +184,7 @@ impl Default for TruncatedValueConfig {
 }
 
 /// Settings of the planner's arms.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct ArmConfig {
     /// Candidate actions per BC proposal, K_Q: the one of highest Q_b is kept (1: plain
@@ -228,7 +229,9 @@ impl Default for ArmConfig {
 
 /// The held-out split of one group of stages, apart from the others' (see
 /// [`TrainConfig::stage_split_seeds`]).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(default, deny_unknown_fields)]
 pub struct StageSplitSeeds {
     /// The model: the latent model or the observation ensemble.
@@ -263,7 +266,7 @@ pub enum SplitStage {
 
 /// Everything a run is trained and planned with; saved resolved in the run directory.
 /// Sections absent from a config file keep the algorithm's preset ([`TrainConfig::preset`]).
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct TrainConfig {
     /// Seed of every model's initialisation, batches and (unless `split_seed` is set) held-out

@@ -13,7 +13,7 @@ use crate::planner::models::ObservationModel;
 use crate::validation::{Checker, Validate};
 
 /// Settings of the observation-space ensemble.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct EnsembleConfig {
     /// Heads K. Valid: >= 1. Default 3.

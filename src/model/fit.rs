@@ -19,7 +19,7 @@ use crate::planner::models::BC_LOG_STD_RANGE;
 use crate::validation::{Checker, Real, Validate};
 
 /// Settings shared by every supervised fit.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct FitConfig {
     /// Hidden layer sizes, each >= 1. Default [256, 256].

@@ -35,7 +35,7 @@ use crate::nn::{DenseMlp, Mlp, MlpConfig, tensor2, to_vec};
 use crate::validation::{Checker, Real, Validate};
 
 /// FQE settings.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct FqeConfig {
     /// Hidden layer sizes, each >= 1. Default [256, 256].

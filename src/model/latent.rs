@@ -23,7 +23,7 @@ use crate::planner::models::LatentModel;
 use crate::validation::{Checker, Real, Validate};
 
 /// Settings of the latent model and its training.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct LatentConfig {
     /// Latent size. Valid: >= 1. Default 9 (the paper's Fig. 2b).

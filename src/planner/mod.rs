@@ -218,7 +218,7 @@ fn is_zero(n: &usize) -> bool {
 }
 
 /// The planner's switches and sizes.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct PlannerConfig {
     /// Rollouts per step, N. Valid: 1 to [`MAX_ROLLOUTS`] (and within the memory limit, see

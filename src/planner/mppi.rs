@@ -10,7 +10,7 @@
 use serde::{Deserialize, Serialize};
 
 /// The scale MPPI's kappa is applied on.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case")]
 pub enum ReturnScale {
     /// Returns in reward units, as the paper writes it.

@@ -78,7 +78,7 @@ impl TerminationRule {
 
 /// A reward computed from the next observation instead of the task's own reward, for
 /// zero-shot adaptation (SPEC.md, "Zero-shot adaptation").
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case")]
 pub enum RewardOverride {
     /// Hopper-Jump: `0.5 r + 0.5 * 10 * z`, z = torso height of the next state (`obs[0]`).

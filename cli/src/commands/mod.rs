@@ -1,5 +1,6 @@
 //! One module per top-level command.
 pub mod bench;
+pub mod config_reference;
 pub mod data;
 pub mod demo;
 pub mod eval;

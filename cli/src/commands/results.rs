@@ -2,11 +2,13 @@
 //! claims judged) and the README's block of claim counts from the kept experiments and the
 //! paper's numbers that a manifest names.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
-use anyhow::{Context, Result, anyhow, bail};
+use anyhow::{Context, Result, anyhow};
 use clap::Args;
 use lmbope::experiment::results_page::{README_BLOCK, results_page, table1, with_readme_block};
+
+use crate::output::write_or_check;
 
 /// Arguments of `lmbope results`.
 #[derive(Args)]
@@ -24,39 +26,6 @@ pub struct ResultsArgs {
     /// Write nothing; fail when a file differs from what the kept results make now.
     #[arg(long)]
     check: bool,
-}
-
-/// The first line where `old` and `new` differ, as (line number, old line, new line).
-fn first_difference<'a>(old: &'a str, new: &'a str) -> Option<(usize, &'a str, &'a str)> {
-    let n = old.lines().count().max(new.lines().count());
-    let pad = std::iter::repeat("");
-    old.lines()
-        .chain(pad.clone())
-        .zip(new.lines().chain(pad))
-        .take(n)
-        .enumerate()
-        .find(|(_, (a, b))| a != b)
-        .map(|(i, (a, b))| (i + 1, a, b))
-}
-
-/// Writes `text` to `path`, or with `check` fails where the file holds something else.
-fn write_or_check(path: &Path, text: &str, check: bool) -> Result<()> {
-    if !check {
-        lmbope::algo::checkpoint::write_atomic(path, text.as_bytes())?;
-        println!("wrote {}", path.display());
-        return Ok(());
-    }
-    let now =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    if let Some((line, old, new)) = first_difference(&now, text) {
-        bail!(
-            "{} differs from what the kept results make now, first at line {line}:\n  file: \
-             {old}\n  now:  {new}\nrun `lmbope results` to write it",
-            path.display()
-        );
-    }
-    println!("{} is what the kept results make", path.display());
-    Ok(())
 }
 
 /// Runs `lmbope results`.
@@ -78,9 +47,14 @@ pub fn run(a: ResultsArgs) -> Result<()> {
         })?;
         Some(updated)
     };
-    write_or_check(&a.out, &results_page(&t, &a.manifest), a.check)?;
+    write_or_check(
+        &a.out,
+        &results_page(&t, &a.manifest),
+        a.check,
+        "lmbope results",
+    )?;
     if let Some(text) = readme {
-        write_or_check(&a.readme, &text, a.check)?;
+        write_or_check(&a.readme, &text, a.check, "lmbope results")?;
     }
     Ok(())
 }
