@@ -18,7 +18,7 @@
 # "0 1 2": seed 0 of every dataset first fills each row of a table once). LMBOPE (default: target/debug/lmbope)
 # names the binary; copy it elsewhere first if you will rebuild while the queue runs. Each lane
 # is resumable: a killed cell starts again, a finished one is skipped. Saves from several lanes
-# take turns (flock on runs/$EXP.save.lock).
+# take turns (`experiment keep` locks the kept folder).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 EXP=${EXP:-table1}
@@ -63,58 +63,14 @@ for group in ${GROUPS_[@]+"${GROUPS_[@]}"}; do
   done
 done
 
-copy_results() { # from to: every cells/*/result.json of $1 that $2 lacks or holds otherwise,
-  # and the extrinsic candidates' measured scores (extrinsic/*.json: a report decides its
-  # extrinsic picks from them)
-  # Written compact (half the size of the runner's indented JSON, so the kept table stays a few
-  # MB), through a temporary name; a file whose content is already there is left alone.
-  python3 - "$1" "$2" <<'PY'
-import json, os, sys
-src, dst = sys.argv[1], sys.argv[2]
-cells = os.path.join(src, "cells")
-kept = [os.path.join("cells", c, "result.json")
-        for c in (sorted(os.listdir(cells)) if os.path.isdir(cells) else [])]
-scores = os.path.join(src, "extrinsic")
-kept += [os.path.join("extrinsic", n)
-         for n in (sorted(os.listdir(scores)) if os.path.isdir(scores) else [])
-         if n.endswith(".json")]
-# Cells named in SKIP (space-separated ids) stay where they are.
-skip = set(os.environ.get("SKIP", "").split())
-for rel in kept:
-    f = os.path.join(src, rel)
-    if not os.path.exists(f) or (rel.startswith("cells" + os.sep) and rel.split(os.sep)[1] in skip):
-        continue
-    with open(f) as fh:
-        text = json.dumps(json.load(fh), separators=(",", ":")) + "\n"
-    out = os.path.join(dst, rel)
-    if os.path.exists(out):
-        with open(out) as fh:
-            if fh.read() == text:
-                continue
-    os.makedirs(os.path.dirname(out), exist_ok=True)
-    with open(out + ".tmp", "w") as fh:
-        fh.write(text)
-    os.replace(out + ".tmp", out)
-    print(f"kept {rel}")
-PY
-}
-
-save() { # the results, then the table over them (report.md, report.csv; report.rrd is ignored)
-  # One save at a time: two lanes finishing together would both stream report.rrd.partial.
+save() { # the results (`lmbope experiment keep`: finished, not stale, compact), then the table
+  # over them (report.md, report.csv; report.rrd is ignored). One save at a time: the
+  # destination is locked by `keep` itself.
   mkdir -p "$KEEP"
-  (
-    flock 9
-    # A cell of runs/ made with other settings or data than the file's now (a leftover of an
-    # earlier preset, say) is not kept: the report would only name it as stale.
-    stale=$("$BIN" experiment cells "experiments/$EXP.toml" --out "$OUT" --state stale --json \
-      | python3 -c 'import json, sys; print(" ".join(json.loads(l)["id"] for l in sys.stdin if l.strip()))')
-    SKIP=$stale copy_results "$OUT" "$KEEP"
-    "$BIN" experiment report "$KEEP" --file "experiments/$EXP.toml" > /dev/null
-  ) 9> "$OUT.save.lock"
+  "$BIN" experiment keep "experiments/$EXP.toml" --from "$OUT" --to "$KEEP"
 }
-
 case "${1:-}" in
-  restore) copy_results "$KEEP" "$OUT" ;;
+  restore) "$BIN" experiment keep "experiments/$EXP.toml" --from "$KEEP" --to "$OUT" ;;
   save) save ;;
   run)
     [ ${#GROUPS_[@]} -gt 0 ] || { echo "$EXP has no queue order; run it with lmbope experiment run" >&2; exit 2; }

@@ -169,3 +169,27 @@ fn the_committed_configuration_reference_is_what_the_code_makes() {
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+/// The repository's kept results are all of the current layout: none waits for a migration.
+#[test]
+fn every_kept_result_carries_the_current_schema_version() {
+    let out = Command::new(env!("CARGO_BIN_EXE_lmbope"))
+        .args(["experiment", "migrate", "--check"])
+        .args(
+            std::fs::read_dir(repo().join("experiments/results"))
+                .expect("kept results")
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.join("cells").is_dir()),
+        )
+        .current_dir(repo())
+        .output()
+        .expect("the lmbope binary runs");
+    assert!(
+        out.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let listed = String::from_utf8_lossy(&out.stdout);
+    assert!(listed.contains("table1: 0 result(s) to stamp"), "{listed}");
+}

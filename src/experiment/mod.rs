@@ -12,6 +12,8 @@ pub mod diff;
 pub mod extrinsic_score;
 mod file;
 pub mod inputs;
+pub mod keep;
+pub mod migrate;
 pub mod provenance;
 mod report;
 pub mod results_page;
@@ -63,9 +65,18 @@ pub struct Cell {
     pub seed: u64,
 }
 
+/// The layout of `result.json` that this library writes; a reader refuses a later one by name.
+/// Files written before results carried a version read as 0, the same layout, and
+/// `lmbope experiment migrate` stamps them ([`migrate::migrate_results`]).
+pub const RESULT_SCHEMA_VERSION: u32 = 1;
+
 /// A finished cell.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CellResult {
+    /// The file's layout, [`RESULT_SCHEMA_VERSION`] when written (0: written before results
+    /// carried a version).
+    #[serde(default)]
+    pub schema_version: u32,
     /// The cell.
     pub cell: Cell,
     /// Its evaluation.
@@ -428,7 +439,28 @@ pub fn read_result(path: &Path) -> Result<CellResult, ExperimentError> {
         detail,
     };
     let text = std::fs::read_to_string(path).map_err(|e| io(e.to_string()))?;
-    serde_json::from_str(&text).map_err(|e| io(e.to_string()))
+    let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| io(e.to_string()))?;
+    check_schema_version(&value).map_err(io)?;
+    serde_json::from_value(value).map_err(|e| io(e.to_string()))
+}
+
+/// A result's `schema_version` is one this library reads: absent (written before versions)
+/// or at most [`RESULT_SCHEMA_VERSION`].
+fn check_schema_version(value: &serde_json::Value) -> Result<u32, String> {
+    match value.get("schema_version") {
+        None => Ok(0),
+        Some(v) => match v.as_u64() {
+            Some(n) if n <= u64::from(RESULT_SCHEMA_VERSION) => Ok(n as u32),
+            Some(n) => Err(format!(
+                "schema_version {n}: written by a newer lmbope (this one reads result.json up to \
+                 schema_version {RESULT_SCHEMA_VERSION}); read it with that version"
+            )),
+            None => Err(format!(
+                "schema_version {v}: expected a whole number (the result.json layout, at most \
+                 {RESULT_SCHEMA_VERSION})"
+            )),
+        },
+    }
 }
 
 /// Every extrinsic policy a selected cell may use (each candidate of a pick) maps its dataset's
@@ -917,6 +949,7 @@ fn run_cells(
             (summary, collector.converged(), collector.step_stats())
         };
         let result = CellResult {
+            schema_version: RESULT_SCHEMA_VERSION,
             cell: cell.clone(),
             summary,
             converged_p_t,

@@ -221,13 +221,17 @@ fn extrinsic_sweeps_give_each_cell_one_policy() {
 #[test]
 fn every_shipped_experiment_file_parses_into_valid_cells() {
     // Read from the folder, so that a new file cannot be left out of the check. The `[sac]` /
-    // `[generate]` files and the train config are read by other commands.
+    // `[generate]` files, the train config and the results manifest are read by other commands
+    // (the manifest has a test of its own, through `lmbope results`).
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments");
     let mut names: Vec<String> = std::fs::read_dir(&dir)
         .expect("experiments/")
         .filter_map(|e| e.ok()?.file_name().into_string().ok())
         .filter(|n| {
-            n.ends_with(".toml") && !n.starts_with("generate_") && n != "planner_defaults.toml"
+            n.ends_with(".toml")
+                && !n.starts_with("generate_")
+                && n != "planner_defaults.toml"
+                && n != "results.toml"
         })
         .collect();
     names.sort();
@@ -760,4 +764,75 @@ fn finished(cell: &Cell, algo: &str, inputs: CellInputs) -> CellResult {
         "inputs": inputs,
     }))
     .expect("a result")
+}
+
+/// The inputs `exp` makes of `cell` now, with `edit` applied to its config.
+fn inputs_of(exp: &ExperimentFile, cell: &Cell, edit: &dyn Fn(&mut TrainConfig)) -> CellInputs {
+    let mut config = exp.config_of(cell).expect("config");
+    edit(&mut config);
+    CellInputs::new(
+        config,
+        DatasetInputs {
+            name: "d".into(),
+            paths: vec!["x.hdf5".into()],
+            transitions: 10,
+            fingerprint: "f".into(),
+        },
+        exp.extrinsic_of(cell)
+            .into_iter()
+            .map(|n| ExtrinsicInputs {
+                path: format!("{n}.safetensors"),
+                name: n,
+                fingerprint: "e".into(),
+            })
+            .collect(),
+        eval_inputs(exp, cell),
+    )
+}
+
+/// `experiment keep`: finished cells go over compact and once, stale ones stay behind, and a
+/// kept folder restores into an empty one.
+#[test]
+fn finished_cells_are_kept_compact_once_and_stale_ones_left_behind() {
+    let exp = ExperimentFile::parse(FILE, "t.toml").expect("file");
+    let cells: Vec<Cell> = exp
+        .cells()
+        .into_iter()
+        .filter(|c| c.variant == "mbop")
+        .collect();
+    let from = tempfile::tempdir().expect("temp dir");
+    let to = tempfile::tempdir().expect("temp dir");
+    let current = finished(&cells[0], "mbop", inputs_of(&exp, &cells[0], &|_| {}));
+    let stale = finished(
+        &cells[1],
+        "mbop",
+        inputs_of(&exp, &cells[1], &|c| c.ensemble.heads = 7),
+    );
+    for r in [&current, &stale] {
+        let text = serde_json::to_string_pretty(r).expect("json");
+        crate::algo::checkpoint::write_atomic(&result_path(from.path(), &r.cell), text.as_bytes())
+            .expect("write");
+    }
+    let k = keep::keep_cells(&exp, from.path(), to.path(), None).expect("kept");
+    assert_eq!(k.copied, vec![cells[0].id.clone()]);
+    assert_eq!(k.stale, vec![cells[1].id.clone()]);
+    let text = std::fs::read_to_string(result_path(to.path(), &cells[0])).expect("kept");
+    assert_eq!(text.lines().count(), 1, "compact");
+    assert_eq!(
+        read_result(&result_path(to.path(), &cells[0])).expect("reads"),
+        current
+    );
+    assert!(!result_path(to.path(), &cells[1]).exists());
+    let again = keep::keep_cells(&exp, from.path(), to.path(), None).expect("again");
+    assert_eq!((again.copied.len(), again.unchanged), (0, 1));
+    // Back the other way: what the runner would skip on a machine that lost runs/.
+    let back = tempfile::tempdir().expect("temp dir");
+    let restored = keep::keep_cells(&exp, to.path(), back.path(), None).expect("restored");
+    assert_eq!(restored.copied, vec![cells[0].id.clone()]);
+    // A source without cells/ is named.
+    let empty = tempfile::tempdir().expect("temp dir");
+    let e = keep::keep_cells(&exp, empty.path(), to.path(), None)
+        .expect_err("refused")
+        .to_string();
+    assert!(e.contains("no cells/"), "{e}");
 }

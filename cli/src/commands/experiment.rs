@@ -39,6 +39,14 @@ pub enum ExperimentCommand {
     /// or experiments over other extrinsic qualities): scores side by side, and the per-step
     /// mean and spread of p_t, each arm's return and ESS of every (dataset, variant, value).
     Compare(CompareArgs),
+    /// Stamps the finished cells' result.json files written before results carried a
+    /// schema_version with the current one (each file replaced whole; nothing else changes).
+    Migrate(MigrateArgs),
+    /// Copies the finished cells of FILE's grid from one folder to another (a run's results
+    /// into the repository's kept folder, a kept folder back into runs/, or cells shared
+    /// between two experiments), leaving out the ones stale against FILE; then writes the
+    /// table over the destination (report.md, report.csv).
+    Keep(KeepArgs),
 }
 
 /// Arguments of `experiment compare`.
@@ -157,6 +165,92 @@ fn data_check(exp: &ExperimentFile, file: &Path, skip: bool) -> Option<DataCheck
     Some(check)
 }
 
+/// Arguments of `experiment keep`.
+#[derive(Args)]
+pub struct KeepArgs {
+    /// The experiment file whose grid and settings decide which cells go over.
+    file: PathBuf,
+    /// The folder the finished cells are taken from (an output folder or a kept one).
+    #[arg(long)]
+    from: PathBuf,
+    /// The folder they are copied into (made if missing).
+    #[arg(long)]
+    to: PathBuf,
+    /// Compare the cells with the file's settings only, without reading its data.
+    #[arg(long)]
+    no_data_check: bool,
+}
+
+fn keep(a: KeepArgs) -> Result<()> {
+    let exp = ExperimentFile::read(&a.file).map_err(anyhow::Error::msg)?;
+    let data = data_check(&exp, &a.file, a.no_data_check);
+    std::fs::create_dir_all(&a.to).with_context(|| format!("creating {}", a.to.display()))?;
+    // One keep or report at a time writes into the destination.
+    let _lock = lmbope::output_lock::OutputLock::exclusive(&a.to, ".lmbope-report.lock")?;
+    let k = lmbope::experiment::keep::keep_cells(&exp, &a.from, &a.to, data.as_ref())?;
+    let (rep, _) = report(&exp, &a.to, data.as_ref()).map_err(anyhow::Error::msg)?;
+    lmbope::algo::checkpoint::write_atomic(&a.to.join("report.md"), rep.markdown.as_bytes())?;
+    lmbope::algo::checkpoint::write_atomic(&a.to.join("report.csv"), rep.csv.as_bytes())?;
+    outln!(
+        "{} -> {}: {} result(s) copied, {} already there, {} stale left behind{}; {} of {} \
+         cells finished there (report.md, report.csv)",
+        a.from.display(),
+        a.to.display(),
+        k.copied.len(),
+        k.unchanged,
+        k.stale.len(),
+        if k.scores > 0 {
+            format!(", {} extrinsic score(s) copied", k.scores)
+        } else {
+            String::new()
+        },
+        rep.finished,
+        rep.cells
+    );
+    for id in &k.stale {
+        eprintln!(
+            "lmbope: {id}: stale against {} (left behind)",
+            a.file.display()
+        );
+    }
+    Ok(())
+}
+
+/// Arguments of `experiment migrate`.
+#[derive(Args)]
+pub struct MigrateArgs {
+    /// Experiment output folders (or kept results folders) holding `cells/<id>/result.json`.
+    #[arg(required = true)]
+    out: Vec<PathBuf>,
+    /// Write nothing; list the results that would be stamped and fail if there are any.
+    #[arg(long)]
+    check: bool,
+}
+
+fn migrate(a: MigrateArgs) -> Result<()> {
+    let mut behind = 0;
+    for out in &a.out {
+        // Not while a run writes results into the folder.
+        let _lock = lmbope::output_lock::OutputLock::exclusive(out, ".lmbope-run.lock")?;
+        let m = lmbope::experiment::migrate::migrate_results(out, a.check)?;
+        let verb = if a.check { "to stamp" } else { "stamped" };
+        outln!(
+            "{}: {} result(s) {verb} with schema_version {}, {} already current",
+            out.display(),
+            m.stamped.len(),
+            lmbope::experiment::RESULT_SCHEMA_VERSION,
+            m.current
+        );
+        behind += m.stamped.len();
+    }
+    if a.check && behind > 0 {
+        bail!(
+            "{behind} result(s) predate result versions: run `lmbope experiment migrate` on the folders above"
+        );
+    }
+    Ok(())
+}
+
 /// The header of the copy of the experiment file that `experiment run` keeps in its output
 /// folder: `{COPY_HEADER}FILE{COPY_HEADER_BASE}BASE)`, BASE the folder its paths are relative to.
 const COPY_HEADER: &str = "# copied from ";
@@ -202,6 +296,8 @@ pub fn run(cmd: ExperimentCommand) -> Result<()> {
         ExperimentCommand::Diff(a) => diff(a),
         ExperimentCommand::Cells(a) => list_cells(a),
         ExperimentCommand::Compare(a) => compare(a),
+        ExperimentCommand::Migrate(a) => migrate(a),
+        ExperimentCommand::Keep(a) => keep(a),
         ExperimentCommand::Slurm(a) => {
             let exp = ExperimentFile::read(&a.file).map_err(anyhow::Error::msg)?;
             let out = a.out.unwrap_or_else(|| default_out(&exp));
