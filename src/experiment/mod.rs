@@ -127,9 +127,18 @@ pub trait CellSink: Sync {
     /// found finished or taken from the cache.
     fn on_train(&self, _cell: &Cell, _dir: &Path, _event: &crate::algo::train::TrainEvent<'_>) {}
     /// A cell finished, with its result (its observer is dropped before this call): the sink
-    /// may record the result's provenance and inputs before it closes the recording.
-    fn finished(&self, _result: &CellResult, _dir: &Path) {}
+    /// may record the result's provenance and inputs before it closes the recording. An error
+    /// (a recording that could not be written whole) ends the run before the cell's result is
+    /// written, so the cell counts as not run and runs again on resume.
+    fn finished(&self, _result: &CellResult, _dir: &Path) -> Result<(), SinkError> {
+        Ok(())
+    }
 }
+
+/// A cell's recording could not be finished; the message names the file.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct SinkError(pub String);
 
 /// A sink that records nothing.
 pub struct NoSink;
@@ -205,6 +214,9 @@ pub enum ExperimentError {
     /// A cell's lock could not be taken.
     #[error(transparent)]
     Lock(#[from] crate::output_lock::LockError),
+    /// A cell's recording could not be written (its result is not written either).
+    #[error("{0} (the cell's result was not written: it runs again on resume)")]
+    Recording(#[from] SinkError),
     /// Finished cells no longer match the experiment file.
     #[error(
         "{} finished cell(s) of {out} no longer match the experiment file (what differs, \
@@ -959,7 +971,7 @@ fn run_cells(
             inputs: Some(inputs),
             step_stats,
         };
-        sink.finished(&result, &dir);
+        sink.finished(&result, &dir)?;
         let json = serde_json::to_string_pretty(&result).map_err(|e| ExperimentError::Io {
             file: res_path.display().to_string(),
             detail: e.to_string(),

@@ -36,6 +36,9 @@ use lmbope::experiment::step_stats::{Moments, StepStats};
 use lmbope::planner::StepReport;
 use rerun::RecordingStream;
 
+mod sink;
+pub use sink::RecordingWriter;
+
 /// Errors of recordings.
 #[derive(Debug, thiserror::Error)]
 pub enum VizError {
@@ -118,9 +121,14 @@ struct Visited {
     extrinsic_better: Vec<bool>,
 }
 
+/// How long a flush may wait for the SDK's batcher: the sink itself never waits (a failed
+/// write is kept and reported by [`Recorder::finish`]), so this bounds the rest.
+const FLUSH_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(60);
+
 /// A recording being written.
 pub struct Recorder {
     rec: RecordingStream,
+    sink: sink::SinkHandle,
     path: PathBuf,
     partial: PathBuf,
     visited: Mutex<HashMap<String, Visited>>,
@@ -236,6 +244,19 @@ impl Recorder {
         if let Some(d) = path.parent() {
             std::fs::create_dir_all(d).map_err(|e| err(path, e))?;
         }
+        let file = std::fs::File::create(&partial).map_err(|e| err(&partial, e))?;
+        Self::create_with_writer(path, app, layout, Box::new(file))
+    }
+
+    /// [`Self::create`] with the stream's bytes going to `writer` in place of the `.partial`
+    /// file (which [`Self::finish`] still renames): how a test injects a failing disk.
+    pub fn create_with_writer(
+        path: &Path,
+        app: &str,
+        layout: &Layout,
+        writer: RecordingWriter,
+    ) -> Result<Self, VizError> {
+        let partial = PathBuf::from(format!("{}.partial", path.display()));
         // Chunks of up to 2 s of rows (the SDK's default is 0.2 s): fewer, longer chunks for
         // runs whose planner logs ~10 scalars every ~10 ms (the demo's files came out the same
         // size either way). Episodes end with a flush, so a killed run loses at most 2 s.
@@ -243,17 +264,37 @@ impl Recorder {
             flush_tick: std::time::Duration::from_secs(2),
             ..rerun::log::ChunkBatcherConfig::DEFAULT
         };
+        let (file_sink, handle) = sink::checked_sink(writer).map_err(|e| err(&partial, e))?;
+        let sinks: Vec<Box<dyn rerun::sink::LogSink>> = vec![Box::new(file_sink)];
         let rec = rerun::RecordingStreamBuilder::new(rerun::ApplicationId::new_or_unknown(app))
             .batcher_config(batching)
             .with_blueprint(blueprint(layout))
-            .save(&partial)
+            .set_sinks(sinks)
             .map_err(|e| err(path, e))?;
         Ok(Self {
             rec,
+            sink: handle,
             path: path.to_path_buf(),
             partial,
             visited: Mutex::new(HashMap::new()),
         })
+    }
+
+    /// The first write of this recording that failed, if one did (the file named).
+    pub fn write_error(&self) -> Option<VizError> {
+        self.sink.error().map(|e| err(&self.partial, e))
+    }
+
+    /// Flushes what was logged so far into the file, within [`FLUSH_TIMEOUT`]; Err for a
+    /// write that failed, now or earlier.
+    fn flush(&self) -> Result<(), VizError> {
+        self.rec
+            .flush_with_timeout(FLUSH_TIMEOUT)
+            .map_err(|e| err(&self.partial, e))?;
+        match self.write_error() {
+            Some(e) => Err(e),
+            None => Ok(()),
+        }
     }
 
     fn log(&self, entity: String, a: &impl rerun::AsComponents) {
@@ -349,7 +390,8 @@ impl Recorder {
             format!("cells/{cell}/scores/normalized_score"),
             r.normalized_score,
         );
-        let _ = self.rec.flush_blocking();
+        // A failed write is kept by the sink and reported by `finish`.
+        let _ = self.flush();
     }
 
     /// A finished cell kept without its recording, from what its result holds: `note`
@@ -532,7 +574,7 @@ impl Recorder {
             .map(|i| i.store_id)
             .ok_or_else(|| err(&self.path, "the recording is disabled"))?;
         // What this recording logged so far goes first: copied messages bypass the batcher.
-        self.rec.flush_blocking().map_err(|e| err(&self.path, e))?;
+        self.flush()?;
         let file = std::fs::File::open(path).map_err(|e| err(path, e))?;
         let mut copied = 0;
         for msg in re_log_encoding::DecoderApp::decode_lazy(std::io::BufReader::new(file)) {
@@ -554,10 +596,15 @@ impl Recorder {
         Ok(copied)
     }
 
-    /// Flushes and renames the file to its final name.
+    /// Flushes, ends the stream (its footer) and renames the file to its final name. A write
+    /// that failed anywhere in the recording (a full disk) is the error, naming the `.partial`
+    /// file, which then keeps its name: a final name always holds a whole recording.
     pub fn finish(self) -> Result<PathBuf, VizError> {
-        self.rec.flush_blocking().map_err(|e| err(&self.path, e))?;
+        let flushed = self.flush();
+        let ended = self.sink.finish().map_err(|e| err(&self.partial, e));
         drop(self.rec);
+        flushed?;
+        ended?;
         std::fs::rename(&self.partial, &self.path).map_err(|e| err(&self.path, e))?;
         Ok(self.path)
     }
@@ -625,5 +672,83 @@ impl EvalObserver for CellObserver<'_> {
 
     fn on_episode(&self, episode: usize, result: &EpisodeResult) {
         self.rec.log_episode(self.cell, episode, result);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A disk with `room` bytes left.
+    struct Disk {
+        room: usize,
+    }
+
+    impl std::io::Write for Disk {
+        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+            if buf.len() > self.room {
+                return Err(std::io::Error::new(
+                    std::io::ErrorKind::StorageFull,
+                    "No space left on device",
+                ));
+            }
+            self.room -= buf.len();
+            Ok(buf.len())
+        }
+
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
+    fn layout() -> Layout {
+        Layout {
+            figures: Vec::new(),
+            tables: Vec::new(),
+            cells: Vec::new(),
+            summaries: Vec::new(),
+        }
+    }
+
+    fn log_steps(rec: &Recorder, steps: i64) {
+        for i in 0..steps {
+            rec.rec.set_time_sequence("step", i);
+            rec.scalar("cells/c/reward/episode_0".into(), (i as f64).sin());
+        }
+    }
+
+    #[test]
+    fn a_full_disk_fails_the_recording_by_name_without_a_hang_or_a_rename() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let path = dir.path().join("recording.rrd");
+        let rec = Recorder::create_with_writer(&path, "t", &layout(), Box::new(Disk { room: 600 }))
+            .expect("created");
+        log_steps(&rec, 2000);
+        let started = std::time::Instant::now();
+        // Flushes along the way return; the failed write is kept.
+        assert!(rec.flush().is_err());
+        assert!(rec.write_error().is_some());
+        let e = rec.finish().expect_err("the disk is full").to_string();
+        assert!(
+            e.contains("recording.rrd.partial") && e.contains("No space left on device"),
+            "{e}"
+        );
+        assert!(
+            !path.exists(),
+            "a final name always holds a whole recording"
+        );
+        assert!(started.elapsed() < std::time::Duration::from_secs(30));
+    }
+
+    #[test]
+    fn a_recording_with_room_is_whole_under_its_final_name() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let path = dir.path().join("recording.rrd");
+        let rec = Recorder::create(&path, "t", &layout()).expect("created");
+        log_steps(&rec, 2000);
+        let done = rec.finish().expect("finished");
+        assert_eq!(done, path);
+        assert_eq!(recording_problem(&path).expect("read"), None);
+        assert!(!dir.path().join("recording.rrd.partial").exists());
     }
 }

@@ -14,7 +14,8 @@ use lmbope::eval::trained::EvalObserver;
 use lmbope::eval::{EpisodeResult, StepInfo};
 use lmbope::experiment::{
     Cell, CellLine, CellResult, CellSink, CellState, DataCheck, ExperimentEvent, ExperimentFile,
-    FigureKind, Invocation, RunOptions, Shard, cell_states, report, run_experiment, slurm_script,
+    FigureKind, Invocation, RunOptions, Shard, SinkError, cell_states, report, run_experiment,
+    slurm_script,
 };
 use lmbope::planner::StepReport;
 use lmbope_viz::{CellTab, FigureView, Layout, Recorder};
@@ -627,7 +628,7 @@ impl CellSink for RerunSink {
         }
     }
 
-    fn finished(&self, result: &CellResult, _dir: &Path) {
+    fn finished(&self, result: &CellResult, _dir: &Path) -> Result<(), SinkError> {
         let cell = &result.cell;
         let rec = self
             .open
@@ -654,13 +655,12 @@ impl CellSink for RerunSink {
             }
             match Arc::try_unwrap(rec) {
                 Ok(r) => {
-                    if let Err(e) = r.finish() {
-                        eprintln!("lmbope: warning: {e}");
-                    }
+                    r.finish().map_err(|e| SinkError(e.to_string()))?;
                 }
                 Err(_) => eprintln!("lmbope: warning: recording of {} still in use", cell.id),
             }
         }
+        Ok(())
     }
 }
 
