@@ -745,6 +745,15 @@ fn the_demo_experiment_runs_at_a_tiny_size_and_its_recordings_hold_every_entity(
         table.contains("| hopper-medium-replay-15k |") && table.contains("l-mbop-e"),
         "{table}"
     );
+    // Listed against the file, the cells match only with the run's own overrides.
+    let cells = |extra: &[&str]| {
+        let mut args = vec!["experiment", "cells", s(&demo), "--out", s(&out)];
+        args.extend_from_slice(extra);
+        lmbope_ok(&args)
+    };
+    assert!(cells(&[]).contains("0 finished, 3 stale"), "{}", cells(&[]));
+    let matched = cells(&["--episodes", "1", "--max-steps", "8"]);
+    assert!(matched.contains("3 finished, 0 stale"), "{matched}");
     let cell = "hopper-medium-replay-15k__l-mbop-e__seed0";
     if let Some(e) = entities(&out.join("cells").join(cell).join("recording.rrd")) {
         assert_eq!(e["blueprint"], true);
@@ -1024,4 +1033,36 @@ fn versions_of_an_experiment_compare_in_one_recording() {
     ]);
     let e = crate::util::lmbope_err(&["experiment", "compare", s(&a), s(&c), "--out", s(&rrd)]);
     assert!(e.contains("cannot align") && e.contains("other"), "{e}");
+}
+
+/// A run refused before any cell leaves no folder it made; a folder that was there stays.
+#[test]
+fn a_refused_run_leaves_no_empty_folder_behind() {
+    let t = tempfile::tempdir().expect("tmp");
+    let d = t.path();
+    let file = tiny_experiment(d);
+    let out = d.join("never");
+    let err = crate::util::lmbope_err(&[
+        "experiment",
+        "run",
+        s(&file),
+        "--out",
+        s(&out),
+        "--episodes",
+        "0",
+    ]);
+    assert!(err.contains("eval.episodes = 0"), "{err}");
+    assert!(!out.exists(), "the refused run left {}", out.display());
+    let kept = d.join("kept");
+    std::fs::create_dir_all(&kept).expect("mkdir");
+    crate::util::lmbope_err(&[
+        "experiment",
+        "run",
+        s(&file),
+        "--out",
+        s(&kept),
+        "--episodes",
+        "0",
+    ]);
+    assert!(kept.is_dir(), "a folder that was there before stays");
 }

@@ -134,6 +134,12 @@ pub struct CellsArgs {
     /// check its fingerprint.
     #[arg(long)]
     no_data_check: bool,
+    /// Episodes per cell instead of the file's: as a run given `--episodes` made them.
+    #[arg(long)]
+    episodes: Option<usize>,
+    /// Steps per episode at most instead of the file's: as a run given `--max-steps` made them.
+    #[arg(long)]
+    max_steps: Option<usize>,
 }
 
 /// Arguments of `experiment report`.
@@ -309,7 +315,13 @@ pub fn run(cmd: ExperimentCommand) -> Result<()> {
 }
 
 fn list_cells(a: CellsArgs) -> Result<()> {
-    let exp = ExperimentFile::read(&a.file).map_err(anyhow::Error::msg)?;
+    let mut exp = ExperimentFile::read(&a.file).map_err(anyhow::Error::msg)?;
+    if let Some(n) = a.episodes {
+        exp.eval.episodes = n;
+    }
+    if let Some(n) = a.max_steps {
+        exp.eval.max_steps = Some(n);
+    }
     let out = a.out.unwrap_or_else(|| default_out(&exp));
     let data = data_check(&exp, &a.file, a.no_data_check);
     let (_, states) = cell_states(&exp, &out, data.as_ref()).map_err(anyhow::Error::msg)?;
@@ -679,6 +691,28 @@ fn run_cells(a: RunArgs) -> Result<()> {
     let out = a.out.clone().unwrap_or_else(|| default_out(&exp));
     let existed = out.exists();
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let result = run_cells_into(a, exp, shard, &out);
+    // A refused run leaves no folder behind that it made and wrote nothing of worth into
+    // (its locks and its copy of the file at most); one that ran cells keeps them.
+    if result.is_err() && !existed {
+        let worthless = std::fs::read_dir(&out)
+            .map(|rd| {
+                rd.flatten().all(|e| {
+                    let n = e.file_name().to_string_lossy().into_owned();
+                    n.starts_with(".lmbope-") || n.starts_with("experiment.toml")
+                })
+            })
+            .unwrap_or(false);
+        if worthless {
+            let _ = std::fs::remove_dir_all(&out);
+        }
+    }
+    result
+}
+
+/// `run_cells` once its output folder exists.
+fn run_cells_into(a: RunArgs, exp: ExperimentFile, shard: Shard, out: &Path) -> Result<()> {
+    let out = out.to_path_buf();
     // One run writes a folder at a time; the shards of one run side by side, each alone in
     // its shard.
     let locks = (|| -> Result<_, lmbope::output_lock::LockError> {
@@ -694,15 +728,7 @@ fn run_cells(a: RunArgs) -> Result<()> {
             ),
         })
     })();
-    let _locks = match locks {
-        Ok(l) => l,
-        Err(e) => {
-            if !existed {
-                let _ = std::fs::remove_dir_all(&out);
-            }
-            return Err(e.into());
-        }
-    };
+    let _locks = locks?;
     // A folder another experiment file made holds its cells, not this one's.
     let copy_path = out.join("experiment.toml");
     if copy_path.exists() && !a.reuse_folder {
@@ -1209,11 +1235,13 @@ fn make_report(a: ReportArgs) -> Result<()> {
     }
     // Wall times vary from run to run, so they stay out of the table (and the CSV has them
     // per group).
+    // h:mm:ss, as the progress lines and the stage table's minutes read it (not "0.00 h" for
+    // a 12-second grid).
     eprintln!(
-        "their wall time: training {:.2} h, evaluation {:.2} h (a stage taken from the cache \
+        "their wall time: training {}, evaluation {} (h:mm:ss; a stage taken from the cache \
          counts nothing; per group in report.csv)",
-        rep.train_secs() / 3600.0,
-        rep.eval_secs() / 3600.0
+        crate::output::clock(rep.train_secs()),
+        crate::output::clock(rep.eval_secs())
     );
     let stages = rep.stage_minutes_table();
     if !stages.is_empty() {
