@@ -189,9 +189,10 @@ impl Default for TruncatedValueConfig {
 pub struct ArmConfig {
     /// Candidate actions per BC proposal, K_Q: the one of highest Q_b is kept (1: plain
     /// samples, no critic call). Valid: >= 1. Default 3, measured where planning matters
-    /// (docs/history/notebook-2026-12.md, 'Planners that plan'): L-MBOP-E on hopper-medium-expert, 3 seeds x 10
-    /// episodes, 93.8 +- 3.6 at K_Q 3 against 81.8 +- 18.8 at K_Q 1 (one seed's BC arm left the
-    /// expert mode); K_Q 10 gains no more there and loses 7 points on medium-replay. The `mbop`
+    /// (docs/guide/planner.md, "Why the presets are what they are"): L-MBOP-E on
+    /// hopper-medium-expert, 3 seeds x 10 episodes, 93.8 at K_Q 3 against 81.8 at K_Q 1 (one
+    /// seed's BC arm left the expert mode); K_Q 10 gains no more there and loses 7 points on
+    /// medium-replay. The `mbop`
     /// preset keeps 1, MBOP's plain BC samples (its paper's; its truncated-return value was not
     /// measured as a ranker), and `bc` plans nothing.
     pub k_q: usize,

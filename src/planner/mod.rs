@@ -239,8 +239,8 @@ pub struct PlannerConfig {
     /// it should differ from the BC arm's `beta`. None: `beta` for every arm, the paper's
     /// Algorithm 1. A reactive extrinsic policy acts on the real s_t at h = 0, and the previous
     /// plan's action for that step was proposed on the model's prediction of it: on walker2d
-    /// the -E planners lose most of their extrinsic policy's return to that mix (docs/history/notebook-2026-12.md,
-    /// "Mixing with the previous plan"). Valid: [0, 1]. Default None here; the presets of
+    /// the -E planners lose most of their extrinsic policy's return to that mix
+    /// (docs/guide/planner.md, "Why the presets are what they are"). Valid: [0, 1]. Default None here; the presets of
     /// the -E planners set 0 ([`crate::algo::TrainConfig::preset`]).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub extrinsic_beta: Option<f64>,
@@ -275,8 +275,9 @@ pub struct PlannerConfig {
     /// [`Bandit::assign`]). Probes update the arms' statistics (Eq. 2) but take no part in
     /// the MPPI average, so the plan is made from the drawn rollouts alone and the spread
     /// that kappa is scaled by is theirs. Without a floor an arm whose rollout returns are
-    /// narrow and below another's stops being drawn and its statistics freeze (docs/history/notebook-2026-12.md, "K_Q
-    /// 3, the default since 2026-12-21"). Default 0, the paper's Thompson sampling; left out
+    /// narrow and below another's stops being drawn and its statistics freeze (seen on
+    /// hopper-medium-replay at K_Q 3: the bandit leaves the BC arm within the first steps).
+    /// Default 0, the paper's Thompson sampling; left out
     /// of the JSON at 0, so that configs made before it existed keep their cell inputs.
     #[serde(skip_serializing_if = "is_zero")]
     pub bandit_min_rollouts: usize,
@@ -483,8 +484,8 @@ impl Default for PlannerConfig {
 }
 
 /// The default MPPI temperature on spread-scaled returns (see [`PlannerConfig::kappa`]).
-/// Measured on hopper-medium-expert, seed 0, 5 episodes a value (docs/history/notebook-2026-12.md, "Planners that
-/// plan"): L-MBOP-E scored 31.8 / 33.0 / 35.1 / 91.2 / 98.3 / 94.8 at kappa 0.1 / 0.3 / 1 / 2 /
+/// Measured on hopper-medium-expert, seed 0, 5 episodes a value (docs/guide/planner.md, "Why
+/// the presets are what they are"): L-MBOP-E scored 31.8 / 33.0 / 35.1 / 91.2 / 98.3 / 94.8 at kappa 0.1 / 0.3 / 1 / 2 /
 /// 3 / 5; MBOP is best with uniform weights (70.9 at raw kappa 0.1, 32.0 at 3): one kappa for
 /// all variants, the one the paper's method plans with.
 pub const KAPPA_DEFAULT: f64 = 3.0;
