@@ -122,10 +122,7 @@ pub fn write_or_check(path: &Path, text: &str, check: bool, command: &str) -> an
             path.display()
         );
     }
-    outln!(
-        "{} is what the code and the kept results make now",
-        path.display()
-    );
+    outln!("{} is up to date ({command})", path.display());
     Ok(())
 }
 

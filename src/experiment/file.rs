@@ -570,6 +570,8 @@ impl ExperimentFile {
     }
 
     /// The training config of a cell: preset, defaults, variant overrides, swept value, seed.
+    /// A key or value no config takes is named by its layer and key path
+    /// (`t: [defaults] arms.kapa: unknown field ...`).
     pub fn config_of(&self, cell: &Cell) -> Result<TrainConfig, String> {
         let v = self.variant_of(cell).ok_or_else(|| {
             format!(
@@ -599,6 +601,21 @@ impl ExperimentFile {
                 }
                 sweep = t;
             }
+        }
+        // Each layer alone first, so that a wrong key is named by where the file has it (its
+        // section and key path) rather than by a line of the merged config.
+        let variant_layer = format!("variant '{}' config", v.name);
+        let sweep_layer = self
+            .sweep
+            .as_ref()
+            .map(|s| format!("[sweep] key = \"{}\"", s.key))
+            .unwrap_or_default();
+        for (layer, table) in [
+            ("[defaults]", &self.defaults),
+            (variant_layer.as_str(), &v.config),
+            (sweep_layer.as_str(), &sweep),
+        ] {
+            check_layer(&self.name, layer, table)?;
         }
         let mut seed = toml::Table::new();
         seed.insert("seed".into(), toml::Value::Integer(cell.seed as i64));
@@ -753,4 +770,21 @@ pub(super) fn first_seen<T: PartialEq>(items: impl IntoIterator<Item = T>) -> Ve
         }
     }
     seen
+}
+
+/// One layer of a cell's config (`[defaults]`, a variant's `config`, the swept key) read
+/// alone as a training config: Err naming the layer and the key path that fails.
+fn check_layer(experiment: &str, layer: &str, table: &toml::Table) -> Result<(), String> {
+    if table.is_empty() {
+        return Ok(());
+    }
+    serde_path_to_error::deserialize::<_, TrainConfig>(toml::Value::Table(table.clone()))
+        .map(|_| ())
+        .map_err(|e| {
+            format!(
+                "{experiment}: {layer} {}: {}",
+                e.path(),
+                e.inner().message()
+            )
+        })
 }

@@ -83,6 +83,11 @@ pub fn cell_states(
     out: &Path,
     data: Option<&DataCheck>,
 ) -> Result<(ResolvedPicks, Vec<(Cell, CellState)>), String> {
+    // A file no cell's config can be made from is refused here as the runner refuses it, not
+    // listed (a wrong key in `[defaults]` or a sweep, named by its layer and path).
+    for c in exp.cells() {
+        exp.config_of(&c)?;
+    }
     // Each result is read once: the BC cells' decide the picks, then every cell's its state.
     // A cell's id, and so its result's path, does not depend on the picks.
     let mut results: HashMap<String, CellResult> = HashMap::new();

@@ -836,3 +836,42 @@ fn finished_cells_are_kept_compact_once_and_stale_ones_left_behind() {
         .to_string();
     assert!(e.contains("no cells/"), "{e}");
 }
+
+/// A wrong key or value in `[defaults]`, a variant's config or the swept key is named by its
+/// layer and key path, with no line of the merged config (which is not the user's file), and
+/// `experiment cells` refuses such a file as the runner does.
+#[test]
+fn a_wrong_key_is_named_by_its_layer_and_path() {
+    let defaults = FILE.replace("planner = { horizon = 4 }", "arms = { kapa = 2.0 }");
+    let exp = ExperimentFile::parse(&defaults, "t.toml").expect("parses");
+    let cell = exp.cells().remove(0);
+    let e = exp.config_of(&cell).expect_err("refused");
+    assert!(
+        e.starts_with("t: [defaults] arms.kapa: unknown field `kapa`"),
+        "{e}"
+    );
+    assert!(!e.contains("line"), "{e}");
+    let dir = tempfile::tempdir().expect("temp dir");
+    let Err(listed) = cell_states(&exp, dir.path(), None) else {
+        panic!("cells refuses the file");
+    };
+    assert!(listed.contains("[defaults] arms.kapa"), "{listed}");
+
+    let sweep = FILE.replace("key = \"arms.sigma_m\"", "key = \"arms.sigma\"");
+    let exp = ExperimentFile::parse(&sweep, "t.toml").expect("parses");
+    let e = exp.config_of(&exp.cells()[0]).expect_err("refused");
+    assert!(
+        e.starts_with("t: [sweep] key = \"arms.sigma\" arms.sigma: unknown field `sigma`"),
+        "{e}"
+    );
+    let typed = FILE.replace(
+        "planner = { horizon = 4 }",
+        "planner = { horizon = \"four\" }",
+    );
+    let exp = ExperimentFile::parse(&typed, "t.toml").expect("parses");
+    let e = exp.config_of(&exp.cells()[0]).expect_err("refused");
+    assert!(
+        e.starts_with("t: [defaults] planner.horizon: invalid type"),
+        "{e}"
+    );
+}
