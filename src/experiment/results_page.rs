@@ -19,6 +19,10 @@ use super::{ExperimentFile, Group, report};
 /// L-MBOP-E, MBOP-E, L-MBOP).
 pub const TABLE1_VARIANTS: [&str; 6] = ["bc", "mbop", "mopp", "l-mbop", "mbop-e", "l-mbop-e"];
 
+/// The column of each row's extrinsic policy scored alone in the task (the policy the -E
+/// cells planned with, as the experiment picked it); claims may name it in `than`.
+pub const EXTRINSIC_ALONE: &str = "extrinsic-alone";
+
 /// What the results page is made of (`experiments/results.toml`). Paths are relative to the
 /// manifest's folder.
 #[derive(Debug, Clone, Deserialize)]
@@ -123,6 +127,8 @@ pub struct Measured {
     pub seeds: usize,
     /// Mean ESS / N, for planners.
     pub ess: Option<f64>,
+    /// A fixed policy (the extrinsic one alone), not trained per seed: no spread over seeds.
+    pub fixed: bool,
 }
 
 impl From<&Group> for Measured {
@@ -132,6 +138,7 @@ impl From<&Group> for Measured {
             spread: g.score_spread,
             seeds: g.seeds.len(),
             ess: g.ess_fraction,
+            fixed: false,
         }
     }
 }
@@ -139,7 +146,8 @@ impl From<&Group> for Measured {
 /// How a row answers a claim.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Verdict {
-    /// Ahead by more than both spreads over seeds, with 2 or more seeds each.
+    /// Ahead by more than both spreads over seeds, with 2 or more seeds each (a fixed policy
+    /// has no spread over seeds).
     Beyond,
     /// Ahead by the means only.
     MeanOnly,
@@ -152,7 +160,9 @@ impl Verdict {
     pub fn of(a: &Measured, b: &Measured) -> Self {
         if round1(a.mean) <= round1(b.mean) {
             Verdict::No
-        } else if a.seeds >= 2 && b.seeds >= 2 && a.mean - b.mean > a.spread.max(b.spread) {
+        } else if [a, b].iter().all(|m| m.fixed || m.seeds >= 2)
+            && a.mean - b.mean > a.spread.max(b.spread)
+        {
             Verdict::Beyond
         } else {
             Verdict::MeanOnly
@@ -180,8 +190,11 @@ pub struct Table1Row {
     pub quality: String,
     /// Task.
     pub task: String,
-    /// Our cells per variant (absent: no finished cell).
+    /// Our cells per variant (absent: no finished cell), and under [`EXTRINSIC_ALONE`] the
+    /// picked extrinsic policy's score alone.
     pub measured: BTreeMap<String, Measured>,
+    /// The picked extrinsic policy's name.
+    pub extrinsic: Option<String>,
     /// The paper's numbers per variant.
     pub paper: BTreeMap<String, f64>,
     /// Per claim (in [`PaperTable::claims`]' order): ours, then the paper's own numbers'.
@@ -263,11 +276,11 @@ impl PaperTable {
         for (i, c) in t.claims.iter().enumerate() {
             if let Some(v) = std::iter::once(&c.better)
                 .chain(&c.than)
-                .find(|v| !known(v))
+                .find(|v| !known(v) && v.as_str() != EXTRINSIC_ALONE)
             {
                 return Err(bad(format!(
                     "claims[{i}] ({}): '{v}' is not a Table I variant (expected one of \
-                     {expected})",
+                     {expected}, or {EXTRINSIC_ALONE})",
                     c.id
                 )));
             }
@@ -299,6 +312,8 @@ pub fn table1(manifest: &Path) -> Result<Table1, ResultsPageError> {
     let root = manifest.parent().unwrap_or(Path::new("."));
     let paper = PaperTable::read(&root.join(&m.paper))?;
     let mut groups: BTreeMap<(String, String), Measured> = BTreeMap::new();
+    // Per dataset, the extrinsic policy its BC cells picked, with its score alone.
+    let mut picks: BTreeMap<String, (String, f64)> = BTreeMap::new();
     let mut sources = Vec::new();
     for (i, s) in m.table1.iter().enumerate() {
         if m.table1[..i].iter().any(|o| o.task == s.task) {
@@ -342,6 +357,9 @@ pub fn table1(manifest: &Path) -> Result<Table1, ResultsPageError> {
                 groups.insert((g.dataset.clone(), g.variant.clone()), g.into());
             }
         }
+        for p in rep.picks.iter().filter(|p| ours(&p.dataset)) {
+            picks.insert(p.dataset.clone(), (p.chosen.clone(), p.chosen_score));
+        }
         sources.push(SourceStatus {
             source: Table1Source {
                 file: root.join(&s.file),
@@ -374,7 +392,7 @@ pub fn table1(manifest: &Path) -> Result<Table1, ResultsPageError> {
             });
         }
         let dataset = format!("{}-{}", r.task, r.quality);
-        let measured: BTreeMap<String, Measured> = TABLE1_VARIANTS
+        let mut measured: BTreeMap<String, Measured> = TABLE1_VARIANTS
             .iter()
             .filter_map(|v| {
                 groups
@@ -382,6 +400,19 @@ pub fn table1(manifest: &Path) -> Result<Table1, ResultsPageError> {
                     .map(|g| (v.to_string(), g.clone()))
             })
             .collect();
+        let pick = picks.get(&dataset);
+        if let Some((_, score)) = pick {
+            measured.insert(
+                EXTRINSIC_ALONE.to_string(),
+                Measured {
+                    mean: *score,
+                    spread: 0.0,
+                    seeds: 1,
+                    ess: None,
+                    fixed: true,
+                },
+            );
+        }
         // The paper's numbers judged by the same rule, as one seed each (no spreads).
         let paper_cells: BTreeMap<String, Measured> = r
             .scores
@@ -394,6 +425,7 @@ pub fn table1(manifest: &Path) -> Result<Table1, ResultsPageError> {
                         spread: 0.0,
                         seeds: 1,
                         ess: None,
+                        fixed: false,
                     },
                 )
             })
@@ -407,6 +439,7 @@ pub fn table1(manifest: &Path) -> Result<Table1, ResultsPageError> {
             quality: r.quality.clone(),
             task: r.task.clone(),
             measured,
+            extrinsic: pick.map(|(name, _)| name.clone()),
             paper: r.scores.clone(),
             verdicts,
         });
@@ -453,12 +486,12 @@ impl Table1 {
             .map(|c| format!("({})", c.id))
             .collect();
         let mut md = format!(
-            "| dataset | task | {} | the paper: {} | claims {} |\n",
+            "| dataset | task | {} | extrinsic alone | the paper: {} | claims {} |\n",
             names.join(" | "),
             names.join(" / "),
             ids.join(" ")
         );
-        md.push_str(&"|---".repeat(TABLE1_VARIANTS.len() + 4));
+        md.push_str(&"|---".repeat(TABLE1_VARIANTS.len() + 5));
         md.push_str("|\n");
         for r in &self.rows {
             let ours: Vec<String> = TABLE1_VARIANTS
@@ -470,9 +503,13 @@ impl Table1 {
                 .map(|v| r.paper.get(*v).map_or("-".into(), |x| format!("{x:.1}")))
                 .collect();
             let verdicts: Vec<&str> = r.verdicts.iter().map(|v| Verdict::word(v.0)).collect();
+            let alone = match (r.measured.get(EXTRINSIC_ALONE), &r.extrinsic) {
+                (Some(m), Some(name)) => format!("{:.1} ({name})", m.mean),
+                _ => "-".into(),
+            };
             let _ = writeln!(
                 md,
-                "| {} | {} | {} | {} | {} |",
+                "| {} | {} | {} | {alone} | {} | {} |",
                 r.quality,
                 r.task,
                 ours.join(" | "),
@@ -568,8 +605,8 @@ impl Table1 {
     /// the rows not measured: the README's short form of [`Table1::claims_markdown`].
     pub fn claims_counts_markdown(&self) -> String {
         let mut md = String::from(
-            "| the paper's claim | rows where it holds beyond both spreads | by the means only | \
-             not | not measured |\n|---|---|---|---|---|\n",
+            "| claim | rows where it holds beyond both spreads | by the means only | no | not \
+             measured |\n|---|---|---|---|---|\n",
         );
         for (k, c) in self.paper.claims.iter().enumerate() {
             let count =
@@ -616,8 +653,12 @@ pub fn results_page(t: &Table1, manifest: &Path) -> String {
          training seeds of each seed's mean over its evaluation episodes, ± the sample standard \
          deviation of the seeds' means (n - 1; \"(1 seed)\": the deviation over that seed's \
          episodes). `[0.12]`: the planner's mean MPPI effective sample size over N (1: uniform \
-         weights, the planner only averages its proposals). `-`: no finished cell. The paper's \
-         numbers are in our column order. Claims: `yes` ahead by more than both spreads (2 or \
+         weights, the planner only averages its proposals). `-`: no finished cell. `extrinsic \
+         alone`: the extrinsic policy the -E cells planned with (picked per dataset by the \
+         paper's rule, the SAC actor closest to the BC cells' mean score), scored alone in the \
+         task (the experiment file's `score`, or the runner's measurement over the file's \
+         episodes); one fixed policy, so without a spread over seeds. The paper's numbers are \
+         in our column order. Claims: `yes` ahead by more than both spreads (2 or \
          more seeds each), `mean` ahead by the means only, `no` behind or level at one decimal, \
          `-` a cell missing.\n\n",
     );
@@ -643,7 +684,19 @@ mod tests {
             spread,
             seeds,
             ess: None,
+            fixed: false,
         }
+    }
+
+    #[test]
+    fn a_fixed_policy_needs_no_seeds_to_be_beaten_beyond_the_spread() {
+        let alone = Measured {
+            fixed: true,
+            ..cell(15.0, 0.0, 1)
+        };
+        assert_eq!(Verdict::of(&cell(20.0, 2.0, 3), &alone), Verdict::Beyond);
+        assert_eq!(Verdict::of(&cell(16.0, 2.0, 3), &alone), Verdict::MeanOnly);
+        assert_eq!(Verdict::of(&cell(20.0, 2.0, 1), &alone), Verdict::MeanOnly);
     }
 
     #[test]
