@@ -875,3 +875,99 @@ fn a_wrong_key_is_named_by_its_layer_and_path() {
         "{e}"
     );
 }
+
+/// The results page on a hand-made kept folder: the means and sample spreads over seeds, and
+/// the claims judged from them (beyond the spreads, by the means only, not measured).
+#[test]
+fn the_results_page_judges_claims_from_hand_made_cells() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let d = dir.path();
+    let file = r#"
+name = "hand"
+figure = "table"
+seeds = [0, 1, 2]
+algos = ["bc", "mbop", "l-mbop"]
+[[datasets]]
+name = "hopper-medium"
+paths = ["x.hdf5"]
+"#;
+    std::fs::write(d.join("hand.toml"), file).expect("write");
+    std::fs::write(
+        d.join("paper.toml"),
+        r#"
+source = "a hand-made table"
+[[rows]]
+quality = "medium"
+task = "hopper"
+scores = { bc = 1.0, mbop = 2.0, l-mbop = 3.0, l-mbop-e = 4.0 }
+[[claims]]
+id = "b"
+text = "L-MBOP beats MBOP"
+better = "l-mbop"
+than = ["mbop"]
+[[claims]]
+id = "m"
+text = "MBOP beats BC"
+better = "mbop"
+than = ["bc"]
+[[claims]]
+id = "c"
+text = "L-MBOP-E beats L-MBOP"
+better = "l-mbop-e"
+than = ["l-mbop"]
+"#,
+    )
+    .expect("write");
+    std::fs::write(
+        d.join("results.toml"),
+        "paper = \"paper.toml\"\n[[table1]]\ntask = \"hopper\"\nfile = \"hand.toml\"\n\
+         kept = \"kept\"\ndata = \"hand-made cells\"\n",
+    )
+    .expect("write");
+    let exp = ExperimentFile::read(&d.join("hand.toml")).expect("file");
+    // Seeds' mean scores: BC 10, 12, 14 (sample std 2); MBOP 11, 12, 13 (1); L-MBOP 20 x 3.
+    let scores = |variant: &str| match variant {
+        "bc" => [10.0, 12.0, 14.0],
+        "mbop" => [11.0, 12.0, 13.0],
+        _ => [20.0, 20.0, 20.0],
+    };
+    for cell in exp.cells() {
+        let inputs = CellInputs::new(
+            exp.config_of(&cell).expect("config"),
+            DatasetInputs {
+                name: cell.dataset.clone(),
+                paths: vec!["x.hdf5".into()],
+                transitions: 10,
+                fingerprint: "f".into(),
+            },
+            Vec::new(),
+            eval_inputs(&exp, &cell),
+        );
+        let mut r = finished(&cell, cell.algo.name(), inputs);
+        r.summary.mean_normalized_score = scores(&cell.variant)[cell.seed as usize];
+        let text = serde_json::to_string(&r).expect("json");
+        crate::algo::checkpoint::write_atomic(
+            &result_path(&d.join("kept"), &cell),
+            text.as_bytes(),
+        )
+        .expect("write");
+    }
+    let t = results_page::table1(&d.join("results.toml")).expect("table");
+    let row = &t.rows[0];
+    let bc = &row.measured["bc"];
+    assert!(
+        (bc.mean - 12.0).abs() < 1e-12 && (bc.spread - 2.0).abs() < 1e-12,
+        "{bc:?}"
+    );
+    use results_page::Verdict::{Beyond, MeanOnly, No};
+    // (b) 20 against 12 +- 1: beyond; MBOP against BC: 12 = 12, level; (c) no L-MBOP-E cell.
+    assert_eq!(row.verdicts[0], (Some(Beyond), Some(MeanOnly)));
+    assert_eq!(row.verdicts[1], (Some(No), Some(MeanOnly)));
+    assert_eq!(row.verdicts[2], (None, Some(MeanOnly)));
+    assert_eq!(t.sources[0].finished, 9);
+    let page = results_page::results_page(&t, &d.join("results.toml"));
+    assert!(
+        page.contains("| medium | hopper | 12.0 ± 2.0 | 12.0 ± 1.0 | - | 20.0 ± 0.0 | - | - | - |"),
+        "{page}"
+    );
+}
