@@ -298,20 +298,21 @@ max_steps = 20
     assert!(err.contains("older than 1 finished cell"), "{err}");
 }
 
-/// Headless Chromium opens the page; its screenshot must show the drawn blueprint (hundreds
-/// of colours; the loading screen has a few). Skipped, saying why, without Chromium or
-/// playwright (`.ci/run` installs Chromium; `make rrd-venv` installs playwright).
-fn browser_check(url: &str, dir: &Path) {
+/// What `scripts/web_viewer_check.py` saw of the page at `url` within `wait` seconds: its JSON
+/// (`viewport_colors`: distinct colours in the viewer's central panel, 1 while it shows
+/// nothing). None, saying why, without Chromium or playwright (`.ci/run` installs Chromium;
+/// `make rrd-venv` installs playwright).
+fn browser_view(url: &str, dir: &Path, wait: u32) -> Option<serde_json::Value> {
     let py = match std::env::var("LMBOPE_RRD_PYTHON") {
         Ok(p) => p,
         Err(_) => {
             eprintln!("SKIPPED: the browser check needs LMBOPE_RRD_PYTHON (make test sets it)");
-            return;
+            return None;
         }
     };
     if !Path::new("/usr/bin/chromium").exists() {
         eprintln!("SKIPPED: the browser check needs /usr/bin/chromium (apt-get install chromium)");
-        return;
+        return None;
     }
     let has_playwright = Command::new(&py)
         .args(["-c", "import playwright"])
@@ -319,12 +320,12 @@ fn browser_check(url: &str, dir: &Path) {
         .is_ok_and(|s| s.success());
     if !has_playwright {
         eprintln!("SKIPPED: the browser check needs playwright in {py} (make rrd-venv)");
-        return;
+        return None;
     }
     let png = dir.join("viewer.png");
     let out = Command::new(&py)
         .arg(repo().join("scripts/web_viewer_check.py"))
-        .args([url, png.to_str().expect("utf-8"), "120"])
+        .args([url, png.to_str().expect("utf-8"), &wait.to_string()])
         .output()
         .expect("python runs");
     assert!(
@@ -333,10 +334,43 @@ fn browser_check(url: &str, dir: &Path) {
         String::from_utf8_lossy(&out.stderr)
     );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
-    assert!(
-        v["distinct_colors"].as_u64().is_some_and(|n| n > 300),
-        "the viewer drew nothing in {}s: {v}",
-        v["waited_s"]
-    );
     assert_eq!(v["title"], "Rerun Viewer");
+    Some(v)
+}
+
+/// Headless Chromium opens the page; its viewport must show the drawn blueprint (hundreds of
+/// colours in the central panel, which stays blank while no recording is drawn).
+fn browser_check(url: &str, dir: &Path) {
+    if let Some(v) = browser_view(url, dir, 120) {
+        assert!(
+            v["viewport_colors"].as_u64().is_some_and(|n| n > 100),
+            "the viewer drew nothing in {}s: {v}",
+            v["waited_s"]
+        );
+    }
+}
+
+/// The browser check cannot pass an empty viewer: a recording that holds nothing to draw (its
+/// properties only) leaves the viewport blank, and the check says so.
+#[test]
+fn the_browser_check_sees_an_empty_viewer_as_empty() {
+    let t = tempfile::tempdir().expect("tmp");
+    let path = t.path().join("empty.rrd");
+    let layout = lmbope_viz::Layout {
+        figures: Vec::new(),
+        tables: Vec::new(),
+        cells: Vec::new(),
+        summaries: Vec::new(),
+    };
+    let rec = lmbope_viz::Recorder::create(&path, "empty", &layout).expect("recorder");
+    rec.log_properties("provenance", &[("host", "test".to_string())]);
+    rec.finish().expect("finished");
+    let port = free_ports(&[]);
+    let (_served, url) = serve(&path, port);
+    if let Some(v) = browser_view(&url, t.path(), 20) {
+        assert!(
+            v["viewport_colors"].as_u64().is_some_and(|n| n < 10),
+            "an empty recording passed for a drawn one: {v}"
+        );
+    }
 }
