@@ -132,6 +132,8 @@ pub struct Recorder {
     path: PathBuf,
     partial: PathBuf,
     visited: Mutex<HashMap<String, Visited>>,
+    /// Series already given a legend name (each once, as a static `SeriesLines`).
+    named: Mutex<std::collections::HashSet<String>>,
 }
 
 fn blueprint(layout: &Layout) -> rerun::blueprint::Blueprint {
@@ -207,8 +209,15 @@ fn blueprint(layout: &Layout) -> rerun::blueprint::Blueprint {
                 series("reward", "reward"),
                 series("MPPI effective sample size", "ess"),
                 series("training losses (timeline train_<stage>)", "training"),
-                map("PCA of latent states", "pca/latent"),
-                map("PCA of observations", "pca/observation"),
+                // The titles carry the colours' key: a 2D view has no legend of its own.
+                map(
+                    "PCA of latent states (red: the extrinsic arm returned more; blue: BC)",
+                    "pca/latent",
+                ),
+                map(
+                    "PCA of observations (red: the extrinsic arm returned more; blue: BC)",
+                    "pca/observation",
+                ),
             ],
             CellTab::Kept { planner, .. } => {
                 let mut v = vec![ContainerLike::from(
@@ -277,6 +286,7 @@ impl Recorder {
             path: path.to_path_buf(),
             partial,
             visited: Mutex::new(HashMap::new()),
+            named: Mutex::new(std::collections::HashSet::new()),
         })
     }
 
@@ -307,6 +317,23 @@ impl Recorder {
         if v.is_finite() {
             self.log(entity, &rerun::Scalars::single(v));
         }
+    }
+
+    /// A scalar on a series whose legend says what it is (`P(x_b >= x_c), extrinsic 0,
+    /// episode 3`) rather than the last parts of its entity path; the name is logged once.
+    fn named_scalar(&self, entity: String, v: f64, name: impl FnOnce() -> String) {
+        let first = self
+            .named
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .insert(entity.clone());
+        if first {
+            let _ = self.rec.log_static(
+                entity.clone(),
+                &rerun::SeriesLines::new().with_names([name()]),
+            );
+        }
+        self.scalar(entity, v);
     }
 
     /// A recording property `name` (shown in the viewer's recording panel, read back by the
@@ -355,16 +382,25 @@ impl Recorder {
         let Some(r) = report else {
             return;
         };
-        self.scalar(format!("{base}/bandit/p_t/{ep}"), r.p_bc);
+        self.named_scalar(format!("{base}/bandit/p_t/{ep}"), r.p_bc, || {
+            format!("p_t, episode {episode}")
+        });
         self.scalar(format!("{base}/ess/{ep}"), r.effective_sample_size);
         for (k, p) in r.p_bc_ge.iter().enumerate() {
             if let Some(p) = p {
-                self.scalar(format!("{base}/bandit/p_bc_ge/extrinsic_{k}/{ep}"), *p);
+                self.named_scalar(
+                    format!("{base}/bandit/p_bc_ge/extrinsic_{k}/{ep}"),
+                    *p,
+                    || format!("P(x_b >= x_c), extrinsic {k}, episode {episode}"),
+                );
             }
         }
         for (k, m) in r.arm_mean_returns.iter().enumerate() {
             if let Some(m) = m {
-                self.scalar(format!("{base}/arm_return/{}/{ep}", arm_name(k)), *m);
+                let arm = arm_name(k);
+                self.named_scalar(format!("{base}/arm_return/{arm}/{ep}"), *m, || {
+                    format!("{arm} arm, episode {episode}")
+                });
             }
         }
         let better = r
@@ -738,6 +774,43 @@ mod tests {
             "a final name always holds a whole recording"
         );
         assert!(started.elapsed() < std::time::Duration::from_secs(30));
+    }
+
+    /// The chunks of the recording at `path` as text: (entity path, the chunk printed).
+    fn chunks(path: &Path) -> Vec<(String, String)> {
+        use rerun::log::LogMsg;
+        let file = std::fs::File::open(path).expect("recording");
+        re_log_encoding::DecoderApp::decode_lazy(std::io::BufReader::new(file))
+            .filter_map(|m| match m.expect("decodes") {
+                LogMsg::ArrowMsg(_, data) => {
+                    let c = re_chunk::Chunk::from_arrow_msg(&data).expect("a chunk");
+                    Some((c.entity_path().to_string(), format!("{c}")))
+                }
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_planner_series_is_named_once_for_its_legend() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let path = dir.path().join("recording.rrd");
+        let rec = Recorder::create(&path, "t", &layout()).expect("created");
+        let entity = "cells/c/bandit/p_bc_ge/extrinsic_0/episode_3";
+        for i in 0..3 {
+            rec.rec.set_time_sequence("step", i);
+            rec.named_scalar(entity.into(), 0.5, || {
+                "P(x_b >= x_c), extrinsic 0, episode 3".into()
+            });
+        }
+        rec.finish().expect("finished");
+        let named: Vec<_> = chunks(&path)
+            .into_iter()
+            .filter(|(e, text)| {
+                e == &format!("/{entity}") && text.contains("P(x_b >= x_c), extrinsic 0, episode 3")
+            })
+            .collect();
+        assert_eq!(named.len(), 1, "{:?}", chunks(&path));
     }
 
     #[test]
