@@ -11,9 +11,9 @@
 //! A component file is written (temporary name, then rename) when its stage ends, so a killed
 //! `train` resumes at the first missing one. Loading checks the format, library version, algo
 //! and task of every file against the manifest, and its tensors (sizes, finite values, and the
-//! `checksum` of the metadata: FNV-1a over names, shapes and values; files written before the
-//! checksum existed have none and get the other checks), and fails with a message naming the
-//! file; `train` trains a stage whose file fails again.
+//! `checksum` of the metadata: FNV-1a over names, shapes and values, which every stored file
+//! must carry), and fails with a message naming the file; `train` trains a stage whose file
+//! fails again.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -135,8 +135,9 @@ pub fn checksum(tensors: &[NamedTensor]) -> String {
     format!("{h:016x}")
 }
 
-/// Checks tensors as read: each holds as many values as its shape says, every value is
-/// finite, and the metadata's `checksum` (when present) matches.
+/// Checks tensors: each holds as many values as its shape says, every value is finite, and
+/// the metadata's `checksum` (when present: freshly trained tensors have none yet) matches.
+/// Tensors read from a file go through [`verify_stored`], which requires the checksum.
 pub fn verify_tensors(
     tensors: &[NamedTensor],
     metadata: &HashMap<String, String>,
@@ -169,6 +170,24 @@ pub fn verify_tensors(
         }
     }
     Ok(())
+}
+
+/// Checks tensors read from a stored stage (a run's component, a cache entry): as
+/// [`verify_tensors`], and the checksum must be there. This library has written one into
+/// every such file, so a file without it was written by something else, or edited (its
+/// weights scaled, say): refused rather than trusted.
+pub fn verify_stored(
+    tensors: &[NamedTensor],
+    metadata: &HashMap<String, String>,
+) -> Result<(), String> {
+    if !metadata.contains_key("checksum") {
+        return Err(
+            "no checksum in its metadata (every stage file this library writes has \
+                    one): it was not written by lmbope or was edited"
+                .into(),
+        );
+    }
+    verify_tensors(tensors, metadata)
 }
 
 impl RunManifest {
@@ -341,7 +360,7 @@ impl Component {
                 });
             }
         }
-        verify_tensors(&f.tensors, &f.metadata).map_err(|detail| RunError::Mismatch {
+        verify_stored(&f.tensors, &f.metadata).map_err(|detail| RunError::Mismatch {
             file: p.display().to_string(),
             detail,
         })?;

@@ -789,6 +789,21 @@ fn damaged_stage_files_are_retrained_on_resume_and_refused_on_load() {
         e.contains("q_b.safetensors") && e.contains("non-finite"),
         "{e}"
     );
+    // Weights scaled x10 with the checksum taken out of the metadata: refused, not trusted.
+    let qb = component_path(&dir, "q_b");
+    let mut f = crate::nn::TensorFile::read(&qb).expect("q_b");
+    f.metadata.remove("checksum");
+    for t in &mut f.tensors {
+        for v in &mut t.data {
+            *v = if v.is_finite() { *v * 10.0 } else { 0.0 };
+        }
+    }
+    f.write(&qb).expect("write");
+    let e = LoadedRun::load(&dir).err().expect("refused").to_string();
+    assert!(
+        e.contains("q_b.safetensors") && e.contains("no checksum"),
+        "{e}"
+    );
     // One flipped value: the checksum finds it. A new latent model makes BC and Q_b stale.
     let latent = component_path(&dir, "latent");
     let mut bytes = std::fs::read(&latent).expect("latent");

@@ -324,7 +324,7 @@ fn run_stage(
             .exists()
             .then(|| crate::nn::TensorFile::read(&file))
             .and_then(Result::ok)
-            .filter(|f| super::checkpoint::verify_tensors(&f.tensors, &f.metadata).is_ok());
+            .filter(|f| super::checkpoint::verify_stored(&f.tensors, &f.metadata).is_ok());
         if let Some(f) = cached {
             let curve = c.dir.join(format!("{}.csv", c.key));
             if curve.exists() {
