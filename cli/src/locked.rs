@@ -14,12 +14,21 @@ pub fn with_output_lock<T>(dir: &Path, name: &str, work: impl FnOnce() -> Result
     let result = work();
     drop(lock);
     if result.is_err() && !existed {
-        let only_lock = std::fs::read_dir(dir)
-            .map(|rd| rd.flatten().all(|e| e.file_name() == name))
-            .unwrap_or(false);
-        if only_lock {
-            let _ = std::fs::remove_dir_all(dir);
-        }
+        remove_if_only(dir, |n| n == name);
     }
     result
+}
+
+/// Removes `dir`, a folder a failed command made, when every entry in it is scaffolding
+/// (`scaffolding(name)`: its lock, a copy of its input) and nothing of worth.
+pub fn remove_if_only(dir: &Path, scaffolding: impl Fn(&str) -> bool) {
+    let only = std::fs::read_dir(dir)
+        .map(|rd| {
+            rd.flatten()
+                .all(|e| scaffolding(&e.file_name().to_string_lossy()))
+        })
+        .unwrap_or(false);
+    if only {
+        let _ = std::fs::remove_dir_all(dir);
+    }
 }

@@ -36,13 +36,10 @@ fn resolve<'a>(schema: &'a Value, defs: &'a Value) -> &'a Value {
     }
 }
 
-/// The object schema a property holds, through a `$ref` and an `Option`'s `anyOf [T, null]`.
+/// The object schema a property holds (a config section), through a `$ref`.
 fn object_of<'a>(schema: &'a Value, defs: &'a Value) -> Option<&'a Value> {
     let s = resolve(schema, defs);
-    if s.get("properties").is_some() {
-        return Some(s);
-    }
-    None
+    s.get("properties").is_some().then_some(s)
 }
 
 /// What values a schema takes, in words.

@@ -25,13 +25,6 @@ pub struct Kept {
     pub scores: usize,
 }
 
-fn io(path: &Path, detail: impl ToString) -> ExperimentError {
-    ExperimentError::Io {
-        file: path.display().to_string(),
-        detail: detail.to_string(),
-    }
-}
-
 /// Writes `text` at `to` unless it holds it already; true when written.
 fn write_if_changed(to: &Path, text: &str) -> Result<bool, ExperimentError> {
     if std::fs::read_to_string(to).is_ok_and(|old| old == text) {
@@ -46,15 +39,15 @@ fn write_if_changed(to: &Path, text: &str) -> Result<bool, ExperimentError> {
 fn compact<T: serde::Serialize + serde::de::DeserializeOwned>(
     from: &Path,
 ) -> Result<String, ExperimentError> {
-    let text = std::fs::read_to_string(from).map_err(|e| io(from, e))?;
-    let value: T = serde_json::from_str(&text).map_err(|e| io(from, e))?;
-    Ok(serde_json::to_string(&value).map_err(|e| io(from, e))? + "\n")
+    let text = std::fs::read_to_string(from).map_err(|e| ExperimentError::io(from, e))?;
+    let value: T = serde_json::from_str(&text).map_err(|e| ExperimentError::io(from, e))?;
+    Ok(serde_json::to_string(&value).map_err(|e| ExperimentError::io(from, e))? + "\n")
 }
 
 /// A finished result, version checked, written compact.
 fn compact_result(from: &Path) -> Result<String, ExperimentError> {
     let r = super::read_result(from)?;
-    Ok(serde_json::to_string(&r).map_err(|e| io(from, e))? + "\n")
+    Ok(serde_json::to_string(&r).map_err(|e| ExperimentError::io(from, e))? + "\n")
 }
 
 /// Copies the finished cells of `exp`'s grid from `from` to `to` (see the module docs), and the
@@ -67,7 +60,7 @@ pub fn keep_cells(
     data: Option<&DataCheck>,
 ) -> Result<Kept, ExperimentError> {
     if !from.join("cells").is_dir() {
-        return Err(io(
+        return Err(ExperimentError::io(
             from,
             "no cells/ folder (expected an experiment's output or kept folder)",
         ));
@@ -100,7 +93,7 @@ pub fn keep_cells(
     let scores = from.join("extrinsic");
     if scores.is_dir() {
         let mut names: Vec<PathBuf> = std::fs::read_dir(&scores)
-            .map_err(|e| io(&scores, e))?
+            .map_err(|e| ExperimentError::io(&scores, e))?
             .filter_map(|e| e.ok().map(|e| e.path()))
             .filter(|p| p.extension().is_some_and(|x| x == "json"))
             .collect();

@@ -19,25 +19,21 @@ pub struct Migrated {
     pub current: usize,
 }
 
-fn io(path: &Path, detail: impl ToString) -> ExperimentError {
-    ExperimentError::Io {
-        file: path.display().to_string(),
-        detail: detail.to_string(),
-    }
-}
-
 /// Every `cells/<id>/result.json` under `out`, in name order.
 fn result_files(out: &Path) -> Result<Vec<PathBuf>, ExperimentError> {
     let cells = out.join("cells");
     let entries = std::fs::read_dir(&cells).map_err(|e| {
-        io(
+        ExperimentError::io(
             &cells,
             format!("{e} (expected an experiment folder with finished cells)"),
         )
     })?;
     let mut files = Vec::new();
     for entry in entries {
-        let p = entry.map_err(|e| io(&cells, e))?.path().join("result.json");
+        let p = entry
+            .map_err(|e| ExperimentError::io(&cells, e))?
+            .path()
+            .join("result.json");
         if p.is_file() {
             files.push(p);
         }
@@ -62,17 +58,20 @@ fn covers(back: &Value, orig: &Value) -> bool {
 
 /// The migrated text of one result, or None where it is current already.
 fn migrate_text(path: &Path, text: &str) -> Result<Option<String>, ExperimentError> {
-    let mut value: Value = serde_json::from_str(text).map_err(|e| io(path, e))?;
-    if check_schema_version(&value).map_err(|e| io(path, e))? == RESULT_SCHEMA_VERSION {
+    let mut value: Value = serde_json::from_str(text).map_err(|e| ExperimentError::io(path, e))?;
+    if check_schema_version(&value).map_err(|e| ExperimentError::io(path, e))?
+        == RESULT_SCHEMA_VERSION
+    {
         return Ok(None);
     }
     if let Some(obj) = value.as_object_mut() {
         obj.insert("schema_version".into(), RESULT_SCHEMA_VERSION.into());
     }
-    let result: CellResult = serde_json::from_value(value.clone()).map_err(|e| io(path, e))?;
+    let result: CellResult =
+        serde_json::from_value(value.clone()).map_err(|e| ExperimentError::io(path, e))?;
     // Written back through the struct, the file must say all it said before (it may gain the
     // keys that readers of its time took as their defaults).
-    let back = serde_json::to_value(&result).map_err(|e| io(path, e))?;
+    let back = serde_json::to_value(&result).map_err(|e| ExperimentError::io(path, e))?;
     if !covers(&back, &value) {
         let lost: Vec<String> = value
             .as_object()
@@ -83,7 +82,7 @@ fn migrate_text(path: &Path, text: &str) -> Result<Option<String>, ExperimentErr
                     .collect()
             })
             .unwrap_or_default();
-        return Err(io(
+        return Err(ExperimentError::io(
             path,
             format!(
                 "not migrated: written back, its keys [{}] would change (a file of another \
@@ -98,7 +97,7 @@ fn migrate_text(path: &Path, text: &str) -> Result<Option<String>, ExperimentErr
     } else {
         serde_json::to_string(&result)
     }
-    .map_err(|e| io(path, e))?;
+    .map_err(|e| ExperimentError::io(path, e))?;
     if text.ends_with('\n') {
         out.push('\n');
     }
@@ -113,7 +112,7 @@ pub fn migrate_results(out: &Path, check: bool) -> Result<Migrated, ExperimentEr
     let mut pending = Vec::new();
     let mut done = Migrated::default();
     for path in result_files(out)? {
-        let text = std::fs::read_to_string(&path).map_err(|e| io(&path, e))?;
+        let text = std::fs::read_to_string(&path).map_err(|e| ExperimentError::io(&path, e))?;
         match migrate_text(&path, &text)? {
             Some(new) => pending.push((path, new)),
             None => done.current += 1,

@@ -240,6 +240,16 @@ pub enum ExperimentError {
     },
 }
 
+impl ExperimentError {
+    /// A file that could not be read or written, or does not hold what it should.
+    pub(crate) fn io(path: &Path, detail: impl ToString) -> Self {
+        Self::Io {
+            file: path.display().to_string(),
+            detail: detail.to_string(),
+        }
+    }
+}
+
 /// Keeps every episode's planning reports (p_t, ESS, arm returns by step), and forwards
 /// everything.
 struct PtCollector<'a> {
@@ -446,14 +456,11 @@ pub(crate) fn eval_inputs(exp: &ExperimentFile, cell: &Cell) -> EvalInputs {
 
 /// Reads a finished cell's result.
 pub fn read_result(path: &Path) -> Result<CellResult, ExperimentError> {
-    let io = |detail: String| ExperimentError::Io {
-        file: path.display().to_string(),
-        detail,
-    };
-    let text = std::fs::read_to_string(path).map_err(|e| io(e.to_string()))?;
-    let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| io(e.to_string()))?;
-    check_schema_version(&value).map_err(io)?;
-    serde_json::from_value(value).map_err(|e| io(e.to_string()))
+    let io = |e: &dyn std::fmt::Display| ExperimentError::io(path, e);
+    let text = std::fs::read_to_string(path).map_err(|e| io(&e))?;
+    let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| io(&e))?;
+    check_schema_version(&value).map_err(|e| io(&e))?;
+    serde_json::from_value(value).map_err(|e| io(&e))
 }
 
 /// A result's `schema_version` is one this library reads: absent (written before versions)

@@ -693,28 +693,6 @@ fn a_section_the_algorithm_never_reads_does_not_make_its_cells_stale() {
             .find(|c| c.variant == algo)
             .expect("a cell")
     };
-    let stored_with = |cell: &Cell, edit: &dyn Fn(&mut TrainConfig)| {
-        let mut config = exp.config_of(cell).expect("config");
-        edit(&mut config);
-        CellInputs::new(
-            config,
-            DatasetInputs {
-                name: "d".into(),
-                paths: vec!["x.hdf5".into()],
-                transitions: 10,
-                fingerprint: "f".into(),
-            },
-            exp.extrinsic_of(cell)
-                .into_iter()
-                .map(|n| ExtrinsicInputs {
-                    path: format!("{n}.safetensors"),
-                    name: n,
-                    fingerprint: "e".into(),
-                })
-                .collect(),
-            eval_inputs(&exp, cell),
-        )
-    };
     let latent = |c: &mut TrainConfig| c.latent.latent_dim = 24;
     let ensemble = |c: &mut TrainConfig| c.ensemble.heads = 7;
     for (algo, unread, read) in [
@@ -726,8 +704,8 @@ fn a_section_the_algorithm_never_reads_does_not_make_its_cells_stale() {
         ("l-mbop-e", &ensemble, &latent),
     ] {
         let cell = cell_of(algo);
-        let now = stored_with(&cell, &|_| {});
-        let kept = stored_with(&cell, unread);
+        let now = inputs_of(&exp, &cell, &|_| {});
+        let kept = inputs_of(&exp, &cell, unread);
         assert_ne!(kept.key, now.key, "the key hashes the config as stored");
         assert!(kept.matches(&now, cell.algo), "{algo}");
         assert!(kept.changes(&now, cell.algo).is_empty(), "{algo}");
@@ -737,7 +715,7 @@ fn a_section_the_algorithm_never_reads_does_not_make_its_cells_stale() {
             Vec::<String>::new(),
             "{algo}"
         );
-        let changed = stored_with(&cell, read);
+        let changed = inputs_of(&exp, &cell, read);
         assert!(!changed.matches(&now, cell.algo), "{algo}");
         assert!(!changed.same_training(&now, cell.algo), "{algo}");
         let keys = changed.changes(&now, cell.algo);
@@ -766,14 +744,15 @@ fn finished(cell: &Cell, algo: &str, inputs: CellInputs) -> CellResult {
     .expect("a result")
 }
 
-/// The inputs `exp` makes of `cell` now, with `edit` applied to its config.
+/// The inputs `exp` makes of `cell` now (its dataset's file `x.hdf5`, as the files of these
+/// tests name it), with `edit` applied to its config.
 fn inputs_of(exp: &ExperimentFile, cell: &Cell, edit: &dyn Fn(&mut TrainConfig)) -> CellInputs {
     let mut config = exp.config_of(cell).expect("config");
     edit(&mut config);
     CellInputs::new(
         config,
         DatasetInputs {
-            name: "d".into(),
+            name: cell.dataset.clone(),
             paths: vec!["x.hdf5".into()],
             transitions: 10,
             fingerprint: "f".into(),
@@ -932,18 +911,7 @@ than = ["l-mbop"]
         _ => [20.0, 20.0, 20.0],
     };
     for cell in exp.cells() {
-        let inputs = CellInputs::new(
-            exp.config_of(&cell).expect("config"),
-            DatasetInputs {
-                name: cell.dataset.clone(),
-                paths: vec!["x.hdf5".into()],
-                transitions: 10,
-                fingerprint: "f".into(),
-            },
-            Vec::new(),
-            eval_inputs(&exp, &cell),
-        );
-        let mut r = finished(&cell, cell.algo.name(), inputs);
+        let mut r = finished(&cell, cell.algo.name(), inputs_of(&exp, &cell, &|_| {}));
         r.summary.mean_normalized_score = scores(&cell.variant)[cell.seed as usize];
         let text = serde_json::to_string(&r).expect("json");
         crate::algo::checkpoint::write_atomic(

@@ -172,6 +172,13 @@ fn data_check(exp: &ExperimentFile, file: &Path, skip: bool) -> Option<DataCheck
     Some(check)
 }
 
+/// A report's table as `OUT/report.md` and `OUT/report.csv`.
+fn write_tables(out: &Path, rep: &lmbope::experiment::Report) -> Result<()> {
+    lmbope::algo::checkpoint::write_atomic(&out.join("report.md"), rep.markdown.as_bytes())?;
+    lmbope::algo::checkpoint::write_atomic(&out.join("report.csv"), rep.csv.as_bytes())?;
+    Ok(())
+}
+
 /// Arguments of `experiment keep`.
 #[derive(Args)]
 pub struct KeepArgs {
@@ -196,8 +203,7 @@ fn keep(a: KeepArgs) -> Result<()> {
     let _lock = lmbope::output_lock::OutputLock::exclusive(&a.to, ".lmbope-report.lock")?;
     let k = lmbope::experiment::keep::keep_cells(&exp, &a.from, &a.to, data.as_ref())?;
     let (rep, _) = report(&exp, &a.to, data.as_ref()).map_err(anyhow::Error::msg)?;
-    lmbope::algo::checkpoint::write_atomic(&a.to.join("report.md"), rep.markdown.as_bytes())?;
-    lmbope::algo::checkpoint::write_atomic(&a.to.join("report.csv"), rep.csv.as_bytes())?;
+    write_tables(&a.to, &rep)?;
     outln!(
         "{} -> {}: {} result(s) copied, {} already there, {} stale left behind{}; {} of {} \
          cells finished there (report.md, report.csv)",
@@ -695,17 +701,9 @@ fn run_cells(a: RunArgs) -> Result<()> {
     // A refused run leaves no folder behind that it made and wrote nothing of worth into
     // (its locks and its copy of the file at most); one that ran cells keeps them.
     if result.is_err() && !existed {
-        let worthless = std::fs::read_dir(&out)
-            .map(|rd| {
-                rd.flatten().all(|e| {
-                    let n = e.file_name().to_string_lossy().into_owned();
-                    n.starts_with(".lmbope-") || n.starts_with("experiment.toml")
-                })
-            })
-            .unwrap_or(false);
-        if worthless {
-            let _ = std::fs::remove_dir_all(&out);
-        }
+        crate::locked::remove_if_only(&out, |n| {
+            n.starts_with(".lmbope-") || n.starts_with("experiment.toml")
+        });
     }
     result
 }
@@ -1085,8 +1083,7 @@ fn make_report(a: ReportArgs) -> Result<()> {
             rep.waiting.len()
         );
     }
-    lmbope::algo::checkpoint::write_atomic(&a.out.join("report.md"), rep.markdown.as_bytes())?;
-    lmbope::algo::checkpoint::write_atomic(&a.out.join("report.csv"), rep.csv.as_bytes())?;
+    write_tables(&a.out, &rep)?;
     let figure = exp.name.clone();
     let (axis, xs) = exp.sweep_axis();
     // A result kept without its recording (copied from another machine, or run with
