@@ -61,6 +61,11 @@ pub struct RunManifest {
     /// ([`crate::task::TaskSpec::score_reference`]) and report the other normalisation too.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub dataset_reference: Option<crate::task::ReferenceScores>,
+    /// How each model stage's training ended (epochs, best epoch, patience or budget), written
+    /// when the run's training ends; empty in runs made before it was recorded. Not part of
+    /// the run's identity: a resumed run records it again.
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub stages: std::collections::BTreeMap<String, crate::model::early_stop::StageStop>,
 }
 
 /// Errors of run directories.
@@ -398,9 +403,42 @@ pub fn write_curve(
     )
 }
 
+/// The loss curve `DIR/curves/NAME.csv` as [`write_curve`] wrote it; None when there is none
+/// (a stage taken from a cache entry made without one).
+pub fn read_curve(
+    dir: &Path,
+    name: &str,
+) -> Result<Option<Vec<crate::model::fit::EpochLoss>>, RunError> {
+    let p = dir.join("curves").join(format!("{name}.csv"));
+    let text = match std::fs::read_to_string(&p) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(io(&p, e)),
+    };
+    let mut curve = Vec::new();
+    for (i, line) in text.lines().enumerate().skip(1) {
+        let bad = || RunError::Mismatch {
+            file: p.display().to_string(),
+            detail: format!("line {}: '{line}'; expected `step,train,validation`", i + 1),
+        };
+        let v: Vec<&str> = line.split(',').collect();
+        let [step, train, validation] = v[..] else {
+            return Err(bad());
+        };
+        curve.push(crate::model::fit::EpochLoss {
+            epoch: step.parse().map_err(|_| bad())?,
+            train: train.parse().map_err(|_| bad())?,
+            validation: validation.parse().map_err(|_| bad())?,
+        });
+    }
+    Ok(Some(curve))
+}
+
 use crate::planner::models::{LatentModel, ObservationModel};
 
-/// The latent model's tensors: `e.*`, `d.*`, `f<k>.*`, `obs_stats.*`, `reward_stats.*`.
+/// The latent model's tensors: `e.*`, `d.*`, `f<k>.*`, `obs_stats.*`, `reward_stats.*`, and
+/// the scalar `residual` (1) for a residual transition (absent, as in files made before it
+/// existed: a direct one).
 pub fn latent_component(m: &LatentModel) -> Component {
     let mut c = Component::default();
     c.push_net("e", &m.encoder);
@@ -410,6 +448,9 @@ pub fn latent_component(m: &LatentModel) -> Component {
     }
     c.push_stats("obs_stats", &m.obs_stats);
     c.push_stats("reward_stats", &m.reward_stats);
+    if m.residual {
+        c.push_scalar("residual", 1.0);
+    }
     c
 }
 
@@ -429,7 +470,18 @@ pub fn latent_from(c: &Component, file: &Path) -> Result<LatentModel, RunError> 
             detail: "no latent dynamics head 'f0'".into(),
         });
     }
+    let residual = match c.tensors.iter().find(|t| t.name == "residual") {
+        None => false,
+        Some(t) if t.data == [1.0] => true,
+        Some(t) => {
+            return Err(RunError::Mismatch {
+                file: file.display().to_string(),
+                detail: format!("tensor 'residual' is {:?}; expected [1.0]", t.data),
+            });
+        }
+    };
     Ok(LatentModel {
+        residual,
         obs_stats: c.stats(file, "obs_stats")?,
         reward_stats: c.stats(file, "reward_stats")?,
         encoder: c.net(file, "e")?,
@@ -497,6 +549,7 @@ mod tests {
             extrinsic: Vec::new(),
             config: TrainConfig::default(),
             dataset_reference: None,
+            stages: Default::default(),
         }
     }
 

@@ -1056,3 +1056,50 @@ fn the_extrinsic_arm_is_unmixed_in_the_e_presets_only() {
         );
     }
 }
+
+#[test]
+fn a_stage_that_ends_at_its_budget_is_flagged_in_events_and_run_json() {
+    let ds = hopper_random(6, 40);
+    let root = tempfile::tempdir().expect("tmp");
+    let dir = root.path().join("run");
+    let mut inp = input(&ds, Algo::LMbopE);
+    // The latent model stops by patience 0 long before 50 epochs unless it keeps improving;
+    // every other stage has 2 epochs (20 FQE steps) against a patience of 4: their budget.
+    inp.config.latent.max_epochs = 50;
+    inp.config.latent.patience = 0;
+    let mut seen = Vec::new();
+    let m = train_run(&inp, &dir, &mut |e| {
+        if let train::TrainEvent::Stopped { stage, stop } = e {
+            seen.push((stage.to_string(), stop.at_budget()));
+        }
+    })
+    .expect("trains");
+    let names: Vec<&str> = seen.iter().map(|(s, _)| s.as_str()).collect();
+    assert_eq!(names, ["latent", "bc", "q_b", "q_c_0"], "{seen:?}");
+    for (stage, at_budget) in &seen[1..] {
+        assert!(*at_budget, "{stage} ran its whole budget");
+    }
+    let stored = RunManifest::read(&dir).expect("run.json");
+    assert_eq!(stored.stages, m.stages);
+    let latent = &stored.stages["latent"];
+    assert_eq!(latent.budget, 50);
+    assert!(latent.heads[0].epochs <= 50);
+    assert_eq!(
+        !latent.at_budget(),
+        latent.heads[0].epochs < 50,
+        "{latent:?}"
+    );
+    assert!(stored.stages["bc"].describe().contains("budget of 2"));
+    // A resumed run finds every stage finished and records the same stops; one whose
+    // run.json lost them has them read back from its curves.
+    let again = train_run(&inp, &dir, &mut |_| {}).expect("resumes");
+    assert_eq!(again.stages, stored.stages);
+    let bare = RunManifest {
+        stages: Default::default(),
+        ..stored.clone()
+    };
+    assert_eq!(
+        train::stage_stops(&dir, &bare).expect("from curves"),
+        stored.stages
+    );
+}

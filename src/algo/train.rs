@@ -8,10 +8,11 @@ use std::time::Instant;
 
 use super::checkpoint::{
     Component, RunError, RunManifest, component_path, ensemble_component, ensemble_from,
-    latent_component, latent_from, write_curve,
+    latent_component, latent_from, read_curve, write_curve,
 };
 use super::{Algo, SplitStage, TrainConfig};
 use crate::dataset::{ColumnStats, Dataset, Transitions};
+use crate::model::early_stop::{StageStop, StopRule};
 use crate::model::ensemble::train_ensemble;
 use crate::model::fit::{EpochLoss, FitData, FitLoss, fit_mlp};
 use crate::model::fqe::{FqeData, fit_fqe};
@@ -81,6 +82,14 @@ pub enum TrainEvent<'a> {
         stage: &'a str,
         /// Its wall time.
         secs: Option<f64>,
+    },
+    /// How a stage's training ended, read from its stored curve (after `Done` or `Cached`;
+    /// absent for a stage without a stored curve).
+    Stopped {
+        /// The stage.
+        stage: &'a str,
+        /// Epochs, best epoch and reason, head by head.
+        stop: &'a StageStop,
     },
 }
 
@@ -171,6 +180,7 @@ pub fn manifest_of(input: &TrainInput<'_>) -> RunManifest {
         extrinsic: input.extrinsic.iter().map(|(p, _)| p.clone()).collect(),
         config: input.config.clone(),
         dataset_reference: input.dataset.meta.reference_scores.clone(),
+        stages: Default::default(),
     }
 }
 
@@ -376,13 +386,79 @@ fn bc_head_seed(seed: u64, h: usize) -> u64 {
     (seed ^ 0xbc).wrapping_add(0x9e37_79b9_7f4a_7c15u64.wrapping_mul(h as u64))
 }
 
+/// How stage `name` of a run with `cfg` was to stop: early stopping on its fit's settings, or
+/// FQE's step rule for the critics `q_b` and `q_c_<k>`; None for a name that is no stage.
+pub fn stop_rule(cfg: &TrainConfig, name: &str) -> Option<StopRule> {
+    let patience = |patience: usize, max_epochs: usize| StopRule::Patience {
+        patience,
+        max_epochs: max_epochs.max(1),
+    };
+    match name {
+        "latent" => Some(patience(cfg.latent.patience, cfg.latent.max_epochs)),
+        "dynamics" => Some(patience(
+            cfg.ensemble.fit.patience,
+            cfg.ensemble.fit.max_epochs,
+        )),
+        "bc" => Some(patience(cfg.bc.patience, cfg.bc.max_epochs)),
+        "value" => Some(patience(cfg.value.fit.patience, cfg.value.fit.max_epochs)),
+        n if n == "q_b"
+            || n.strip_prefix("q_c_")
+                .is_some_and(|k| k.parse::<usize>().is_ok()) =>
+        {
+            Some(StopRule::Steps {
+                by_rule: cfg.fqe.td_steps_by_rule(),
+                max_steps: cfg.fqe.max_steps.max(1),
+            })
+        }
+        _ => None,
+    }
+}
+
+/// How stage `name` of the run in `dir` ended, from its stored curve and [`stop_rule`]; None
+/// when the stage has no stored curve.
+pub fn stage_stop(
+    dir: &Path,
+    cfg: &TrainConfig,
+    name: &str,
+) -> Result<Option<StageStop>, RunError> {
+    let Some(rule) = stop_rule(cfg, name) else {
+        return Ok(None);
+    };
+    Ok(read_curve(dir, name)?.map(|curve| {
+        let losses: Vec<(usize, f64)> = curve.iter().map(|e| (e.epoch, e.validation)).collect();
+        StageStop::of(rule, &losses)
+    }))
+}
+
+/// How every stage of the run in `dir` ended: what its `run.json` recorded, or, for a run made
+/// before that was recorded, what its stored curves say.
+pub fn stage_stops(
+    dir: &Path,
+    m: &RunManifest,
+) -> Result<std::collections::BTreeMap<String, StageStop>, RunError> {
+    if !m.stages.is_empty() {
+        return Ok(m.stages.clone());
+    }
+    let mut out = std::collections::BTreeMap::new();
+    let names = ["latent", "dynamics", "bc", "value", "q_b"]
+        .map(String::from)
+        .into_iter()
+        .chain((0..m.extrinsic.len()).map(|k| format!("q_c_{k}")));
+    for name in names {
+        if let Some(s) = stage_stop(dir, &m.config, &name)? {
+            out.insert(name, s);
+        }
+    }
+    Ok(out)
+}
+
 /// Trains (or resumes) the run of `input` in `dir`.
 pub fn train_run(
     input: &TrainInput<'_>,
     dir: &Path,
     on_event: &mut dyn FnMut(TrainEvent<'_>),
 ) -> Result<RunManifest, RunError> {
-    let manifest = manifest_of(input);
+    let mut manifest = manifest_of(input);
     // Nothing invalid may reach run.json: a NaN would be written as null and make the run
     // unreadable.
     validate(input).map_err(RunError::Named)?;
@@ -397,8 +473,10 @@ pub fn train_run(
         }
         // The sections the algorithm never reads may differ (a run kept across a change of
         // the latent default is still the same MBOP run).
+        // How stages ended is recorded again as they end, so it is not part of the identity.
         let read = |m: &RunManifest| RunManifest {
             config: m.config.as_read_by(m.algo),
+            stages: Default::default(),
             ..m.clone()
         };
         let (old_read, now_read) = (read(&old), read(&manifest));
@@ -505,15 +583,25 @@ pub fn train_run(
         }
         k
     };
-    let stage = |name: &str,
-                 epochs: usize,
-                 on_event: &mut dyn FnMut(TrainEvent<'_>),
-                 work: &mut StageWork<'_>| {
+    // How each stage ended, from its stored curve (trained now, cached or found finished).
+    let mut stops = std::collections::BTreeMap::new();
+    let mut stage = |name: &str,
+                     epochs: usize,
+                     on_event: &mut dyn FnMut(TrainEvent<'_>),
+                     work: &mut StageWork<'_>| {
         let slot = input.cache.as_ref().map(|c| CacheSlot {
             dir: c.clone(),
             key: format!("{name}-{}", keys.get(name).cloned().unwrap_or_default()),
         });
-        run_stage(dir, &manifest, name, epochs, slot, on_event, work)
+        let new = run_stage(dir, &manifest, name, epochs, slot, on_event, work)?;
+        if let Some(stop) = stage_stop(dir, cfg, name)? {
+            on_event(TrainEvent::Stopped {
+                stage: name,
+                stop: &stop,
+            });
+            stops.insert(name.to_string(), stop);
+        }
+        Ok::<bool, RunError>(new)
     };
     let err = |name: &str| {
         let file = component_path(dir, name).display().to_string();
@@ -785,6 +873,8 @@ pub fn train_run(
             )
         })?;
     }
+    manifest.stages = stops;
+    manifest.write(dir)?;
     Ok(manifest)
 }
 

@@ -18,8 +18,66 @@ pub struct CompoundingError {
     pub state_mse: Vec<f64>,
     /// Mean absolute reward error at h = 1..H.
     pub reward_mae: Vec<f64>,
-    /// Mean ensemble disagreement of the predictions at h = 1..H (0 with one head).
+    /// Mean ensemble disagreement of the predictions at h = 1..H (0 with one head): the
+    /// planner's measure (MOPP's pruning), the largest pairwise Euclidean distance of the
+    /// heads' raw outputs, reward included (a latent model's z' and standardised reward; an
+    /// observation model's standardised change of state and reward).
     pub disagreement: Vec<f64>,
+    /// Mean largest pairwise Euclidean distance of the heads' next model states at h = 1..H,
+    /// in the model's own space (a latent model's unit hypersphere; an observation model's raw
+    /// observations). Each head steps from the same state, the one the rollout holds.
+    #[serde(default)]
+    pub disagreement_state: Vec<f64>,
+    /// The same in observation space: the heads' next states decoded, in the observations'
+    /// raw units, so that a latent and an observation model compare on one scale.
+    #[serde(default)]
+    pub disagreement_obs: Vec<f64>,
+}
+
+/// The largest pairwise Euclidean distance between the `k` rows of `d` values of each of `n`
+/// groups laid out as `n * k` consecutive rows.
+fn largest_pairwise(rows: &[f32], n: usize, k: usize, d: usize) -> Vec<f64> {
+    (0..n)
+        .map(|r| {
+            let group = &rows[r * k * d..(r + 1) * k * d];
+            let mut worst = 0.0f64;
+            for i in 0..k {
+                for j in i + 1..k {
+                    let dist = group[i * d..(i + 1) * d]
+                        .iter()
+                        .zip(&group[j * d..(j + 1) * d])
+                        .map(|(a, b)| ((a - b) as f64).powi(2))
+                        .sum::<f64>()
+                        .sqrt();
+                    worst = worst.max(dist);
+                }
+            }
+            worst
+        })
+        .collect()
+}
+
+/// Each head's next state for each of `n` rows: `n * K` rows, row `r`'s prediction by head `h`
+/// at `r * K + h`. It relies on the ensembles' rule that row `i` of a step follows head
+/// `i mod K` ([`DynamicsModel::step`]), so repeating each row K times asks every head.
+fn every_head_next(
+    model: &dyn DynamicsModel,
+    z: &[f32],
+    actions: &[f32],
+    n: usize,
+) -> Result<Vec<f32>, crate::nn::ShapeError> {
+    let k = model.heads().max(1);
+    let (zd, ad) = (model.state_dim(), model.act_dim());
+    crate::nn::ShapeError::check("model states", z, n, zd)?;
+    crate::nn::ShapeError::check("actions", actions, n, ad)?;
+    let rep = |x: &[f32], d: usize| -> Vec<f32> {
+        x.chunks(d.max(1))
+            .flat_map(|row| std::iter::repeat_n(row, k).flatten().copied())
+            .collect()
+    };
+    Ok(model
+        .step(&rep(z, zd), &rep(actions, ad), n * k)?
+        .next_states)
 }
 
 /// Predicts `horizon` steps open-loop from every `stride`-th step of each episode (where the
@@ -47,6 +105,8 @@ pub fn compounding_error(
         .collect();
     let mut z = model.encode_rows(&start_obs, n)?;
     let (mut mse, mut mae, mut dis) = (vec![0.0; horizon], vec![0.0; horizon], vec![0.0; horizon]);
+    let (mut dis_state, mut dis_obs) = (vec![0.0; horizon], vec![0.0; horizon]);
+    let k = model.heads().max(1);
     for h in 0..horizon {
         let actions: Vec<f32> = starts
             .iter()
@@ -54,6 +114,14 @@ pub fn compounding_error(
             .collect();
         let out = model.step(&z, &actions, n)?;
         let pred = model.decode(&out.next_states, n)?;
+        if k > 1 {
+            let every = every_head_next(model, &z, &actions, n)?;
+            let decoded = model.decode(&every, n * k)?;
+            dis_state[h] = largest_pairwise(&every, n, k, model.state_dim())
+                .iter()
+                .sum();
+            dis_obs[h] = largest_pairwise(&decoded, n, k, d).iter().sum();
+        }
         for (k, &(i, t)) in starts.iter().enumerate() {
             let e = ds.episode(i);
             let real = &e.observations[(t + h + 1) * d..(t + h + 2) * d];
@@ -74,6 +142,8 @@ pub fn compounding_error(
         state_mse: mse.into_iter().map(|x| x / m).collect(),
         reward_mae: mae.into_iter().map(|x| x / m).collect(),
         disagreement: dis.into_iter().map(|x| x / m).collect(),
+        disagreement_state: dis_state.into_iter().map(|x| x / m).collect(),
+        disagreement_obs: dis_obs.into_iter().map(|x| x / m).collect(),
     })
 }
 
@@ -139,5 +209,67 @@ mod tests {
         for (h, e) in still.state_mse.iter().enumerate() {
             assert!((e - ((h + 1) as f64).powi(2)).abs() < 1e-6, "h={h}: {e}");
         }
+    }
+
+    /// Two heads (row i follows head i mod 2): head 0 adds 1, head 1 adds 1 + `gap`; the
+    /// decoded observation doubles the state, so the spread in observation space is twice
+    /// that in the model's own.
+    struct TwoHeads(f32);
+
+    impl DynamicsModel for TwoHeads {
+        fn state_dim(&self) -> usize {
+            2
+        }
+        fn act_dim(&self) -> usize {
+            1
+        }
+        fn obs_dim(&self) -> usize {
+            2
+        }
+        fn heads(&self) -> usize {
+            2
+        }
+        fn encode(&self, obs: &[f32]) -> Result<Vec<f32>, crate::nn::ShapeError> {
+            Ok(obs.iter().map(|v| v / 2.0).collect())
+        }
+        fn decode(&self, s: &[f32], _n: usize) -> Result<Vec<f32>, crate::nn::ShapeError> {
+            Ok(s.iter().map(|v| v * 2.0).collect())
+        }
+        fn step(
+            &self,
+            s: &[f32],
+            _a: &[f32],
+            n: usize,
+        ) -> Result<ModelStep, crate::nn::ShapeError> {
+            let next = s
+                .chunks(2)
+                .enumerate()
+                .flat_map(|(i, r)| {
+                    let add = if i % 2 == 0 { 0.5 } else { 0.5 + self.0 };
+                    [r[0] + add, r[1] - add]
+                })
+                .collect();
+            Ok(ModelStep {
+                next_states: next,
+                rewards: vec![1.0; n],
+                disagreement: vec![0.0; n],
+            })
+        }
+    }
+
+    #[test]
+    fn the_heads_spread_is_measured_in_the_models_space_and_in_observations() {
+        let ds = synthetic(&[12, 9]);
+        let e = compounding_error(&TwoHeads(0.25), &ds, 3, 2).expect("shapes");
+        let own = 0.25 * 2f64.sqrt();
+        for h in 0..3 {
+            assert!((e.disagreement_state[h] - own).abs() < 1e-6, "{e:?}");
+            assert!((e.disagreement_obs[h] - 2.0 * own).abs() < 1e-6, "{e:?}");
+        }
+        let same = compounding_error(&TwoHeads(0.0), &ds, 3, 2).expect("shapes");
+        assert!(same.disagreement_obs.iter().all(|&d| d == 0.0));
+        // One head: no spread to measure.
+        let one = compounding_error(&Counter(1.0), &ds, 3, 2).expect("shapes");
+        assert!(one.disagreement_state.iter().all(|&d| d == 0.0));
     }
 }

@@ -132,9 +132,15 @@ impl FqeConfig {
     /// TD steps of the stopping rule: `ln(1 / target_residual) / (tau (1 - gamma))`, at most
     /// `max_steps`, at least 1.
     pub fn td_steps(&self) -> usize {
+        self.td_steps_by_rule().clamp(1, self.max_steps.max(1))
+    }
+
+    /// TD steps the stopping rule asks for before the `max_steps` cap (at least 1).
+    pub fn td_steps_by_rule(&self) -> usize {
         let per_step = self.tau.clamp(1e-9, 1.0) * (1.0 - self.gamma).max(1e-9);
         let s = (1.0 / self.target_residual.clamp(1e-12, 1.0)).ln() / per_step;
-        (s.ceil() as usize).clamp(1, self.max_steps.max(1))
+        // A float beyond usize saturates on the cast.
+        (s.ceil() as usize).max(1)
     }
 
     /// `exp(-td_steps tau (1 - gamma))`: the fraction of the initial error the rule can leave.

@@ -4,8 +4,14 @@
 //! and `f_m`'s predicted latent are projected onto the unit hypersphere. The target `e(s')` is
 //! detached by default (`stop_gradient_target`), which keeps the encoder from shrinking the
 //! latent dynamics to a constant; set it false to let gradients flow through both sides.
-//! Row `i` of a batch trains head `i % K`. Validation loss on held-out episodes picks the best
-//! epoch and stops training early.
+//! With K heads, `bootstrap` decides what each head sees: false (the old rule), a batch is split
+//! into K equal blocks, one per head, so every head sees 1/K of the rows per epoch; true (as
+//! MBOP trains its ensemble), head `k` draws a whole batch per step from its own bootstrap
+//! resample of the training rows, so the heads differ by their data as well as by their
+//! initialisation, and their disagreement means something (at K times the heads' cost).
+//! `residual` makes the transition `z' = normalise(z + delta(z, a))`, the latent form of the
+//! ensemble's state change, instead of `z' = normalise(f(z, a))`. Validation loss on held-out
+//! episodes picks the best epoch and stops training early.
 
 use burn::module::{AutodiffModule, Module};
 use burn::optim::{AdamConfig, GradientsParams, Optimizer};
@@ -18,6 +24,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::dataset::{ColumnStats, Dataset, Transitions};
 use crate::model::early_stop::EarlyStopping;
+use crate::model::fit::bootstrap;
 use crate::nn::{DenseMlp, Mlp, MlpConfig, tensor2, to_vec};
 use crate::planner::models::LatentModel;
 use crate::validation::{Checker, Real, Validate};
@@ -32,6 +39,17 @@ pub struct LatentConfig {
     pub hidden: Vec<usize>,
     /// Dynamics heads K (sharing encoder and decoder). Valid: >= 1. Default 1.
     pub heads: usize,
+    /// With more than one head: each head trains on its own bootstrap resample of the training
+    /// rows, a whole batch per step (K times the heads' cost); false: the heads split each
+    /// batch. Default false. Left out of saved configs at false, so that the cache keys and
+    /// cell inputs of runs made before it existed stay the same.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub bootstrap: bool,
+    /// The heads predict a change of the latent state, `z' = normalise(z + delta(z, a))`;
+    /// false: the next latent state itself, `z' = normalise(f(z, a))`. Default false. Left out
+    /// of saved configs at false.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub residual: bool,
     /// Weight l1 of the reward term. Valid: finite, >= 0. Default 1.0 (0.3 and 3 scored the same on hopper-medium).
     pub reward_weight: f64,
     /// Weight l2 of the reconstruction term. Valid: finite, >= 0. Default 0.3: on hopper-medium (L-MBOP-E, 3 seeds
@@ -82,6 +100,8 @@ impl Default for LatentConfig {
             latent_dim: 9,
             hidden: vec![256, 256],
             heads: 1,
+            bootstrap: false,
+            residual: false,
             reward_weight: 1.0,
             recon_weight: 0.3,
             stop_gradient_target: true,
@@ -150,7 +170,8 @@ impl<B: Backend> LatentNet<B> {
         }
     }
 
-    /// The joint loss on a batch of standardised (s, a, r, s'), rows split over the heads.
+    /// The joint loss on a batch of standardised (s, a, r, s'), its rows split into K equal
+    /// consecutive blocks, block `k` for head `k`.
     pub fn loss(
         &self,
         cfg: &LatentConfig,
@@ -186,7 +207,11 @@ impl<B: Backend> LatentNet<B> {
             );
             let out = head.forward(x);
             let d = cfg.latent_dim;
-            let pz = sphere(out.clone().slice([0..hi - lo, 0..d]));
+            let mut pz = out.clone().slice([0..hi - lo, 0..d]);
+            if cfg.residual {
+                pz = pz + z.clone().narrow(0, lo, hi - lo);
+            }
+            let pz = sphere(pz);
             let pr = out.slice([0..hi - lo, d..d + 1]);
             lat.push(
                 (pz - target.clone().narrow(0, lo, hi - lo))
@@ -222,6 +247,8 @@ pub struct TrainedLatent<B: Backend> {
     pub reward_stats: ColumnStats,
     /// (epoch, train loss, validation loss) per epoch.
     pub curve: Vec<(usize, LatentLoss, LatentLoss)>,
+    /// The heads predict changes of the latent state ([`LatentConfig::residual`]).
+    pub residual: bool,
 }
 
 /// Standardised batch tensors of the transitions `idx`.
@@ -256,6 +283,57 @@ fn batch<B: Backend>(
     ]
 }
 
+/// Each head's bootstrap resample of the `n` training rows (seeded per head), when the heads
+/// train on their own (`bootstrap` with more than one head); None: the heads split batches.
+fn head_resamples(cfg: &LatentConfig, n: usize) -> Option<Vec<Vec<usize>>> {
+    (cfg.bootstrap && cfg.heads > 1).then(|| {
+        let rows: Vec<usize> = (0..n).collect();
+        (0..cfg.heads)
+            .map(|k| bootstrap(&rows, cfg.seed.wrapping_add(0xb007 + k as u64)))
+            .collect()
+    })
+}
+
+/// One epoch's batches of row indices. Without resamples: a shuffle of all `n` rows in
+/// batches of `batch_size` (split over the heads by [`LatentNet::loss`]). With them: each
+/// head's resample shuffled, and batch `j` the concatenation of every head's `j`-th run of
+/// `batch_size` rows, so that block `k` of each batch (equal blocks, since every resample has
+/// `n` rows) is head `k`'s.
+fn epoch_batches(
+    resamples: &Option<Vec<Vec<usize>>>,
+    n: usize,
+    batch_size: usize,
+    rng: &mut Pcg64Mcg,
+) -> Vec<Vec<usize>> {
+    let bs = batch_size.max(1);
+    match resamples {
+        None => {
+            let mut order: Vec<usize> = (0..n).collect();
+            order.shuffle(rng);
+            order.chunks(bs).map(<[usize]>::to_vec).collect()
+        }
+        Some(per_head) => {
+            let orders: Vec<Vec<usize>> = per_head
+                .iter()
+                .map(|r| {
+                    let mut o = r.clone();
+                    o.shuffle(rng);
+                    o
+                })
+                .collect();
+            (0..n.div_ceil(bs))
+                .map(|j| {
+                    let (lo, hi) = (j * bs, ((j + 1) * bs).min(n));
+                    orders
+                        .iter()
+                        .flat_map(|o| o[lo..hi].iter().copied())
+                        .collect()
+                })
+                .collect()
+        }
+    }
+}
+
 /// Trains the latent model on `ds` (episodes split into train / validation), keeping the
 /// networks of the best validation epoch. `on_epoch` sees each epoch's losses.
 pub fn train_latent<B: AutodiffBackend>(
@@ -275,13 +353,17 @@ pub fn train_latent<B: AutodiffBackend>(
     let mut rng = Pcg64Mcg::seed_from_u64(cfg.seed ^ 0x1a7e);
     let mut stopping = EarlyStopping::new(cfg.patience);
     let mut curve = Vec::new();
+    let heads = cfg.heads.max(1);
+    let resamples = head_resamples(cfg, tt.len());
+    // With bootstrap heads every head is scored on every held-out row (the rows repeat once
+    // per head, each copy in its head's block); else the blocks split the rows.
     let val_idx: Vec<usize> = (0..vt.len()).collect();
+    let val_copies = if resamples.is_some() { heads } else { 1 };
     for epoch in 0..cfg.max_epochs {
-        let mut order: Vec<usize> = (0..tt.len()).collect();
-        order.shuffle(&mut rng);
+        let batches_of_epoch = epoch_batches(&resamples, tt.len(), cfg.batch_size, &mut rng);
         let mut sum = LatentLoss::default();
         let mut batches = 0;
-        for idx in order.chunks(cfg.batch_size.max(1)) {
+        for idx in &batches_of_epoch {
             let [s, a, r, s2] = batch::<B>(&tt, idx, &os, &rs, device);
             let (loss, parts) = net.loss(cfg, s, a, r, s2);
             let grads = GradientsParams::from_grads(loss.backward(), &net);
@@ -305,10 +387,12 @@ pub fn train_latent<B: AutodiffBackend>(
         } else {
             let mut acc = LatentLoss::default();
             let mut nb = 0.0;
-            for idx in val_idx.chunks(4096) {
+            for chunk in val_idx.chunks(4096) {
+                let idx = chunk.repeat(val_copies);
+                let idx = idx.as_slice();
                 let [s, a, r, s2] = batch::<B::InnerBackend>(&vt, idx, &os, &rs, device);
                 let (_, p) = valid.loss(cfg, s, a, r, s2);
-                let w = idx.len() as f64;
+                let w = chunk.len() as f64;
                 acc.latent += p.latent * w;
                 acc.reward += p.reward * w;
                 acc.recon += p.recon * w;
@@ -334,6 +418,7 @@ pub fn train_latent<B: AutodiffBackend>(
         obs_stats: os,
         reward_stats: rs,
         curve,
+        residual: cfg.residual,
     }
 }
 
@@ -352,6 +437,7 @@ impl<B: Backend> TrainedLatent<B> {
                 .enumerate()
                 .map(|(k, h)| DenseMlp::from_named(&format!("f{k}"), &h.export(&format!("f{k}"))))
                 .collect::<Result<_, _>>()?,
+            residual: self.residual,
             with_disagreement: self.net.heads.len() > 1,
             mean_reward_over_heads: false,
             parallel,
@@ -394,5 +480,120 @@ mod tests {
         let out = m.step(&z, &[0.5], 1).expect("step");
         assert_eq!((out.next_states.len(), out.rewards.len()), (3, 1));
         assert!(out.rewards[0].is_finite());
+    }
+
+    #[test]
+    fn bootstrap_heads_each_draw_their_own_resample_and_one_head_batches_are_unchanged() {
+        let cfg = LatentConfig {
+            heads: 3,
+            bootstrap: true,
+            ..Default::default()
+        };
+        let n = 50;
+        let res = head_resamples(&cfg, n).expect("bootstrap heads");
+        assert_eq!(res.len(), 3);
+        assert!(res.iter().all(|r| r.len() == n));
+        assert!(
+            res[0] != res[1] && res[1] != res[2],
+            "each head its own resample"
+        );
+        let distinct = |r: &Vec<usize>| r.iter().collect::<std::collections::BTreeSet<_>>().len();
+        assert!(
+            res.iter().all(|r| distinct(r) < n),
+            "drawn with replacement"
+        );
+        let mut rng = Pcg64Mcg::seed_from_u64(7);
+        let batches = epoch_batches(&Some(res.clone()), n, 16, &mut rng);
+        assert_eq!(batches.len(), n.div_ceil(16));
+        // Block k of every batch is head k's, and over the epoch each head sees its resample.
+        let mut seen = vec![Vec::new(); 3];
+        for b in &batches {
+            let m = b.len() / 3;
+            assert_eq!(b.len(), 3 * m, "equal blocks");
+            for (k, block) in b.chunks(m).enumerate() {
+                seen[k].extend_from_slice(block);
+            }
+        }
+        for (k, mut s) in seen.into_iter().enumerate() {
+            let mut r = res[k].clone();
+            s.sort_unstable();
+            r.sort_unstable();
+            assert_eq!(s, r, "head {k}");
+        }
+        // Without bootstrap (or with one head) an epoch is the plain shuffle it always was,
+        // so runs made before `bootstrap` existed train the same.
+        for c in [
+            LatentConfig {
+                heads: 3,
+                ..Default::default()
+            },
+            LatentConfig {
+                heads: 1,
+                bootstrap: true,
+                ..Default::default()
+            },
+        ] {
+            assert!(head_resamples(&c, n).is_none());
+            let mut a = Pcg64Mcg::seed_from_u64(7);
+            let mut order: Vec<usize> = (0..n).collect();
+            order.shuffle(&mut a);
+            let plain: Vec<Vec<usize>> = order.chunks(16).map(<[usize]>::to_vec).collect();
+            let mut b = Pcg64Mcg::seed_from_u64(7);
+            assert_eq!(epoch_batches(&None, n, 16, &mut b), plain);
+        }
+    }
+
+    #[test]
+    fn a_residual_transition_trains_and_steps_from_the_state_it_is_given() {
+        let ds = synthetic(&[30, 25, 40, 35, 30, 20, 45, 30, 25, 30]);
+        let cfg = LatentConfig {
+            latent_dim: 3,
+            hidden: vec![32, 32],
+            heads: 2,
+            bootstrap: true,
+            residual: true,
+            max_epochs: 10,
+            patience: 20,
+            batch_size: 32,
+            ..Default::default()
+        };
+        let dev = Default::default();
+        let t = train_latent::<TrainBackend>(&ds, &cfg, &dev, &mut |_, _, _| {});
+        let first = t.curve.first().expect("epochs").2.total;
+        let last = t.curve.last().expect("epochs").2.total;
+        assert!(
+            last.is_finite() && last < first,
+            "validation loss {first} -> {last}"
+        );
+        let m = t.to_planner_model(false).expect("export");
+        assert!(m.residual);
+        // The step is normalise(z + head output): check it against the head by hand.
+        let z = m.encode(&[1.0, -1.0]).expect("encode");
+        let out = m.step(&z, &[0.5], 1).expect("step");
+        let x: Vec<f32> = z.iter().copied().chain([0.5]).collect();
+        let raw = m.heads[0].forward(&x, 1).expect("head");
+        let mut want: Vec<f32> = z.iter().zip(&raw).map(|(z, d)| z + d).collect();
+        crate::planner::models::l2_normalize_rows(&mut want, 3);
+        for (a, b) in out.next_states.iter().zip(&want) {
+            assert!(
+                (a - b).abs() < 1e-5,
+                "{:?} against {want:?}",
+                out.next_states
+            );
+        }
+        // The flag survives the run's file.
+        let c = crate::algo::checkpoint::latent_component(&m);
+        let back = crate::algo::checkpoint::latent_from(&c, std::path::Path::new("latent"))
+            .expect("reads back");
+        assert!(back.residual);
+        let direct = LatentModel {
+            residual: false,
+            ..m
+        };
+        let c = crate::algo::checkpoint::latent_component(&direct);
+        assert!(
+            c.tensors.iter().all(|t| t.name != "residual"),
+            "old files stay as they were"
+        );
     }
 }

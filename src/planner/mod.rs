@@ -51,7 +51,8 @@ pub trait DynamicsModel: Sync {
     /// Observations of `n` model states (identity for an observation-space model).
     fn decode(&self, states: &[f32], n: usize) -> Result<Vec<f32>, ShapeError>;
     /// One step of `n` rows: next states, rewards, and the ensemble disagreement of each row's
-    /// prediction (0 when there is one head).
+    /// prediction (0 when there is one head). With K heads, row `i`'s next state is head
+    /// `i mod K`'s (rollout `i` follows one head, as MBOP's do).
     fn step(&self, states: &[f32], actions: &[f32], n: usize) -> Result<ModelStep, ShapeError>;
 }
 

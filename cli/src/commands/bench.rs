@@ -347,6 +347,7 @@ fn plan(args: PlanArgs) -> Result<()> {
         encoder: net(&[obs, h, h, latent], 1),
         decoder: net(&[latent, h, h, obs], 2),
         heads: vec![net(&[latent + act, h, h, latent + 1], 3)],
+        residual: false,
         with_disagreement: false,
         mean_reward_over_heads: false,
         parallel: true,

@@ -609,6 +609,15 @@ impl RerunSink {
 
 impl CellSink for RerunSink {
     fn on_train(&self, cell: &Cell, dir: &Path, event: &TrainEvent<'_>) {
+        if let TrainEvent::Stopped { stage, stop } = event
+            && stop.at_budget()
+        {
+            eprintln!(
+                "lmbope: warning: {}: {stage} did not converge: {}",
+                cell.id,
+                stop.describe()
+            );
+        }
         let Some(rec) = self.recorder(cell, dir) else {
             return;
         };
@@ -618,18 +627,9 @@ impl CellSink for RerunSink {
             }
             // Stages not trained now: their stored curve, so every recording has them all.
             TrainEvent::Cached { stage } | TrainEvent::Done { stage, secs: None } => {
-                let csv = dir.join("run/curves").join(format!("{stage}.csv"));
-                for line in std::fs::read_to_string(csv)
-                    .unwrap_or_default()
-                    .lines()
-                    .skip(1)
-                {
-                    let v: Vec<&str> = line.split(',').collect();
-                    if let [step, train, val] = v[..]
-                        && let (Ok(s), Ok(t), Ok(va)) = (step.parse(), train.parse(), val.parse())
-                    {
-                        rec.log_training(&cell.id, stage, s, t, va);
-                    }
+                let curve = lmbope::algo::checkpoint::read_curve(&dir.join("run"), stage);
+                for e in curve.ok().flatten().unwrap_or_default() {
+                    rec.log_training(&cell.id, stage, e.epoch, e.train, e.validation);
                 }
             }
             _ => {}

@@ -109,8 +109,11 @@ pub fn run(a: ModelReportArgs) -> Result<()> {
             .with_context(|| format!("{}: the run's model and its dataset", dir.display()))?;
         let critics = calibrate_run_critics(&run, &held, a.task_episodes, 5000)
             .with_context(|| format!("{}: calibrating the critics", dir.display()))?;
+        let stages = lmbope::algo::train::stage_stops(dir, m)
+            .with_context(|| format!("{}: how its stages ended", dir.display()))?;
         reports.push(serde_json::json!({
             "run": dir.display().to_string(),
+            "stages": stages,
             "algo": m.algo.name(),
             "model": if m.algo.latent() { "latent" } else { "observation" },
             "heads": model.heads(),
@@ -132,15 +135,28 @@ pub fn run(a: ModelReportArgs) -> Result<()> {
             r["held_out_episodes"],
             r["report"]["segments"]
         );
-        outln!("   h   state MSE    reward MAE   disagreement");
+        for (stage, stop) in r["stages"].as_object().into_iter().flatten() {
+            let stop: lmbope::model::early_stop::StageStop = serde_json::from_value(stop.clone())?;
+            let flag = if stop.at_budget() {
+                "  (did not converge)"
+            } else {
+                ""
+            };
+            outln!("   {stage:<9} {}{flag}", stop.describe());
+        }
+        outln!(
+            "   h   state MSE    reward MAE   disagreement   heads' spread (state)   (observation)"
+        );
         let col = |k: &str, h: usize| r["report"][k][h].as_f64().unwrap_or(f64::NAN);
         for h in 0..a.horizon {
             outln!(
-                "{:>4}   {:>10.4}   {:>10.4}   {:>10.4}",
+                "{:>4}   {:>10.4}   {:>10.4}   {:>12.4}   {:>21.4}   {:>13.4}",
                 h + 1,
                 col("state_mse", h),
                 col("reward_mae", h),
-                col("disagreement", h)
+                col("disagreement", h),
+                col("disagreement_state", h),
+                col("disagreement_obs", h)
             );
         }
         outln!(

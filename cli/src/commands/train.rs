@@ -163,6 +163,16 @@ pub fn run(a: TrainArgs) -> Result<()> {
                     None => eprintln!("{stage}: already trained, kept"),
                 }
             }
+            TrainEvent::Stopped { stage, stop } => {
+                if stop.at_budget() {
+                    eprintln!(
+                        "lmbope: warning: {stage} did not converge: {} (raise its max_epochs or                          max_steps)",
+                        stop.describe()
+                    )
+                } else {
+                    eprintln!("{stage}: {}", stop.describe())
+                }
+            }
         })?)
     })?;
     eprintln!(

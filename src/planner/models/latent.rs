@@ -1,5 +1,6 @@
 //! The latent model for planning: `z = normalize(e(standardize(s)))`, `s = d(z)`,
-//! `(z', r) = f_m(z, a)` with z' projected back onto the hypersphere.
+//! `(z', r) = f_m(z, a)` with z' projected back onto the hypersphere (with `residual`,
+//! `z' = normalize(z + delta)` where `(delta, r) = f_m(z, a)`).
 
 use super::{EnsembleSwitches, concat_rows, ensemble_step, standardize, unstandardize};
 use crate::dataset::ColumnStats;
@@ -27,6 +28,9 @@ pub struct LatentModel {
     pub decoder: DenseMlp,
     /// f_m heads: (latent, action) -> (latent', standardised reward).
     pub heads: Vec<DenseMlp>,
+    /// The heads' latent output is a change of the state (`z' = normalize(z + delta)`), not
+    /// the next state itself.
+    pub residual: bool,
     /// Compute ensemble disagreement in `step` (for pruning).
     pub with_disagreement: bool,
     /// Each row's reward is the mean over the heads (else its own head's).
@@ -89,8 +93,12 @@ impl DynamicsModel for LatentModel {
             },
         )?;
         let mut next = Vec::with_capacity(n * zd);
-        for row in out.own.chunks(zd + 1) {
-            next.extend_from_slice(&row[..zd]);
+        for (row, z) in out.own.chunks(zd + 1).zip(states.chunks(zd)) {
+            if self.residual {
+                next.extend(row[..zd].iter().zip(z).map(|(d, z)| z + d));
+            } else {
+                next.extend_from_slice(&row[..zd]);
+            }
         }
         l2_normalize_rows(&mut next, zd);
         Ok(out.into_step(next, &self.reward_stats))
@@ -116,6 +124,7 @@ mod tests {
                 DenseMlp::random(&[5, 16, 4], 3),
                 DenseMlp::random(&[5, 16, 4], 4),
             ],
+            residual: false,
             with_disagreement: true,
             mean_reward_over_heads: false,
             parallel: false,
