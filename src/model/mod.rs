@@ -8,3 +8,4 @@ pub mod ensemble;
 pub mod fit;
 pub mod fqe;
 pub mod latent;
+pub mod throughput;

@@ -3,7 +3,7 @@
 use std::time::Instant;
 
 use crate::output::outln;
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use lmbope::policy::{Policy, UniformRandom};
 use lmbope::task::{TASK_NAMES, Task, VecTask, make};
@@ -17,11 +17,43 @@ pub enum BenchCommand {
     /// SAC gradient steps per second (batch 256, 2x256 networks, two learner threads) and acting time.
     Sac(SacArgs),
     /// Planning step time for N in {100, 1000}, H in {5, 10, 15}, K_Q = 10, 2x256 MLPs, on
-    /// the latent model (latent 9) and the observation-space model (obs 11), 1 and 2 threads.
+    /// the latent model (latent 9) and the observation-space model (obs 11), each with K = 1
+    /// and 3 dynamics heads, 1 and 2 threads.
     Plan(PlanArgs),
+    /// Training samples per second of every model stage (latent model at each head count,
+    /// observation ensemble, BC, value regression, FQE) on a dataset, through the stages' own
+    /// training functions; `scripts/bench_train_torch.py` times a PyTorch loop of the same
+    /// sizes beside it.
+    Train(TrainBenchArgs),
     /// The recorder's cost: the same evaluation of a trained run with and without the Rerun
     /// recorder (per-step planner reports, episode scores, PCA at the end).
     Record(RecordArgs),
+}
+
+/// Arguments of `bench train`.
+#[derive(Args)]
+pub struct TrainBenchArgs {
+    /// The dataset (D4RL HDF5, Minari folder or MCAP); default the demo's embedded cut.
+    #[arg(
+        long,
+        default_value = "experiments/demo_data/hopper-medium-replay-15k.hdf5"
+    )]
+    dataset: std::path::PathBuf,
+    /// Epochs of each supervised stage.
+    #[arg(long, default_value_t = 3)]
+    epochs: usize,
+    /// TD steps of FQE.
+    #[arg(long, default_value_t = 2000)]
+    fqe_steps: usize,
+    /// Latent head counts to time (above one: with and without bootstrap).
+    #[arg(long, value_delimiter = ',', default_values_t = vec![1, 3])]
+    latent_heads: Vec<usize>,
+    /// Heads of the observation ensemble.
+    #[arg(long, default_value_t = 3)]
+    ensemble_heads: usize,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
 }
 
 /// Arguments of `bench record`.
@@ -55,6 +87,10 @@ pub struct PlanArgs {
     /// Thread counts.
     #[arg(long, value_delimiter = ',', default_values_t = vec![1, 2])]
     threads: Vec<usize>,
+    /// Dynamics heads K of both models (each rollout follows one head; its reward is the mean
+    /// over the heads).
+    #[arg(long, value_delimiter = ',', default_values_t = vec![1, 3])]
+    heads: Vec<usize>,
     /// Planning steps timed per cell (after one warm-up step).
     #[arg(long, default_value_t = 10)]
     steps: usize,
@@ -119,6 +155,7 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
         BenchCommand::Env(a) => env(a),
         BenchCommand::Sac(a) => sac(a),
         BenchCommand::Plan(a) => plan(a),
+        BenchCommand::Train(a) => train(a),
         BenchCommand::Record(a) => record(a),
     }
 }
@@ -221,6 +258,58 @@ fn vector_copies(name: &str, copies: usize, threads: usize, steps_per_copy: usiz
     Ok((steps_per_copy.max(1) * copies) as f64 / start.elapsed().as_secs_f64())
 }
 
+fn train(args: TrainBenchArgs) -> Result<()> {
+    use lmbope::model::throughput::{ThroughputPlan, measure_stages};
+    let ds = super::data::load(std::slice::from_ref(&args.dataset), false)?;
+    let plan = ThroughputPlan {
+        epochs: args.epochs,
+        fqe_steps: args.fqe_steps,
+        latent_heads: args.latent_heads.clone(),
+        ensemble_heads: args.ensemble_heads,
+        ..ThroughputPlan::default()
+    };
+    // Training runs on one thread: burn-flex's GEMM is built without rayon (Cargo.toml).
+    let stages = measure_stages(&ds, &plan)
+        .with_context(|| format!("{}: timing the stages", args.dataset.display()))?;
+    if args.json {
+        outln!(
+            "{}",
+            serde_json::json!({
+                "impl": "lmbope",
+                "dataset": args.dataset.display().to_string(),
+                "transitions": ds.num_transitions(),
+                "obs_dim": ds.obs_dim(),
+                "act_dim": ds.act_dim(),
+                "batch_size": plan.batch_size,
+                "hidden": plan.hidden,
+                "threads": 1,
+                "stages": stages,
+            })
+        );
+    } else {
+        outln!(
+            "{} ({} transitions), batch {}, hidden {:?}, one thread",
+            args.dataset.display(),
+            ds.num_transitions(),
+            plan.batch_size,
+            plan.hidden
+        );
+        for s in &stages {
+            outln!(
+                "  {:<9} heads {} {:<10} {:>10.0} samples/s  ({} epochs of {} rows, {:.1} s)",
+                s.stage,
+                s.heads,
+                if s.bootstrap { "bootstrap" } else { "" },
+                s.samples_per_sec,
+                s.epochs,
+                s.rows,
+                s.secs
+            );
+        }
+    }
+    Ok(())
+}
+
 fn sac(args: SacArgs) -> Result<()> {
     use lmbope::nn::TrainBackend;
     use lmbope::sac::{ReplayBuffer, SacConfig, SacLearner};
@@ -285,7 +374,9 @@ fn sac(args: SacArgs) -> Result<()> {
 /// One cell of `bench plan`.
 #[derive(Serialize)]
 struct PlanFigure {
-    model: &'static str,
+    model: String,
+    /// Dynamics heads.
+    heads: usize,
     state_dim: usize,
     rollouts: usize,
     horizon: usize,
@@ -341,24 +432,30 @@ fn plan(args: PlanArgs) -> Result<()> {
         std: vec![1.0; d],
     };
     let h = 256;
-    let latent_model = LatentModel {
+    // K heads with each rollout's reward the mean over them (the planner's default), so the
+    // cost of an ensemble is measured as the planners pay it.
+    let latent_model = |k: usize| LatentModel {
         obs_stats: stats(obs),
         reward_stats: stats(1),
         encoder: net(&[obs, h, h, latent], 1),
         decoder: net(&[latent, h, h, obs], 2),
-        heads: vec![net(&[latent + act, h, h, latent + 1], 3)],
+        heads: (0..k)
+            .map(|i| net(&[latent + act, h, h, latent + 1], 3 + 10 * i as u64))
+            .collect(),
         residual: false,
         with_disagreement: false,
-        mean_reward_over_heads: false,
+        mean_reward_over_heads: k > 1,
         parallel: true,
     };
-    let obs_model = ObservationModel {
+    let obs_model = |k: usize| ObservationModel {
         obs_stats: stats(obs),
         delta_stats: stats(obs),
         reward_stats: stats(1),
-        heads: vec![net(&[obs + act, h, h, obs + 1], 4)],
+        heads: (0..k)
+            .map(|i| net(&[obs + act, h, h, obs + 1], 4 + 10 * i as u64))
+            .collect(),
         with_disagreement: false,
-        mean_reward_over_heads: false,
+        mean_reward_over_heads: k > 1,
         parallel: true,
     };
     let bc = |input: usize, uses_prev: bool, reads_obs: bool, seed: u64| GaussianArm {
@@ -419,15 +516,28 @@ fn plan(args: PlanArgs) -> Result<()> {
         .collect::<Result<_>>()?;
 
     let mut figures = Vec::new();
-    let variants: [(&'static str, &dyn DynamicsModel, [&dyn ArmPolicy; 2]); 2] = [
-        (
-            "latent (L-MBOP-E)",
-            &latent_model,
-            [&bc_latent, &ext_latent],
-        ),
-        ("observation (MBOP-E)", &obs_model, [&bc_obs, &ext_obs]),
-    ];
-    for (name, model, arms) in variants {
+    /// A timed planner: its name, model and arms.
+    type Timed<'a> = (String, Box<dyn DynamicsModel>, [&'a dyn ArmPolicy; 2]);
+    let models: Vec<Timed<'_>> = args
+        .heads
+        .iter()
+        .flat_map(|&k| {
+            [
+                (
+                    format!("latent (L-MBOP-E) K={k}"),
+                    Box::new(latent_model(k)) as Box<dyn DynamicsModel>,
+                    [&bc_latent as &dyn ArmPolicy, &ext_latent],
+                ),
+                (
+                    format!("observation (MBOP-E) K={k}"),
+                    Box::new(obs_model(k)),
+                    [&bc_obs, &ext_obs],
+                ),
+            ]
+        })
+        .collect();
+    for (name, model, arms) in &models {
+        let model = model.as_ref();
         for &n in &args.rollouts {
             for &hz in &args.horizons {
                 for &(threads, peak_gflops) in &peaks {
@@ -469,7 +579,8 @@ fn plan(args: PlanArgs) -> Result<()> {
                     let flop = 2.0 * counter.load(Ordering::Relaxed) as f64 / args.steps as f64;
                     let gflops = flop / secs / 1e9;
                     let fig = PlanFigure {
-                        model: name,
+                        model: name.clone(),
+                        heads: model.heads(),
                         state_dim: model.state_dim(),
                         rollouts: n,
                         horizon: hz,
@@ -486,7 +597,7 @@ fn plan(args: PlanArgs) -> Result<()> {
                     };
                     if !args.json {
                         outln!(
-                            "{:<22} N {:>5} H {:>3} thr {}: {:>8.2} ms/step {:>7.1} Hz {:>8.1} MFLOP {:>6.1} GFLOP/s ({:.0}% of GEMM peak {:.1}), peak RSS {} MiB (buffers est. {:.1} MiB)",
+                            "{:<28} N {:>5} H {:>3} thr {}: {:>8.2} ms/step {:>7.1} Hz {:>8.1} MFLOP {:>6.1} GFLOP/s ({:.0}% of GEMM peak {:.1}), peak RSS {} MiB (buffers est. {:.1} MiB)",
                             fig.model,
                             n,
                             hz,
