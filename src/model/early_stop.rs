@@ -92,6 +92,9 @@ pub struct HeadStop {
 pub struct StageStop {
     /// The budget in epochs (or steps).
     pub budget: usize,
+    /// The stage counts TD steps, not epochs (a step rule).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub in_steps: bool,
     /// Each head in training order (one for a single net).
     pub heads: Vec<HeadStop>,
 }
@@ -110,7 +113,11 @@ impl StageStop {
                 StopReason::Rule => "ended by its rule".to_string(),
                 StopReason::Budget => format!("ended at its budget of {}", self.budget),
             };
-            format!("{} epochs, best {}, {why}", h.epochs, h.best_epoch)
+            if self.in_steps {
+                format!("{} steps, {why}", h.epochs)
+            } else {
+                format!("{} epochs, best {}, {why}", h.epochs, h.best_epoch)
+            }
         };
         match self.heads.as_slice() {
             [h] => one(h),
@@ -133,6 +140,7 @@ impl StageStop {
                 let steps = by_rule.min(max_steps).max(1);
                 StageStop {
                     budget: max_steps,
+                    in_steps: true,
                     heads: vec![HeadStop {
                         epochs: steps,
                         best_epoch: steps - 1,
@@ -158,6 +166,7 @@ impl StageStop {
                 }
                 StageStop {
                     budget: max_epochs,
+                    in_steps: false,
                     heads,
                 }
             }
@@ -267,5 +276,6 @@ mod tests {
         );
         assert_eq!(whole.heads[0].reason, StopReason::Rule);
         assert_eq!(whole.heads[0].epochs, 15_000);
+        assert_eq!(whole.describe(), "15000 steps, ended by its rule");
     }
 }

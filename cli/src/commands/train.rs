@@ -166,7 +166,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
             TrainEvent::Stopped { stage, stop } => {
                 if stop.at_budget() {
                     eprintln!(
-                        "lmbope: warning: {stage} did not converge: {} (raise its max_epochs or                          max_steps)",
+                        "lmbope: warning: {stage} did not converge: {} (raise its budget: max_epochs, or fqe.max_steps for a critic)",
                         stop.describe()
                     )
                 } else {
