@@ -533,7 +533,42 @@ impl ExperimentFile {
             .find(|v| v.name == cell.variant && v.covers(&cell.dataset))
     }
 
-    /// The grid, in a fixed order: dataset, variant, swept value, seed.
+    /// Whether the swept key leaves variant `v`'s cells on dataset `d` unchanged: an
+    /// `extrinsic` sweep for a variant without an extrinsic arm, or a key whose every value
+    /// gives the same config as the variant's algorithm reads it (`latent.*` for MBOP, say).
+    /// Such a variant gets one cell per seed, not one per value. A config that cannot be made
+    /// keeps the whole sweep, so its error is reported when the cell runs.
+    fn sweep_untouched(&self, d: &str, v: &Variant) -> bool {
+        let Some(sw) = &self.sweep else {
+            return false;
+        };
+        match sw.key.as_str() {
+            "extrinsic" => !v.algo.extrinsic(),
+            "dataset.size" => false,
+            _ => {
+                let mut configs = self.sweep_values().into_iter().map(|val| {
+                    let cell = Cell {
+                        index: 0,
+                        id: String::new(),
+                        dataset: d.to_string(),
+                        variant: v.name.clone(),
+                        algo: v.algo,
+                        sweep_value: Some(val),
+                        seed: 0,
+                    };
+                    self.config_of(&cell).ok().map(|c| c.as_read_by(v.algo))
+                });
+                let Some(Some(first)) = configs.next() else {
+                    return false;
+                };
+                configs.all(|c| c.as_ref() == Some(&first))
+            }
+        }
+    }
+
+    /// The grid, in a fixed order: dataset, variant, swept value, seed. A variant the sweep
+    /// does not touch ([`Self::sweep_untouched`]) has one cell per seed, without a swept value
+    /// (drawn as a reference line across the sweep).
     pub fn cells(&self) -> Vec<Cell> {
         let values: Vec<Option<String>> = match &self.sweep {
             Some(_) => self.sweep_values().into_iter().map(Some).collect(),
@@ -542,6 +577,11 @@ impl ExperimentFile {
         let mut cells = Vec::new();
         for d in &self.datasets {
             for v in self.variants().into_iter().filter(|v| v.covers(&d.name)) {
+                let values = if self.sweep_untouched(&d.name, &v) {
+                    vec![None]
+                } else {
+                    values.clone()
+                };
                 for val in &values {
                     for &seed in &self.seeds {
                         let key = self

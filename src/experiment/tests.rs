@@ -219,6 +219,42 @@ fn extrinsic_sweeps_give_each_cell_one_policy() {
 }
 
 #[test]
+fn a_variant_the_sweep_does_not_touch_runs_once_per_seed() {
+    // An extrinsic sweep: MBOP has no extrinsic arm, so it is one cell per seed.
+    let f = FILE.replace(
+        "key = \"arms.sigma_m\"\nvalues = [0.5, 2.0]",
+        "key = \"extrinsic\"\nvalues = [\"low\", \"high\"]",
+    );
+    let e = ExperimentFile::parse(&f, "t.toml").expect("parses");
+    let ids: Vec<String> = e.cells().into_iter().map(|c| c.id).collect();
+    assert_eq!(
+        ids,
+        [
+            "d__mbop__seed0",
+            "d__mbop__seed1",
+            "d__l-mbop-e__extrinsic-low__seed0",
+            "d__l-mbop-e__extrinsic-low__seed1",
+            "d__l-mbop-e__extrinsic-high__seed0",
+            "d__l-mbop-e__extrinsic-high__seed1",
+        ]
+    );
+    // A latent key does not reach MBOP's config as it reads it; it does reach L-MBOP-E's.
+    let f = FILE.replace(
+        "key = \"arms.sigma_m\"\nvalues = [0.5, 2.0]",
+        "key = \"latent.latent_dim\"\nvalues = [9, 15]",
+    );
+    let e = ExperimentFile::parse(&f, "t.toml").expect("parses");
+    let cells = e.cells();
+    let mbop: Vec<&Cell> = cells.iter().filter(|c| c.algo == Algo::Mbop).collect();
+    assert_eq!(mbop.len(), 2);
+    assert!(mbop.iter().all(|c| c.sweep_value.is_none()));
+    assert_eq!(cells.len(), 2 + 2 * 2);
+    // A key every variant reads keeps the whole grid.
+    let e = ExperimentFile::parse(FILE, "t.toml").expect("parses");
+    assert!(e.cells().iter().all(|c| c.sweep_value.is_some()));
+}
+
+#[test]
 fn every_shipped_experiment_file_parses_into_valid_cells() {
     // Read from the folder, so that a new file cannot be left out of the check. The `[sac]` /
     // `[generate]` files, the train config and the results manifest are read by other commands

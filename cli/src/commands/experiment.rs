@@ -1144,10 +1144,17 @@ fn make_report(a: ReportArgs) -> Result<()> {
             let mut series: Vec<(String, Vec<SeriesPoint>)> = Vec::new();
             for g in &rep.groups {
                 let name = format!("{}_{}", g.dataset, g.variant);
-                let p = (x_of(&g.sweep_value), g.score_mean, g.score_spread);
+                // A variant the sweep does not touch has one group: a flat reference line.
+                let pts: Vec<SeriesPoint> = match &g.sweep_value {
+                    Some(_) => vec![(x_of(&g.sweep_value), g.score_mean, g.score_spread)],
+                    None => values
+                        .iter()
+                        .map(|v| (x_of(&Some(v.clone())), g.score_mean, g.score_spread))
+                        .collect(),
+                };
                 match series.iter_mut().find(|(n, _)| *n == name) {
-                    Some((_, v)) => v.push(p),
-                    None => series.push((name, vec![p])),
+                    Some((_, v)) => v.extend(pts),
+                    None => series.push((name, pts)),
                 }
             }
             for (i, (name, mut pts)) in series.into_iter().enumerate() {
