@@ -34,6 +34,9 @@ enum Command {
     /// Model quality on held-out episodes: H-step compounding error, reward error, ensemble
     /// disagreement, for the dynamics models of one or more runs.
     ModelReport(commands::model_report::ModelReportArgs),
+    /// The model part of the presets' contest: latent-model candidates trained on tuning
+    /// datasets and chosen by held-out model error against the observation ensemble.
+    ModelContest(commands::model_contest::ModelContestArgs),
     /// Experiments: grids of cells from a TOML file, reports, Slurm scripts.
     #[command(subcommand)]
     Experiment(commands::experiment::ExperimentCommand),
@@ -59,6 +62,7 @@ fn main() {
         Command::Train(a) => commands::train::run(a),
         Command::Eval(a) => commands::eval::run(a),
         Command::ModelReport(a) => commands::model_report::run(a),
+        Command::ModelContest(a) => commands::model_contest::run(a),
         Command::Experiment(c) => commands::experiment::run(c),
         Command::Results(a) => commands::results::run(a),
         Command::ConfigReference(a) => commands::config_reference::run(a),

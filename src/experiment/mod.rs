@@ -14,6 +14,7 @@ mod file;
 pub mod inputs;
 pub mod keep;
 pub mod migrate;
+pub mod model_contest;
 pub mod provenance;
 mod report;
 pub mod results_page;

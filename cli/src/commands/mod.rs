@@ -5,6 +5,7 @@ pub mod data;
 pub mod demo;
 pub mod eval;
 pub mod experiment;
+pub mod model_contest;
 pub mod model_report;
 pub mod results;
 pub mod task;

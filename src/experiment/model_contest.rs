@@ -1,0 +1,704 @@
+//! The model part of the latent-model contest (`docs/guide/contest.md`): candidates for the
+//! latent model trained on tuning datasets and judged by held-out model error alone, against
+//! the observation ensemble on the same episodes. No score is read.
+//!
+//! A contest file names the datasets, a reference (`algo = "mbop"` by default), the settings
+//! every run shares (`base`) and rounds of candidates. A round's candidates are laid over the
+//! winner of the rounds before it, so the rounds go one knob at a time in the file's order.
+//! Each (dataset, candidate) trains into `OUT/DATASET/ROUND-CANDIDATE` (a killed contest
+//! resumes there; stages are shared through `OUT/cache`), and its decoded state MSE at h =
+//! `rule.horizon` on the held-out episodes is divided by the reference's. A candidate's
+//! criterion is the geometric mean of that ratio over the datasets; the lowest wins, but a
+//! candidate listed earlier (the cheaper) wins when within `rule.tolerance` of it. The latent
+//! size is a multiple of the observation size (`latent_scale`), so one candidate means the same
+//! on every task; a round with `per_task = true` (the last) chooses one winner per task.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::algo::agent::LoadedRun;
+use crate::algo::train::{TrainEvent, TrainInput, stage_stops, train_run};
+use crate::algo::{Algo, TrainConfig};
+use crate::dataset::{Dataset, ReadOptions, read_all};
+use crate::eval::model_quality::compounding_error;
+use crate::model::early_stop::StageStop;
+
+/// A contest file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ContestFile {
+    /// Seed of every run. Default 0.
+    #[serde(default)]
+    pub seed: u64,
+    /// The latent size, as a multiple of the observation size, before a round sets it.
+    /// Default 1.
+    #[serde(default = "one")]
+    pub latent_scale: f64,
+    /// The tuning datasets.
+    pub datasets: Vec<ContestDataset>,
+    /// The choice rule.
+    #[serde(default)]
+    pub rule: ContestRule,
+    /// Config keys of every run (quick critics, model budgets).
+    #[serde(default)]
+    pub base: toml::Table,
+    /// The model every candidate is measured against.
+    #[serde(default)]
+    pub reference: ContestReference,
+    /// The rounds, in order.
+    pub rounds: Vec<ContestRound>,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+/// A tuning dataset.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ContestDataset {
+    /// Its name in the report.
+    pub name: String,
+    /// The task (a per-task round groups by it); default the files' own.
+    pub task: Option<String>,
+    /// The observation size, checked against the files when given.
+    pub obs_dim: Option<usize>,
+    /// The files, relative to the contest file.
+    pub paths: Vec<String>,
+}
+
+/// The choice rule.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ContestRule {
+    /// Open-loop steps of the measured error (its last). Default 10.
+    pub horizon: usize,
+    /// A cheaper candidate within this fraction of the lowest criterion wins. Default 0.05.
+    pub tolerance: f64,
+}
+
+impl Default for ContestRule {
+    fn default() -> Self {
+        Self {
+            horizon: 10,
+            tolerance: 0.05,
+        }
+    }
+}
+
+/// The reference model.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ContestReference {
+    /// Its algorithm. Default `mbop` (the observation ensemble).
+    pub algo: String,
+    /// Its config keys (laid over `base`).
+    pub config: toml::Table,
+}
+
+impl Default for ContestReference {
+    fn default() -> Self {
+        Self {
+            algo: "mbop".into(),
+            config: toml::Table::new(),
+        }
+    }
+}
+
+/// A round of candidates.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ContestRound {
+    /// Its name (a prefix of its runs' folders).
+    pub name: String,
+    /// The candidates' algorithm. Default `l-mbop`.
+    #[serde(default = "latent_algo")]
+    pub algo: String,
+    /// Choose one winner per task (only in the last round).
+    #[serde(default)]
+    pub per_task: bool,
+    /// The candidates, the cheaper first.
+    pub candidates: Vec<ContestCandidate>,
+}
+
+fn latent_algo() -> String {
+    "l-mbop".into()
+}
+
+/// A candidate.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ContestCandidate {
+    /// Its name.
+    pub name: String,
+    /// Its config keys (laid over the previous rounds' winner).
+    #[serde(default)]
+    pub config: toml::Table,
+    /// Its latent size as a multiple of the observation size.
+    pub latent_scale: Option<f64>,
+}
+
+/// One candidate's figures on one dataset.
+#[derive(Debug, Clone, Serialize)]
+pub struct CandidateOnDataset {
+    /// Its run folder.
+    pub run: String,
+    /// Decoded state MSE at h = 1..H.
+    pub state_mse: Vec<f64>,
+    /// Reward MAE at h = 1..H.
+    pub reward_mae: Vec<f64>,
+    /// The heads' spread in the model's own space at h = 1..H.
+    pub disagreement_state: Vec<f64>,
+    /// The heads' spread decoded into observations at h = 1..H.
+    pub disagreement_obs: Vec<f64>,
+    /// The reference's decoded state MSE at h = 1..H.
+    pub reference_state_mse: Vec<f64>,
+    /// The reference's spread in observations at h = 1..H.
+    pub reference_disagreement_obs: Vec<f64>,
+    /// State MSE at h = H over the reference's.
+    pub ratio: f64,
+    /// How the candidate's stages ended.
+    pub stages: BTreeMap<String, StageStop>,
+    /// How the reference's stages ended.
+    pub reference_stages: BTreeMap<String, StageStop>,
+}
+
+/// One candidate of a round.
+#[derive(Debug, Clone, Serialize)]
+pub struct CandidateResult {
+    /// Its name.
+    pub name: String,
+    /// Its config keys (the previous winner's with its own laid over them).
+    pub config: toml::Table,
+    /// Its latent size as a multiple of the observation size.
+    pub latent_scale: f64,
+    /// Per dataset.
+    pub datasets: BTreeMap<String, CandidateOnDataset>,
+    /// The geometric mean of the ratios (over all datasets, or the task's in a per-task round).
+    pub criterion: f64,
+}
+
+/// A per-task choice.
+#[derive(Debug, Clone, Serialize)]
+pub struct TaskChoice {
+    /// The winner.
+    pub name: String,
+    /// Its criterion on the task.
+    pub criterion: f64,
+    /// The latent size it gives the task.
+    pub latent_dim: usize,
+    /// Every candidate's criterion on the task.
+    pub criteria: BTreeMap<String, f64>,
+}
+
+/// A round's outcome.
+#[derive(Debug, Clone, Serialize)]
+pub struct RoundResult {
+    /// The round.
+    pub name: String,
+    /// Its candidates.
+    pub candidates: Vec<CandidateResult>,
+    /// The winner (not in a per-task round).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub chosen: Option<String>,
+    /// The winner per task (a per-task round).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub chosen_per_task: Option<BTreeMap<String, TaskChoice>>,
+}
+
+/// What a contest found: `OUT/contest.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct ContestReport {
+    /// The contest file.
+    pub contest: String,
+    /// The runs' seed.
+    pub seed: u64,
+    /// The rule.
+    pub rule: ContestRule,
+    /// The rounds run so far.
+    pub rounds: Vec<RoundResult>,
+    /// The config keys of the last winner.
+    pub chosen_config: toml::Table,
+    /// The latent size multiple of the last winner.
+    pub chosen_latent_scale: f64,
+}
+
+/// Why a contest stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum ContestError {
+    /// The file or an input is not what the contest needs.
+    #[error("{0}")]
+    Input(String),
+    /// A run failed.
+    #[error("{run}: {detail}")]
+    Run {
+        /// The run folder.
+        run: String,
+        /// What failed.
+        detail: String,
+    },
+}
+
+impl ContestFile {
+    /// Reads and checks a contest file.
+    pub fn read(path: &Path) -> Result<Self, ContestError> {
+        let bad = |d: String| ContestError::Input(format!("{}: {d}", path.display()));
+        let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
+        let c: Self = toml::from_str(&text).map_err(|e| bad(e.to_string()))?;
+        if c.datasets.is_empty() || c.rounds.is_empty() {
+            return Err(bad("needs at least one of `datasets` and `rounds`".into()));
+        }
+        if c.rule.horizon == 0 || !(c.rule.tolerance >= 0.0 && c.rule.tolerance.is_finite()) {
+            return Err(bad(format!(
+                "rule: horizon {} and tolerance {}; expected a horizon >= 1 and a finite \
+                 tolerance >= 0",
+                c.rule.horizon, c.rule.tolerance
+            )));
+        }
+        for (i, r) in c.rounds.iter().enumerate() {
+            if r.candidates.is_empty() {
+                return Err(bad(format!("round '{}' has no candidates", r.name)));
+            }
+            if r.per_task && i + 1 != c.rounds.len() {
+                return Err(bad(format!(
+                    "round '{}': only the last round may choose per task",
+                    r.name
+                )));
+            }
+            for s in r.candidates.iter().filter_map(|x| x.latent_scale) {
+                if !(s > 0.0 && s.is_finite()) {
+                    return Err(bad(format!(
+                        "round '{}': latent_scale {s}; expected a finite number > 0",
+                        r.name
+                    )));
+                }
+            }
+        }
+        Ok(c)
+    }
+}
+
+/// What a contest reports as it goes.
+pub enum ContestEvent<'a> {
+    /// A run is trained (or found trained).
+    Training {
+        /// Its folder.
+        run: &'a Path,
+    },
+    /// An event of that run's training.
+    Train(TrainEvent<'a>),
+    /// A round ended.
+    Round(&'a RoundResult),
+}
+
+fn algo_of(name: &str) -> Result<Algo, ContestError> {
+    Algo::from_name(name).ok_or_else(|| ContestError::Input(format!("unknown algo '{name}'")))
+}
+
+/// `base` with the layers laid over it, key by key.
+fn merged(layers: &[&toml::Table]) -> toml::Table {
+    let mut out = toml::Table::new();
+    for l in layers {
+        crate::algo::merge(&mut out, (*l).clone());
+    }
+    out
+}
+
+/// A table `{latent = {latent_dim = D}}`.
+fn latent_dim_table(d: usize) -> toml::Table {
+    let mut inner = toml::Table::new();
+    inner.insert("latent_dim".into(), toml::Value::Integer(d as i64));
+    let mut t = toml::Table::new();
+    t.insert("latent".into(), toml::Value::Table(inner));
+    t
+}
+
+fn latent_dim_of(scale: f64, obs_dim: usize) -> usize {
+    ((scale * obs_dim as f64).round() as usize).max(1)
+}
+
+/// A loaded tuning dataset.
+struct Tuning {
+    name: String,
+    task: String,
+    paths: Vec<PathBuf>,
+    data: Dataset,
+}
+
+/// Trains (or resumes) one run and measures its model on its held-out episodes.
+fn trained(
+    run: &Path,
+    algo: Algo,
+    config: TrainConfig,
+    t: &Tuning,
+    cache: &Path,
+    horizon: usize,
+    on_event: &mut dyn FnMut(ContestEvent<'_>),
+) -> Result<
+    (
+        crate::eval::model_quality::CompoundingError,
+        BTreeMap<String, StageStop>,
+    ),
+    ContestError,
+> {
+    let fail = |d: String| ContestError::Run {
+        run: run.display().to_string(),
+        detail: d,
+    };
+    on_event(ContestEvent::Training { run });
+    let input = TrainInput {
+        dataset: &t.data,
+        // As `lmbope train` records it, so the two resume each other's runs.
+        dataset_path: t
+            .paths
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect::<Vec<_>>()
+            .join(" + "),
+        task: t.task.clone(),
+        algo,
+        config,
+        extrinsic: Vec::new(),
+        cache: Some(cache.to_path_buf()),
+        memory_limit_mb: crate::planner::DEFAULT_MEMORY_LIMIT_MB,
+    };
+    let m = train_run(&input, run, &mut |e| on_event(ContestEvent::Train(e)))
+        .map_err(|e| fail(e.to_string()))?;
+    let loaded = LoadedRun::load_measuring_disagreement(run).map_err(|e| fail(e.to_string()))?;
+    let model = loaded
+        .model
+        .as_deref()
+        .ok_or_else(|| fail(format!("a {} run has no dynamics model", m.algo)))?;
+    let held = t
+        .data
+        .split(
+            m.config.latent.validation_fraction,
+            m.config.held_out_seed(),
+        )
+        .1;
+    let e = compounding_error(model, &held, horizon, 10).map_err(|e| fail(e.to_string()))?;
+    let stops = stage_stops(run, &m).map_err(|e| fail(e.to_string()))?;
+    Ok((e, stops))
+}
+
+/// The criterion of each candidate over `names` (geometric mean of the ratios), and the rule's
+/// winner: the first candidate within `tolerance` of the lowest.
+fn choose(rows: &mut [CandidateResult], names: &[&str], tolerance: f64) -> usize {
+    for r in rows.iter_mut() {
+        let logs: Vec<f64> = names.iter().map(|n| r.datasets[*n].ratio.ln()).collect();
+        r.criterion = (logs.iter().sum::<f64>() / logs.len().max(1) as f64).exp();
+    }
+    let best = rows
+        .iter()
+        .map(|r| r.criterion)
+        .fold(f64::INFINITY, f64::min);
+    rows.iter()
+        .position(|r| r.criterion <= best * (1.0 + tolerance))
+        .unwrap_or(0)
+}
+
+/// Runs the contest of `file` into `out`; `contest.json` is rewritten after every round.
+pub fn run_contest(
+    file: &Path,
+    out: &Path,
+    stop_after: Option<&str>,
+    on_event: &mut dyn FnMut(ContestEvent<'_>),
+) -> Result<ContestReport, ContestError> {
+    let c = ContestFile::read(file)?;
+    let abs = std::path::absolute(file).map_err(|e| ContestError::Input(e.to_string()))?;
+    let base_dir = abs.parent().unwrap_or(Path::new("."));
+    let mut sets = Vec::new();
+    for d in &c.datasets {
+        let paths: Vec<PathBuf> = d.paths.iter().map(|p| base_dir.join(p)).collect();
+        let data = read_all(&paths, ReadOptions::default())
+            .map_err(|e| ContestError::Input(format!("dataset '{}': {e}", d.name)))?;
+        if let Some(o) = d.obs_dim.filter(|&o| o != data.obs_dim()) {
+            return Err(ContestError::Input(format!(
+                "{}: dataset '{}': obs_dim = {o}, but its files hold {} observations",
+                file.display(),
+                d.name,
+                data.obs_dim()
+            )));
+        }
+        let task = d
+            .task
+            .clone()
+            .or_else(|| data.meta.task.clone())
+            .ok_or_else(|| {
+                ContestError::Input(format!(
+                    "dataset '{}': its files name no task; set `task`",
+                    d.name
+                ))
+            })?;
+        let spec = crate::task::spec(&task)
+            .map_err(|e| ContestError::Input(format!("dataset '{}': {e}", d.name)))?;
+        data.check_fits(&spec)
+            .map_err(|e| ContestError::Input(format!("dataset '{}': {e}", d.name)))?;
+        sets.push(Tuning {
+            name: d.name.clone(),
+            task,
+            paths,
+            data,
+        });
+    }
+    let cache = out.join("cache");
+    let config = |algo: Algo, layers: &[&toml::Table], what: &str| {
+        let mut seed = toml::Table::new();
+        seed.insert("seed".into(), toml::Value::Integer(c.seed as i64));
+        let mut all: Vec<&toml::Table> = layers.to_vec();
+        all.push(&seed);
+        super::base_config(algo, &all, what).map_err(ContestError::Input)
+    };
+    let ref_algo = algo_of(&c.reference.algo)?;
+    let (mut win_config, mut win_scale) = (toml::Table::new(), c.latent_scale);
+    let mut report = ContestReport {
+        contest: file.display().to_string(),
+        seed: c.seed,
+        rule: c.rule.clone(),
+        rounds: Vec::new(),
+        chosen_config: toml::Table::new(),
+        chosen_latent_scale: c.latent_scale,
+    };
+    for round in &c.rounds {
+        let algo = algo_of(&round.algo)?;
+        let mut rows: Vec<CandidateResult> = round
+            .candidates
+            .iter()
+            .map(|cand| CandidateResult {
+                name: cand.name.clone(),
+                config: merged(&[&win_config, &cand.config]),
+                latent_scale: cand.latent_scale.unwrap_or(win_scale),
+                datasets: BTreeMap::new(),
+                criterion: f64::NAN,
+            })
+            .collect();
+        for t in &sets {
+            let ref_run = out.join(&t.name).join("reference");
+            let ref_cfg = config(
+                ref_algo,
+                &[&c.base, &c.reference.config],
+                &format!("{}: reference", file.display()),
+            )?;
+            let (r, r_stops) = trained(
+                &ref_run,
+                ref_algo,
+                ref_cfg,
+                t,
+                &cache,
+                c.rule.horizon,
+                on_event,
+            )?;
+            let ref_mse = r.state_mse[c.rule.horizon - 1];
+            for row in rows.iter_mut() {
+                let run = out
+                    .join(&t.name)
+                    .join(format!("{}-{}", round.name, row.name));
+                let size = latent_dim_table(latent_dim_of(row.latent_scale, t.data.obs_dim()));
+                let cfg = config(
+                    algo,
+                    &[&c.base, &row.config, &size],
+                    &format!("{}: candidate '{}'", file.display(), row.name),
+                )?;
+                let (e, stops) = trained(&run, algo, cfg, t, &cache, c.rule.horizon, on_event)?;
+                row.datasets.insert(
+                    t.name.clone(),
+                    CandidateOnDataset {
+                        run: run.display().to_string(),
+                        ratio: e.state_mse[c.rule.horizon - 1] / ref_mse,
+                        state_mse: e.state_mse,
+                        reward_mae: e.reward_mae,
+                        disagreement_state: e.disagreement_state,
+                        disagreement_obs: e.disagreement_obs,
+                        reference_state_mse: r.state_mse.clone(),
+                        reference_disagreement_obs: r.disagreement_obs.clone(),
+                        stages: stops,
+                        reference_stages: r_stops.clone(),
+                    },
+                );
+            }
+        }
+        let all: Vec<&str> = sets.iter().map(|t| t.name.as_str()).collect();
+        let mut result = RoundResult {
+            name: round.name.clone(),
+            candidates: Vec::new(),
+            chosen: None,
+            chosen_per_task: None,
+        };
+        if round.per_task {
+            let mut per_task = BTreeMap::new();
+            let tasks: std::collections::BTreeSet<&str> =
+                sets.iter().map(|t| t.task.as_str()).collect();
+            for task in tasks {
+                let names: Vec<&str> = sets
+                    .iter()
+                    .filter(|t| t.task == task)
+                    .map(|t| t.name.as_str())
+                    .collect();
+                let obs = sets
+                    .iter()
+                    .find(|t| t.task == task)
+                    .map_or(1, |t| t.data.obs_dim());
+                let w = choose(&mut rows, &names, c.rule.tolerance);
+                per_task.insert(
+                    task.to_string(),
+                    TaskChoice {
+                        name: rows[w].name.clone(),
+                        criterion: rows[w].criterion,
+                        latent_dim: latent_dim_of(rows[w].latent_scale, obs),
+                        criteria: rows.iter().map(|r| (r.name.clone(), r.criterion)).collect(),
+                    },
+                );
+            }
+            // The rows keep their criterion over every dataset.
+            choose(&mut rows, &all, c.rule.tolerance);
+            result.chosen_per_task = Some(per_task);
+        } else {
+            let w = choose(&mut rows, &all, c.rule.tolerance);
+            win_config = rows[w].config.clone();
+            win_scale = rows[w].latent_scale;
+            result.chosen = Some(rows[w].name.clone());
+        }
+        result.candidates = rows;
+        on_event(ContestEvent::Round(&result));
+        report.rounds.push(result);
+        report.chosen_config = win_config.clone();
+        report.chosen_latent_scale = win_scale;
+        let json = serde_json::to_string_pretty(&report)
+            .map_err(|e| ContestError::Input(e.to_string()))?;
+        crate::atomic_file::write(&out.join("contest.json"), format!("{json}\n").as_bytes())
+            .map_err(|e| ContestError::Run {
+                run: out.join("contest.json").display().to_string(),
+                detail: e.to_string(),
+            })?;
+        if stop_after == Some(round.name.as_str()) {
+            break;
+        }
+    }
+    Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tiny_file(dir: &Path) -> PathBuf {
+        let data = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("experiments/demo_data/hopper-medium-replay-15k.hdf5");
+        let text = format!(
+            r#"
+seed = 0
+datasets = [{{ name = "demo", task = "hopper", obs_dim = 11, paths = ["{}"] }}]
+[rule]
+horizon = 3
+[base]
+latent = {{ max_epochs = 2, hidden = [16] }}
+bc = {{ max_epochs = 1, hidden = [8] }}
+value = {{ fit = {{ max_epochs = 1, hidden = [8] }} }}
+fqe = {{ max_steps = 20, warm_start_steps = 5, log_every = 10, hidden = [8] }}
+[reference]
+config = {{ ensemble = {{ heads = 2, fit = {{ max_epochs = 2, hidden = [16] }} }} }}
+[[rounds]]
+name = "heads"
+candidates = [
+  {{ name = "k1", config = {{ latent = {{ heads = 1 }} }} }},
+  {{ name = "k2", config = {{ latent = {{ heads = 2, bootstrap = true }} }} }},
+]
+[[rounds]]
+name = "size"
+per_task = true
+candidates = [{{ name = "x0.5", latent_scale = 0.5 }}, {{ name = "x1", latent_scale = 1.0 }}]
+"#,
+            data.display()
+        );
+        let p = dir.join("contest.toml");
+        std::fs::write(&p, text).expect("write");
+        p
+    }
+
+    #[test]
+    fn a_contest_chooses_by_held_out_error_and_resumes_its_runs() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let file = tiny_file(dir.path());
+        let out = dir.path().join("out");
+        let mut trained_runs = 0;
+        let report = run_contest(&file, &out, None, &mut |e| {
+            if let ContestEvent::Train(TrainEvent::Start { .. }) = e {
+                trained_runs += 1;
+            }
+        })
+        .expect("runs");
+        assert_eq!(report.rounds.len(), 2);
+        let heads = &report.rounds[0];
+        let chosen = heads.chosen.clone().expect("a winner");
+        let w = heads
+            .candidates
+            .iter()
+            .find(|c| c.name == chosen)
+            .expect("listed");
+        let best = heads
+            .candidates
+            .iter()
+            .map(|c| c.criterion)
+            .fold(f64::INFINITY, f64::min);
+        assert!(w.criterion <= best * 1.05, "{heads:?}");
+        for c in &heads.candidates {
+            let d = &c.datasets["demo"];
+            assert!(c.criterion.is_finite() && c.criterion > 0.0);
+            assert!((d.ratio - d.state_mse[2] / d.reference_state_mse[2]).abs() < 1e-12);
+            assert_eq!(d.stages["latent"].budget, 2, "stops recorded");
+        }
+        let k2 = &heads.candidates[1].datasets["demo"];
+        assert!(
+            k2.disagreement_obs.iter().all(|x| *x > 0.0),
+            "two heads spread"
+        );
+        // The size round lays its scale over the winner and chooses per task.
+        let size = &report.rounds[1];
+        let per_task = size.chosen_per_task.as_ref().expect("per task");
+        assert!([5, 11].contains(&per_task["hopper"].latent_dim));
+        assert_eq!(size.candidates[0].config, w.config);
+        let json: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(out.join("contest.json")).expect("contest.json"),
+        )
+        .expect("json");
+        assert_eq!(json["rounds"][1]["name"], "size");
+        assert!(trained_runs > 0);
+        // Run again: every run is found trained, nothing trains, and the choice is the same.
+        let mut again = 0;
+        let second = run_contest(&file, &out, None, &mut |e| {
+            if let ContestEvent::Train(TrainEvent::Start { .. }) = e {
+                again += 1;
+            }
+        })
+        .expect("resumes");
+        assert_eq!(again, 0);
+        assert_eq!(second.rounds[0].chosen, report.rounds[0].chosen);
+    }
+
+    #[test]
+    fn a_bad_contest_file_is_refused_by_name() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let file = tiny_file(dir.path());
+        let text = std::fs::read_to_string(&file).expect("read");
+        let bad = dir.path().join("bad.toml");
+        std::fs::write(&bad, text.replace("horizon = 3", "horizon = 0")).expect("write");
+        let e = ContestFile::read(&bad).expect_err("horizon 0").to_string();
+        assert!(e.contains("bad.toml") && e.contains("horizon"), "{e}");
+        std::fs::write(
+            &bad,
+            text.replace("per_task = true", "per_task = true\nfoo = 1"),
+        )
+        .expect("write");
+        let e = ContestFile::read(&bad)
+            .expect_err("unknown key")
+            .to_string();
+        assert!(e.contains("foo"), "{e}");
+        std::fs::write(&bad, text.replace("obs_dim = 11", "obs_dim = 12")).expect("write");
+        let e = run_contest(&bad, &dir.path().join("o"), None, &mut |_| {})
+            .expect_err("obs_dim")
+            .to_string();
+        assert!(e.contains("obs_dim = 12") && e.contains("11"), "{e}");
+    }
+}
