@@ -196,6 +196,43 @@ fn generate_makes_five_datasets_and_four_actors() {
     // A second run finds everything made and keeps it.
     let again = lmbope_ok(&args);
     assert!(again.contains("summary:"), "{again}");
+    // The data card: every dataset's row beside D4RL's, and a sha256 per file that is the
+    // file's.
+    let d4rl = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../experiments/paper/d4rl_datasets.toml"
+    );
+    let card = lmbope_ok(&["data", "card", out.to_str().expect("utf-8"), "--d4rl", d4rl]);
+    for q in [
+        "random",
+        "medium",
+        "medium-replay",
+        "medium-expert",
+        "expert",
+    ] {
+        assert!(
+            card.contains(&format!("| lmbope/hopper-{q}-v0 |")),
+            "{q}: {card}"
+        );
+    }
+    assert!(
+        card.contains("| 44.0 |"),
+        "D4RL's hopper-medium beside ours: {card}"
+    );
+    assert!(
+        card.contains("--kept experiments/results/generated/hopper"),
+        "{card}"
+    );
+    let data = out.join("lmbope/hopper-medium-v0/data/main_data.hdf5");
+    let sum = lmbope::generate::card::sha256_of(&data).expect("sha256");
+    assert_eq!(sum.len(), 64);
+    assert!(
+        card.contains(&format!(
+            "lmbope/hopper-medium-v0/data/main_data.hdf5 | {} | `{sum}` |",
+            std::fs::metadata(&data).expect("size").len()
+        )),
+        "{card}"
+    );
 }
 
 /// What a generation made, for comparing two runs: every evaluation's return, every kept

@@ -551,7 +551,10 @@ fn bench_plan_reports_peak_memory_per_cell() {
     ]);
     let v: serde_json::Value = serde_json::from_str(&out).expect("json");
     let cells = v["cells"].as_array().expect("cells");
-    assert_eq!(cells.len(), 2);
+    // Both models at K = 1 and 3 heads (the default `--heads 1,3`).
+    assert_eq!(cells.len(), 4);
+    let heads: Vec<u64> = cells.iter().filter_map(|c| c["heads"].as_u64()).collect();
+    assert_eq!(heads, [1, 1, 3, 3]);
     for c in cells {
         assert!(
             c["estimated_buffer_mb"].as_f64().is_some_and(|m| m > 0.0),

@@ -92,6 +92,10 @@ pub struct CellResult {
     /// each stage cost (empty in results written before stages were timed).
     #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
     pub stage_secs: std::collections::BTreeMap<String, f64>,
+    /// How each model stage of the cell's run stopped (patience, rule or budget; empty in
+    /// results written before stops were recorded).
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub stages: std::collections::BTreeMap<String, crate::model::early_stop::StageStop>,
     /// What the result depends on (None in results written before inputs were recorded).
     #[serde(default)]
     pub inputs: Option<CellInputs>,
@@ -920,7 +924,7 @@ fn run_cells(
         let start = std::time::Instant::now();
         let mut trained = false;
         let mut stage_secs = std::collections::BTreeMap::new();
-        train_run(&input, &dir.join("run"), &mut |e| {
+        let manifest = train_run(&input, &dir.join("run"), &mut |e| {
             use crate::algo::train::TrainEvent;
             match &e {
                 TrainEvent::Start { .. } => trained = true,
@@ -975,6 +979,7 @@ fn run_cells(
             converged_p_t,
             train_secs,
             stage_secs,
+            stages: manifest.stages,
             provenance: Some(Provenance::of(&opts.invocation, started, cell.seed)),
             inputs: Some(inputs),
             step_stats,

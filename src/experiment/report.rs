@@ -340,6 +340,24 @@ pub fn report(
             md.push_str(&e.line());
         }
     }
+    // Model stages that ran out of budget have not converged: name them under the table.
+    let unconverged: Vec<String> = results
+        .iter()
+        .flat_map(|r| {
+            r.stages
+                .iter()
+                .filter(|(_, s)| s.at_budget())
+                .map(|(stage, s)| format!("- `{}`: {stage}: {}", r.cell.id, s.describe()))
+        })
+        .collect();
+    if !unconverged.is_empty() {
+        md.push_str(&format!(
+            "\n**{} model stage(s) ended at their budget** (not converged; raise their \
+             `max_epochs`):\n\n{}\n",
+            unconverged.len(),
+            unconverged.join("\n")
+        ));
+    }
     if !stale.is_empty() {
         md.push_str(&format!(
             "\n**{} finished cell(s) left out**: their results were made with other settings \

@@ -975,3 +975,47 @@ than = ["l-mbop"]
         "{page}"
     );
 }
+
+/// A cell whose model stage ran out of budget is named under the report's table.
+#[test]
+fn the_report_names_the_model_stages_that_ended_at_their_budget() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let d = dir.path();
+    let file = "name = \"b\"\nfigure = \"table\"\nseeds = [0]\nalgos = [\"mbop\", \"l-mbop\"]\n\
+                [[datasets]]\nname = \"d\"\npaths = [\"x.hdf5\"]\n";
+    std::fs::write(d.join("b.toml"), file).expect("write");
+    let exp = ExperimentFile::read(&d.join("b.toml")).expect("file");
+    use crate::model::early_stop::{StageStop, StopRule};
+    for cell in exp.cells() {
+        let mut r = finished(&cell, cell.algo.name(), inputs_of(&exp, &cell, &|_| {}));
+        let rule = StopRule::Patience {
+            patience: 2,
+            max_epochs: 3,
+        };
+        // L-MBOP's latent model still falls at its last epoch; MBOP's ensemble stopped.
+        let curve: &[(usize, f64)] = if cell.algo == Algo::LMbop {
+            &[(0, 3.0), (1, 2.0), (2, 1.0)]
+        } else {
+            &[(0, 1.0), (1, 2.0), (2, 3.0)]
+        };
+        r.stages.insert("model".into(), StageStop::of(rule, curve));
+        let text = serde_json::to_string(&r).expect("json");
+        crate::algo::checkpoint::write_atomic(&result_path(d, &cell), text.as_bytes())
+            .expect("write");
+    }
+    let (rep, _) = report::report(&exp, d, None).expect("report");
+    assert!(
+        rep.markdown
+            .contains("**1 model stage(s) ended at their budget**")
+            && rep.markdown.contains(
+                "- `d__l-mbop__seed0`: model: 3 epochs, best 2, ended at its budget of 3"
+            ),
+        "{}",
+        rep.markdown
+    );
+    assert!(
+        !rep.markdown.contains("d__mbop__seed0`: model"),
+        "{}",
+        rep.markdown
+    );
+}

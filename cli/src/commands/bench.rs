@@ -108,6 +108,14 @@ pub struct SacArgs {
     /// Gradient steps to time.
     #[arg(long, default_value_t = 300)]
     updates: usize,
+    /// Transitions in the replay buffer while timing (10,000 random-policy steps, repeated
+    /// to this many): 1000000 measures a D4RL-budget run's buffer at full size.
+    #[arg(long, default_value_t = 10_000)]
+    buffer: usize,
+    /// Steps of the whole SAC loop to time after the gradient steps (sampled action, task step,
+    /// buffer push, one gradient step), for environment steps per second; 0: none.
+    #[arg(long, default_value_t = 300)]
+    loop_steps: usize,
     /// Print JSON.
     #[arg(long)]
     json: bool,
@@ -320,21 +328,30 @@ fn sac(args: SacArgs) -> Result<()> {
     let cfg = SacConfig::default();
     let dev = Default::default();
     let mut learner = SacLearner::<TrainBackend>::new(&cfg, spec.obs_dim, spec.act_dim, &dev);
-    let mut buffer = ReplayBuffer::new(20_000, spec.obs_dim, spec.act_dim);
+    if args.buffer == 0 {
+        bail!("--buffer: at least one transition; got 0");
+    }
+    let mut buffer = ReplayBuffer::new(args.buffer.max(10_000), spec.obs_dim, spec.act_dim);
     let mut policy = UniformRandom::new(spec.action_low.clone(), spec.action_high.clone(), 0);
     let mut obs = task.reset(0)?;
     let mut ep = 0;
+    let f = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
+    let mut rows = Vec::new();
     for _ in 0..10_000 {
         let a = policy.act(&obs)?;
         let s = task.step(&a)?;
-        let f = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
-        buffer.push(&f(&obs), &f(&a), s.reward as f32, &f(&s.obs), s.terminated);
+        rows.push((f(&obs), f(&a), s.reward as f32, f(&s.obs), s.terminated));
         obs = if s.terminated || s.truncated {
             ep += 1;
             task.reset(ep)?
         } else {
             s.obs
         };
+    }
+    // The random steps again until the buffer holds `--buffer` rows: sampling cost depends on
+    // the buffer's size, not on what it holds.
+    for (o, a, r, o2, t) in rows.iter().cycle().take(args.buffer.max(10_000)) {
+        buffer.push(o, a, *r, o2, *t);
     }
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(0);
     for _ in 0..20 {
@@ -352,20 +369,43 @@ fn sac(args: SacArgs) -> Result<()> {
         std::hint::black_box(learner.act_sample(&o, 1));
     }
     let act_ms = t.elapsed().as_secs_f64();
+    // The whole loop, as `data generate` runs it: act, step, push, learn.
+    let t = Instant::now();
+    for _ in 0..args.loop_steps {
+        let o: Vec<f32> = f(&obs);
+        let a: Vec<f64> = learner
+            .act_sample(&o, 1)
+            .iter()
+            .map(|&x| x as f64)
+            .collect();
+        let s = task.step(&a)?;
+        buffer.push(&o, &f(&a), s.reward as f32, &f(&s.obs), s.terminated);
+        learner.update(&buffer.sample(cfg.batch_size, &mut rng));
+        obs = if s.terminated || s.truncated {
+            ep += 1;
+            task.reset(ep)?
+        } else {
+            s.obs
+        };
+    }
+    let loop_sps =
+        (args.loop_steps > 0).then(|| args.loop_steps as f64 / t.elapsed().as_secs_f64());
     if args.json {
         outln!(
             "{}",
-            serde_json::json!({"task": args.task, "batch_size": cfg.batch_size, "hidden": cfg.hidden, "updates_per_sec": ups, "ms_per_update": 1e3 / ups, "ms_per_action": act_ms})
+            serde_json::json!({"task": args.task, "batch_size": cfg.batch_size, "hidden": cfg.hidden, "buffer": buffer.len(), "updates_per_sec": ups, "ms_per_update": 1e3 / ups, "ms_per_action": act_ms, "loop_env_steps_per_sec": loop_sps})
         );
     } else {
         outln!(
-            "SAC on {}: {:.1} gradient steps/s ({:.2} ms each), batch {}, hidden {:?}; acting {:.3} ms per step",
+            "SAC on {} (buffer {}): {:.1} gradient steps/s ({:.2} ms each), batch {}, hidden {:?}; acting {:.3} ms per step; the whole loop {} env steps/s",
             args.task,
+            buffer.len(),
             ups,
             1e3 / ups,
             cfg.batch_size,
             cfg.hidden,
-            act_ms
+            act_ms,
+            loop_sps.map_or("-".into(), |v| format!("{v:.1}"))
         );
     }
     Ok(())

@@ -24,6 +24,26 @@ pub enum DataCommand {
     /// still be picked, a checkpoint without its replay buffer; once finished the summary and
     /// the four actors) into a folder a repository can hold. Safe while the run goes on.
     Keep(KeepArgs),
+    /// A data card of a finished generation: how it was made, its actors and datasets with
+    /// their scores beside D4RL v2's, each file's sha256, and the remake command.
+    Card(CardArgs),
+}
+
+/// Arguments of `data card`.
+#[derive(Args)]
+pub struct CardArgs {
+    /// The generation's output folder (`data generate --out`, holding summary.json).
+    run: PathBuf,
+    /// The folder its small part is kept in, named in the remake command (default
+    /// experiments/results/generated/TASK).
+    #[arg(long)]
+    kept: Option<String>,
+    /// D4RL v2's dataset scores.
+    #[arg(long, default_value = "experiments/paper/d4rl_datasets.toml")]
+    d4rl: PathBuf,
+    /// Write the card here (through a temporary name) instead of printing it.
+    #[arg(long)]
+    out: Option<PathBuf>,
 }
 
 /// Arguments of `data keep`.
@@ -120,7 +140,23 @@ pub fn run(cmd: DataCommand) -> Result<()> {
         DataCommand::Convert(a) => convert(a),
         DataCommand::Generate(a) => generate(a),
         DataCommand::Keep(a) => keep(a),
+        DataCommand::Card(a) => card(a),
     }
+}
+
+fn card(a: CardArgs) -> Result<()> {
+    use lmbope::generate::card::{D4rlDatasetScores, data_card};
+    let d4rl = D4rlDatasetScores::read(&a.d4rl)?;
+    let md = data_card(&a.run, a.kept.as_deref(), &d4rl)?;
+    match &a.out {
+        Some(p) => {
+            lmbope::atomic_file::write(p, md.as_bytes())
+                .with_context(|| format!("writing {}", p.display()))?;
+            outln!("wrote {}", p.display());
+        }
+        None => outln!("{md}"),
+    }
+    Ok(())
 }
 
 fn keep(a: KeepArgs) -> Result<()> {
