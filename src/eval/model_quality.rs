@@ -153,11 +153,29 @@ mod tests {
     use crate::dataset::tests::synthetic;
     use crate::planner::ModelStep;
 
-    /// The synthetic dataset's observations count up by one per step: a model that adds one
-    /// is exact, one that stands still is off by h after h steps.
-    struct Counter(f32);
+    /// A toy model of the synthetic dataset, whose observations count up by one per step:
+    /// row `i` follows head `i mod heads`, which adds `add` (head 0) or `add + gap` (the others)
+    /// to the state's first value and takes it from the second; the state is the observation
+    /// divided by `scale`, so a spread in observation space is `scale` times the model's own.
+    /// `add = 1`, one head and scale 1 is exact; `add = 0` stands still (off by h after h
+    /// steps).
+    struct Toy {
+        add: f32,
+        gap: f32,
+        heads: usize,
+        scale: f32,
+    }
 
-    impl DynamicsModel for Counter {
+    fn counter(add: f32) -> Toy {
+        Toy {
+            add,
+            gap: 0.0,
+            heads: 1,
+            scale: 1.0,
+        }
+    }
+
+    impl DynamicsModel for Toy {
         fn state_dim(&self) -> usize {
             2
         }
@@ -168,72 +186,13 @@ mod tests {
             2
         }
         fn heads(&self) -> usize {
-            1
+            self.heads
         }
         fn encode(&self, obs: &[f32]) -> Result<Vec<f32>, crate::nn::ShapeError> {
-            Ok(obs.to_vec())
+            Ok(obs.iter().map(|v| v / self.scale).collect())
         }
         fn decode(&self, s: &[f32], _n: usize) -> Result<Vec<f32>, crate::nn::ShapeError> {
-            Ok(s.to_vec())
-        }
-        fn step(
-            &self,
-            s: &[f32],
-            _a: &[f32],
-            n: usize,
-        ) -> Result<ModelStep, crate::nn::ShapeError> {
-            let next = s
-                .chunks(2)
-                .flat_map(|r| [r[0] + self.0, r[1] - self.0])
-                .collect();
-            Ok(ModelStep {
-                next_states: next,
-                rewards: vec![1.0; n],
-                disagreement: vec![0.0; n],
-            })
-        }
-    }
-
-    #[test]
-    fn exact_models_have_no_error_and_errors_compound() {
-        let ds = synthetic(&[12, 9]);
-        let exact = compounding_error(&Counter(1.0), &ds, 4, 2).expect("shapes");
-        assert!(exact.segments > 0);
-        assert!(
-            exact.state_mse.iter().all(|&e| e < 1e-9),
-            "{:?}",
-            exact.state_mse
-        );
-        assert!(exact.reward_mae.iter().all(|&e| e < 1e-9));
-        let still = compounding_error(&Counter(0.0), &ds, 4, 2).expect("shapes");
-        for (h, e) in still.state_mse.iter().enumerate() {
-            assert!((e - ((h + 1) as f64).powi(2)).abs() < 1e-6, "h={h}: {e}");
-        }
-    }
-
-    /// Two heads (row i follows head i mod 2): head 0 adds 1, head 1 adds 1 + `gap`; the
-    /// decoded observation doubles the state, so the spread in observation space is twice
-    /// that in the model's own.
-    struct TwoHeads(f32);
-
-    impl DynamicsModel for TwoHeads {
-        fn state_dim(&self) -> usize {
-            2
-        }
-        fn act_dim(&self) -> usize {
-            1
-        }
-        fn obs_dim(&self) -> usize {
-            2
-        }
-        fn heads(&self) -> usize {
-            2
-        }
-        fn encode(&self, obs: &[f32]) -> Result<Vec<f32>, crate::nn::ShapeError> {
-            Ok(obs.iter().map(|v| v / 2.0).collect())
-        }
-        fn decode(&self, s: &[f32], _n: usize) -> Result<Vec<f32>, crate::nn::ShapeError> {
-            Ok(s.iter().map(|v| v * 2.0).collect())
+            Ok(s.iter().map(|v| v * self.scale).collect())
         }
         fn step(
             &self,
@@ -245,7 +204,11 @@ mod tests {
                 .chunks(2)
                 .enumerate()
                 .flat_map(|(i, r)| {
-                    let add = if i % 2 == 0 { 0.5 } else { 0.5 + self.0 };
+                    let add = if i % self.heads == 0 {
+                        self.add
+                    } else {
+                        self.add + self.gap
+                    };
                     [r[0] + add, r[1] - add]
                 })
                 .collect();
@@ -258,18 +221,57 @@ mod tests {
     }
 
     #[test]
+    fn exact_models_have_no_error_and_errors_compound() {
+        let ds = synthetic(&[12, 9]);
+        let exact = compounding_error(&counter(1.0), &ds, 4, 2).expect("shapes");
+        assert!(exact.segments > 0);
+        assert!(
+            exact.state_mse.iter().all(|&e| e < 1e-9),
+            "{:?}",
+            exact.state_mse
+        );
+        assert!(exact.reward_mae.iter().all(|&e| e < 1e-9));
+        let still = compounding_error(&counter(0.0), &ds, 4, 2).expect("shapes");
+        for (h, e) in still.state_mse.iter().enumerate() {
+            assert!((e - ((h + 1) as f64).powi(2)).abs() < 1e-6, "h={h}: {e}");
+        }
+    }
+
+    #[test]
     fn the_heads_spread_is_measured_in_the_models_space_and_in_observations() {
         let ds = synthetic(&[12, 9]);
-        let e = compounding_error(&TwoHeads(0.25), &ds, 3, 2).expect("shapes");
+        let e = compounding_error(
+            &Toy {
+                add: 0.5,
+                gap: 0.25,
+                heads: 2,
+                scale: 2.0,
+            },
+            &ds,
+            3,
+            2,
+        )
+        .expect("shapes");
         let own = 0.25 * 2f64.sqrt();
         for h in 0..3 {
             assert!((e.disagreement_state[h] - own).abs() < 1e-6, "{e:?}");
             assert!((e.disagreement_obs[h] - 2.0 * own).abs() < 1e-6, "{e:?}");
         }
-        let same = compounding_error(&TwoHeads(0.0), &ds, 3, 2).expect("shapes");
+        let same = compounding_error(
+            &Toy {
+                add: 0.5,
+                gap: 0.0,
+                heads: 2,
+                scale: 2.0,
+            },
+            &ds,
+            3,
+            2,
+        )
+        .expect("shapes");
         assert!(same.disagreement_obs.iter().all(|&d| d == 0.0));
         // One head: no spread to measure.
-        let one = compounding_error(&Counter(1.0), &ds, 3, 2).expect("shapes");
+        let one = compounding_error(&counter(1.0), &ds, 3, 2).expect("shapes");
         assert!(one.disagreement_state.iter().all(|&d| d == 0.0));
     }
 }

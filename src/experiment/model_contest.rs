@@ -399,14 +399,8 @@ fn choose(rows: &mut [CandidateResult], names: &[&str], tolerance: f64) -> usize
         .unwrap_or(0)
 }
 
-/// Runs the contest of `file` into `out`; `contest.json` is rewritten after every round.
-pub fn run_contest(
-    file: &Path,
-    out: &Path,
-    stop_after: Option<&str>,
-    on_event: &mut dyn FnMut(ContestEvent<'_>),
-) -> Result<ContestReport, ContestError> {
-    let c = ContestFile::read(file)?;
+/// The contest's datasets, read and checked against their tasks.
+fn tuning_sets(c: &ContestFile, file: &Path) -> Result<Vec<Tuning>, ContestError> {
     let abs = std::path::absolute(file).map_err(|e| ContestError::Input(e.to_string()))?;
     let base_dir = abs.parent().unwrap_or(Path::new("."));
     let mut sets = Vec::new();
@@ -443,6 +437,61 @@ pub fn run_contest(
             data,
         });
     }
+    Ok(sets)
+}
+
+/// A per-task round's winners: the rule over each task's datasets.
+fn per_task_choice(
+    sets: &[Tuning],
+    rows: &mut [CandidateResult],
+    tolerance: f64,
+) -> BTreeMap<String, TaskChoice> {
+    let mut per_task = BTreeMap::new();
+    let tasks: std::collections::BTreeSet<&str> = sets.iter().map(|t| t.task.as_str()).collect();
+    for task in tasks {
+        let names: Vec<&str> = sets
+            .iter()
+            .filter(|t| t.task == task)
+            .map(|t| t.name.as_str())
+            .collect();
+        let obs = sets
+            .iter()
+            .find(|t| t.task == task)
+            .map_or(1, |t| t.data.obs_dim());
+        let w = choose(rows, &names, tolerance);
+        per_task.insert(
+            task.to_string(),
+            TaskChoice {
+                name: rows[w].name.clone(),
+                criterion: rows[w].criterion,
+                latent_dim: latent_dim_of(rows[w].latent_scale, obs),
+                criteria: rows.iter().map(|r| (r.name.clone(), r.criterion)).collect(),
+            },
+        );
+    }
+    per_task
+}
+
+/// `OUT/contest.json`, through a temporary name.
+fn write_report(out: &Path, report: &ContestReport) -> Result<(), ContestError> {
+    let p = out.join("contest.json");
+    let json =
+        serde_json::to_string_pretty(report).map_err(|e| ContestError::Input(e.to_string()))?;
+    crate::atomic_file::write(&p, format!("{json}\n").as_bytes()).map_err(|e| ContestError::Run {
+        run: p.display().to_string(),
+        detail: e.to_string(),
+    })
+}
+
+/// Runs the contest of `file` into `out`; `contest.json` is rewritten after every round.
+pub fn run_contest(
+    file: &Path,
+    out: &Path,
+    stop_after: Option<&str>,
+    on_event: &mut dyn FnMut(ContestEvent<'_>),
+) -> Result<ContestReport, ContestError> {
+    let c = ContestFile::read(file)?;
+    let sets = tuning_sets(&c, file)?;
     let cache = out.join("cache");
     let config = |algo: Algo, layers: &[&toml::Table], what: &str| {
         let mut seed = toml::Table::new();
@@ -527,30 +576,7 @@ pub fn run_contest(
             chosen_per_task: None,
         };
         if round.per_task {
-            let mut per_task = BTreeMap::new();
-            let tasks: std::collections::BTreeSet<&str> =
-                sets.iter().map(|t| t.task.as_str()).collect();
-            for task in tasks {
-                let names: Vec<&str> = sets
-                    .iter()
-                    .filter(|t| t.task == task)
-                    .map(|t| t.name.as_str())
-                    .collect();
-                let obs = sets
-                    .iter()
-                    .find(|t| t.task == task)
-                    .map_or(1, |t| t.data.obs_dim());
-                let w = choose(&mut rows, &names, c.rule.tolerance);
-                per_task.insert(
-                    task.to_string(),
-                    TaskChoice {
-                        name: rows[w].name.clone(),
-                        criterion: rows[w].criterion,
-                        latent_dim: latent_dim_of(rows[w].latent_scale, obs),
-                        criteria: rows.iter().map(|r| (r.name.clone(), r.criterion)).collect(),
-                    },
-                );
-            }
+            let per_task = per_task_choice(&sets, &mut rows, c.rule.tolerance);
             // The rows keep their criterion over every dataset.
             choose(&mut rows, &all, c.rule.tolerance);
             result.chosen_per_task = Some(per_task);
@@ -565,13 +591,7 @@ pub fn run_contest(
         report.rounds.push(result);
         report.chosen_config = win_config.clone();
         report.chosen_latent_scale = win_scale;
-        let json = serde_json::to_string_pretty(&report)
-            .map_err(|e| ContestError::Input(e.to_string()))?;
-        crate::atomic_file::write(&out.join("contest.json"), format!("{json}\n").as_bytes())
-            .map_err(|e| ContestError::Run {
-                run: out.join("contest.json").display().to_string(),
-                detail: e.to_string(),
-            })?;
+        write_report(out, &report)?;
         if stop_after == Some(round.name.as_str()) {
             break;
         }

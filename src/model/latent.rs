@@ -452,20 +452,32 @@ mod tests {
     use crate::nn::TrainBackend;
     use crate::planner::DynamicsModel;
 
-    #[test]
-    fn training_lowers_the_validation_loss_and_exports_consistently() {
-        let ds = synthetic(&[30, 25, 40, 35, 30, 20, 45, 30, 25, 30]);
-        let cfg = LatentConfig {
+    /// A small latent model with two heads, for the synthetic dataset.
+    fn tiny() -> LatentConfig {
+        LatentConfig {
             latent_dim: 3,
             hidden: vec![32, 32],
             heads: 2,
-            max_epochs: 15,
+            max_epochs: 10,
             patience: 20,
             batch_size: 32,
             ..Default::default()
-        };
-        let dev = Default::default();
-        let t = train_latent::<TrainBackend>(&ds, &cfg, &dev, &mut |_, _, _| {});
+        }
+    }
+
+    fn train_tiny(
+        cfg: LatentConfig,
+    ) -> TrainedLatent<<TrainBackend as AutodiffBackend>::InnerBackend> {
+        let ds = synthetic(&[30, 25, 40, 35, 30, 20, 45, 30, 25, 30]);
+        train_latent::<TrainBackend>(&ds, &cfg, &Default::default(), &mut |_, _, _| {})
+    }
+
+    #[test]
+    fn training_lowers_the_validation_loss_and_exports_consistently() {
+        let t = train_tiny(LatentConfig {
+            max_epochs: 15,
+            ..tiny()
+        });
         let first = t.curve.first().expect("epochs").2.total;
         let best = t
             .curve
@@ -545,20 +557,11 @@ mod tests {
 
     #[test]
     fn a_residual_transition_trains_and_steps_from_the_state_it_is_given() {
-        let ds = synthetic(&[30, 25, 40, 35, 30, 20, 45, 30, 25, 30]);
-        let cfg = LatentConfig {
-            latent_dim: 3,
-            hidden: vec![32, 32],
-            heads: 2,
+        let t = train_tiny(LatentConfig {
             bootstrap: true,
             residual: true,
-            max_epochs: 10,
-            patience: 20,
-            batch_size: 32,
-            ..Default::default()
-        };
-        let dev = Default::default();
-        let t = train_latent::<TrainBackend>(&ds, &cfg, &dev, &mut |_, _, _| {});
+            ..tiny()
+        });
         let first = t.curve.first().expect("epochs").2.total;
         let last = t.curve.last().expect("epochs").2.total;
         assert!(
