@@ -196,7 +196,8 @@ fn previous_actions(t: &Transitions) -> Vec<f32> {
     prev
 }
 
-fn standardized(stats: &ColumnStats, x: &[f32]) -> Vec<f32> {
+/// Rows of `x` standardised with `stats` (a copy).
+pub(crate) fn standardized(stats: &ColumnStats, x: &[f32]) -> Vec<f32> {
     let d = stats.mean.len();
     let mut out = x.to_vec();
     for row in out.chunks_mut(d) {

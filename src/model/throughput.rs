@@ -9,6 +9,7 @@ use super::ensemble::{EnsembleConfig, train_ensemble};
 use super::fit::{FitConfig, FitData, FitLoss, fit_mlp, split_rows};
 use super::fqe::{FqeConfig, FqeData, fit_fqe};
 use super::latent::{LatentConfig, train_latent};
+use crate::algo::train::standardized;
 use crate::dataset::Dataset;
 use crate::nn::TrainBackend;
 
@@ -152,10 +153,7 @@ pub fn measure_stages(
         plan.ensemble_heads,
         start.elapsed().as_secs_f64(),
     ));
-    let mut x = t.obs.clone();
-    for row in x.chunks_mut(d) {
-        stats.observations.standardize(row);
-    }
+    let x = standardized(&stats.observations, &t.obs);
     fn data<'a>(
         x: &'a [f32],
         x_dim: usize,
@@ -211,10 +209,7 @@ pub fn measure_stages(
         1,
         start.elapsed().as_secs_f64(),
     ));
-    let mut next_x = t.next_obs.clone();
-    for row in next_x.chunks_mut(d) {
-        stats.observations.standardize(row);
-    }
+    let next_x = standardized(&stats.observations, &t.next_obs);
     let usable: Vec<bool> = (0..t.len())
         .map(|i| t.has_next_action[i] || t.terminated[i])
         .collect();
