@@ -1066,3 +1066,82 @@ fn a_refused_run_leaves_no_empty_folder_behind() {
     ]);
     assert!(kept.is_dir(), "a folder that was there before stays");
 }
+
+/// Lanes: a cell another process holds is put off, a lane goes on with the other shards'
+/// cells after its own, leaves the held one of another shard to its holder, and keeps each
+/// finished cell (then the table) in `--keep-to` as it goes.
+#[test]
+fn lanes_share_out_a_folder_and_keep_cells_as_they_end() {
+    let t = tempfile::tempdir().expect("tmp");
+    let d = t.path();
+    let file = tiny_experiment(d);
+    let (out, kept) = (d.join("out"), d.join("kept"));
+    // Shard 1's first cell is held by "another process" (a lock of this one).
+    let cells: Vec<(usize, String)> = lmbope_ok(&["experiment", "cells", s(&file), "--json"])
+        .lines()
+        .map(|l| {
+            let v: serde_json::Value = serde_json::from_str(l).expect("json line");
+            (
+                v["index"].as_u64().expect("index") as usize,
+                v["id"].as_str().expect("id").to_string(),
+            )
+        })
+        .collect();
+    let held = cells
+        .iter()
+        .find(|(i, _)| i % 2 == 1)
+        .map(|(_, id)| id.clone())
+        .expect("a cell of shard 1");
+    let lock = lmbope::output_lock::OutputLock::exclusive(
+        &out.join("cells").join(&held),
+        ".lmbope-cell.lock",
+    )
+    .expect("lock");
+    let o = crate::util::lmbope(&[
+        "experiment",
+        "run",
+        s(&file),
+        "--out",
+        s(&out),
+        "--no-record",
+        "--shard",
+        "0/2",
+        "--then-others",
+        "--keep-to",
+        s(&kept),
+    ]);
+    let log = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{log}");
+    assert!(
+        log.contains(&format!("{held}: being run by pid")) && log.contains("on with the others"),
+        "{log}"
+    );
+    let done = results(&out);
+    assert_eq!(done.len(), cells.len() - 1, "every cell but the held one");
+    assert!(done.iter().all(|(id, _)| id != &held));
+    assert_eq!(results(&kept), done, "each kept as it ended");
+    let report = std::fs::read_to_string(kept.join("report.md")).expect("the kept table");
+    assert!(report.contains("mbop"), "{report}");
+    let compact = std::fs::read_to_string(kept.join("cells").join(&done[0].0).join("result.json"))
+        .expect("kept result");
+    assert_eq!(compact.lines().count(), 1, "kept compact");
+    // Its holder gone, the other lane runs it.
+    drop(lock);
+    lmbope_ok(&[
+        "experiment",
+        "run",
+        s(&file),
+        "--out",
+        s(&out),
+        "--no-record",
+        "--shard",
+        "1/2",
+        "--then-others",
+        "--keep-to",
+        s(&kept),
+    ]);
+    assert_eq!(results(&out).len(), cells.len());
+    assert_eq!(results(&kept).len(), cells.len());
+    let err = crate::util::lmbope_err(&["experiment", "run", s(&file), "--then-others"]);
+    assert!(err.contains("--shard"), "{err}");
+}

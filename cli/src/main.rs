@@ -34,6 +34,12 @@ enum Command {
     /// Model quality on held-out episodes: H-step compounding error, reward error, ensemble
     /// disagreement, for the dynamics models of one or more runs.
     ModelReport(commands::model_report::ModelReportArgs),
+    /// Trained runs evaluated again at other planning settings (no retraining), with each
+    /// run's score, ESS / N and p_t per setting and their spread over the runs.
+    Sweep(commands::sweep::SweepArgs),
+    /// Which trained part makes a score: two runs each given the other's component file (bc,
+    /// q_b, latent, ...), both evaluated.
+    SwapComponent(commands::swap::SwapArgs),
     /// The model part of the presets' contest: latent-model candidates trained on tuning
     /// datasets and chosen by held-out model error against the observation ensemble.
     ModelContest(commands::model_contest::ModelContestArgs),
@@ -62,6 +68,8 @@ fn main() {
         Command::Train(a) => commands::train::run(a),
         Command::Eval(a) => commands::eval::run(a),
         Command::ModelReport(a) => commands::model_report::run(a),
+        Command::Sweep(a) => commands::sweep::run(a),
+        Command::SwapComponent(a) => commands::swap::run(a),
         Command::ModelContest(a) => commands::model_contest::run(a),
         Command::Experiment(c) => commands::experiment::run(c),
         Command::Results(a) => commands::results::run(a),

@@ -76,8 +76,7 @@ impl LoadedRun {
         let mut extrinsic = Vec::new();
         for k in 0..m.extrinsic.len() {
             let p = dir.join(format!("extrinsic_{k}.safetensors"));
-            // The loader's messages name the file.
-            extrinsic.push(ExtrinsicPolicy::load(&p).map_err(RunError::Named)?);
+            extrinsic.push(ExtrinsicPolicy::load(&p)?);
         }
         let spec_bounds = (vec![-1.0f32; m.act_dim], vec![1.0f32; m.act_dim]);
         let (low, high) = match crate::task::spec(&m.task) {
@@ -129,7 +128,7 @@ impl LoadedRun {
                                         .join(format!("extrinsic_{k}.safetensors"))
                                         .display()
                                         .to_string(),
-                                    detail: d,
+                                    detail: d.to_string(),
                                 }
                             })?;
                         arms.push(Box::new(arm));

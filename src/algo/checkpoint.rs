@@ -22,7 +22,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{Algo, TrainConfig};
 use crate::dataset::ColumnStats;
-use crate::nn::{DenseMlp, NamedTensor, TensorFile};
+use crate::nn::{DenseMlp, LayoutError, NamedTensor, TensorFile};
 
 /// Version of the run layout; bumped when files change meaning.
 pub const RUN_FORMAT: u32 = 1;
@@ -146,32 +146,32 @@ pub fn checksum(tensors: &[NamedTensor]) -> String {
 pub fn verify_tensors(
     tensors: &[NamedTensor],
     metadata: &HashMap<String, String>,
-) -> Result<(), String> {
+) -> Result<(), LayoutError> {
     for t in tensors {
         let n: usize = t.shape.iter().product();
         if n != t.data.len() {
-            return Err(format!(
-                "tensor '{}' holds {} values, its shape {:?} says {n}",
-                t.name,
-                t.data.len(),
-                t.shape
-            ));
+            return Err(LayoutError::Length {
+                tensor: t.name.clone(),
+                len: t.data.len(),
+                shape: t.shape.clone(),
+                expected: n,
+            });
         }
         if let Some(i) = t.data.iter().position(|v| !v.is_finite()) {
-            return Err(format!(
-                "tensor '{}' holds a non-finite value ({}) at index {i}: the training that \
-                 wrote it diverged or the file is damaged",
-                t.name, t.data[i]
-            ));
+            return Err(LayoutError::NonFinite {
+                tensor: t.name.clone(),
+                value: t.data[i],
+                index: i,
+            });
         }
     }
     if let Some(want) = metadata.get("checksum") {
         let got = checksum(tensors);
         if &got != want {
-            return Err(format!(
+            return Err(LayoutError::Checksum(format!(
                 "checksum {got} of the tensors differs from the {want} written with them: the \
                  file was altered or damaged"
-            ));
+            )));
         }
     }
     Ok(())
@@ -184,13 +184,13 @@ pub fn verify_tensors(
 pub fn verify_stored(
     tensors: &[NamedTensor],
     metadata: &HashMap<String, String>,
-) -> Result<(), String> {
+) -> Result<(), LayoutError> {
     if !metadata.contains_key("checksum") {
-        return Err(
-            "no checksum in its metadata (every stage file this library writes has \
-                    one): it was not written by lmbope or was edited"
+        return Err(LayoutError::Checksum(
+            "no checksum in its metadata (every stage file this library writes has one): it \
+             was not written by lmbope or was edited"
                 .into(),
-        );
+        ));
     }
     verify_tensors(tensors, metadata)
 }
@@ -314,7 +314,7 @@ impl Component {
     pub fn net(&self, file: &Path, prefix: &str) -> Result<DenseMlp, RunError> {
         DenseMlp::from_named(prefix, &self.tensors).map_err(|d| RunError::Mismatch {
             file: file.display().to_string(),
-            detail: d,
+            detail: d.to_string(),
         })
     }
 
@@ -365,9 +365,9 @@ impl Component {
                 });
             }
         }
-        verify_stored(&f.tensors, &f.metadata).map_err(|detail| RunError::Mismatch {
+        verify_stored(&f.tensors, &f.metadata).map_err(|e| RunError::Mismatch {
             file: p.display().to_string(),
-            detail,
+            detail: e.to_string(),
         })?;
         Ok(Self { tensors: f.tensors })
     }

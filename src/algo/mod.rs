@@ -20,6 +20,7 @@
 
 pub mod agent;
 pub mod checkpoint;
+pub mod component_swap;
 pub mod reference;
 pub mod train;
 
@@ -434,6 +435,12 @@ impl TrainConfig {
         let over: toml::Table = text
             .parse()
             .map_err(|e| format!("{what}: not valid TOML: {e}"))?;
+        Self::from_table(algo, over, what)
+    }
+
+    /// [`Self::from_toml`] from keys already parsed (an experiment's layers merged): laid over
+    /// `algo`'s preset, resolved and checked, with no text in between.
+    pub fn from_table(algo: Algo, over: toml::Table, what: &str) -> Result<Self, String> {
         let mut base = toml::Table::try_from(Self::preset(algo))
             .map_err(|e| format!("preset of {algo}: {e}"))?;
         merge(&mut base, over);
@@ -524,6 +531,15 @@ impl TrainConfig {
         self.latent.split_seed = self.stage_split_override(SplitStage::Model);
         self.planner.seed = self.seed;
     }
+}
+
+/// `layers` laid over each other in order (see [`merge`]).
+pub fn merged(layers: &[&toml::Table]) -> toml::Table {
+    let mut out = toml::Table::new();
+    for l in layers {
+        merge(&mut out, (*l).clone());
+    }
+    out
 }
 
 /// Lays `over` on `base`, tables merged key by key (config files over presets, experiment

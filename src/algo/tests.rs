@@ -1103,3 +1103,138 @@ fn a_stage_that_ends_at_its_budget_is_flagged_in_events_and_run_json() {
         stored.stages
     );
 }
+
+/// `sweep`: every (run, setting) is evaluated into RUN/sweep/<setting>/, setting by setting;
+/// a second sweep keeps what is finished, and a changed episode count evaluates again.
+#[test]
+fn a_sweep_evaluates_each_setting_once_and_resumes() {
+    use crate::eval::sweep::{SweepEval, SweepEvent, SweepSetting, run_sweep};
+    let ds = hopper_random(4, 30);
+    let root = tempfile::tempdir().expect("tmp");
+    let run = root.path().join("r");
+    train_run(&input(&ds, Algo::LMbop), &run, &mut |_| {}).expect("trains");
+    let settings = vec![
+        SweepSetting::default_setting(),
+        SweepSetting::parse("kappa=1,k_q=1").expect("setting"),
+    ];
+    let eval = SweepEval {
+        episodes: 1,
+        threads: 1,
+        seed: 1000,
+        max_steps: Some(5),
+        memory_limit_mb: crate::planner::DEFAULT_MEMORY_LIMIT_MB,
+    };
+    let sweep = |eval: &SweepEval| {
+        let mut log = Vec::new();
+        let t = run_sweep(
+            std::slice::from_ref(&run),
+            &settings,
+            eval,
+            &NoObserver,
+            &mut |e| {
+                if let SweepEvent::Row { setting, kept, .. } = e {
+                    log.push((setting.to_string(), kept));
+                }
+            },
+        )
+        .expect("sweeps");
+        (t, log)
+    };
+    let (table, log) = sweep(&eval);
+    assert_eq!(
+        log,
+        [
+            ("default".to_string(), false),
+            ("kappa_1_kq_1".to_string(), false)
+        ]
+    );
+    let stored: crate::eval::trained::EvalSummary = serde_json::from_str(
+        &std::fs::read_to_string(run.join("sweep/kappa_1_kq_1/eval.json")).expect("eval.json"),
+    )
+    .expect("summary");
+    let s = stored.settings;
+    assert_eq!(s.planner.as_ref().map(|p| p.kappa), Some(1.0));
+    assert_eq!(s.arms.as_ref().map(|a| a.k_q), Some(1));
+    assert_eq!(table.settings["kappa_1_kq_1"][&table.runs[0]].episodes, 1);
+    let (again, log) = sweep(&eval);
+    assert!(log.iter().all(|(_, kept)| *kept), "{log:?}");
+    assert_eq!(again, table);
+    let (_, log) = sweep(&SweepEval {
+        episodes: 2,
+        ..eval.clone()
+    });
+    assert!(log.iter().all(|(_, kept)| !*kept), "{log:?}");
+    // Out of range before anything runs; a BC run plans nothing.
+    let e = run_sweep(
+        std::slice::from_ref(&run),
+        &[SweepSetting::parse("beta=2").expect("parses")],
+        &eval,
+        &NoObserver,
+        &mut |_| {},
+    )
+    .expect_err("beta 2")
+    .to_string();
+    assert!(e.contains("beta_2") && e.contains("planner.beta"), "{e}");
+    let bc = root.path().join("bc");
+    train_run(&input(&ds, Algo::Bc), &bc, &mut |_| {}).expect("trains");
+    let e = run_sweep(&[bc], &settings, &eval, &NoObserver, &mut |_| {})
+        .expect_err("bc")
+        .to_string();
+    assert!(e.contains("plans nothing"), "{e}");
+}
+
+/// `swap-component`: each copy carries the other run's file of the component and loads; runs
+/// of other algorithms, latent runs of two latent models, and a component a run lacks, are
+/// refused.
+#[test]
+fn a_component_swap_gives_each_run_the_others_file() {
+    use super::component_swap::swap_component;
+    let ds = hopper_random(4, 30);
+    let root = tempfile::tempdir().expect("tmp");
+    let (a, b) = (root.path().join("a"), root.path().join("b"));
+    let mut inp = input(&ds, Algo::Mbop);
+    train_run(&inp, &a, &mut |_| {}).expect("a");
+    inp.config.seed = 1;
+    train_run(&inp, &b, &mut |_| {}).expect("b");
+    let out = root.path().join("swap");
+    let paths = swap_component(&a, &b, "bc", &out).expect("swaps");
+    let bytes = |p: std::path::PathBuf| std::fs::read(p).expect("read");
+    assert_eq!(
+        bytes(component_path(&paths.a_with_b, "bc")),
+        bytes(component_path(&b, "bc"))
+    );
+    assert_eq!(
+        bytes(component_path(&paths.b_with_a, "dynamics")),
+        bytes(component_path(&b, "dynamics"))
+    );
+    assert_ne!(
+        bytes(component_path(&a, "bc")),
+        bytes(component_path(&b, "bc"))
+    );
+    LoadedRun::load(&paths.a_with_b).expect("the swapped run loads");
+    assert!(!crate::atomic_file::temp_sibling(&paths.a_with_b).exists());
+    // Latent runs of two latent models: their BCs read other coordinates.
+    let (la, lb) = (root.path().join("la"), root.path().join("lb"));
+    let mut inp = input(&ds, Algo::LMbop);
+    train_run(&inp, &la, &mut |_| {}).expect("la");
+    inp.config.seed = 1;
+    train_run(&inp, &lb, &mut |_| {}).expect("lb");
+    let e = swap_component(&la, &lb, "bc", &root.path().join("l"))
+        .expect_err("two latent models")
+        .to_string();
+    assert!(
+        e.contains("latent.safetensors") && e.contains("one latent model"),
+        "{e}"
+    );
+    let e = swap_component(&a, &la, "bc", &root.path().join("x"))
+        .expect_err("other algorithm")
+        .to_string();
+    assert!(e.contains("one algorithm and task"), "{e}");
+    let e = swap_component(&a, &b, "nothing", &root.path().join("y"))
+        .expect_err("no such component")
+        .to_string();
+    assert!(
+        e.contains("nothing.safetensors") && e.contains("missing"),
+        "{e}"
+    );
+}

@@ -459,69 +459,112 @@ pub fn train_run(
     dir: &Path,
     on_event: &mut dyn FnMut(TrainEvent<'_>),
 ) -> Result<RunManifest, RunError> {
-    let mut manifest = manifest_of(input);
     // Nothing invalid may reach run.json: a NaN would be written as null and make the run
     // unreadable.
+    let manifest = manifest_of(input);
     validate(input).map_err(RunError::Named)?;
-    if RunManifest::path(dir).exists() {
-        let mut old = RunManifest::read(dir)?;
-        // A run made before manifests recorded the dataset's reference returns is the same run;
-        // it records them now, for its evaluations.
-        let unrecorded = old.dataset_reference.is_none() && manifest.dataset_reference.is_some();
-        if unrecorded {
-            old.dataset_reference
-                .clone_from(&manifest.dataset_reference);
-        }
-        // The sections the algorithm never reads may differ (a run kept across a change of
-        // the latent default is still the same MBOP run).
-        // How stages ended is recorded again as they end, so it is not part of the identity.
-        let read = |m: &RunManifest| RunManifest {
-            config: m.config.as_read_by(m.algo),
-            stages: Default::default(),
-            ..m.clone()
-        };
-        let (old_read, now_read) = (read(&old), read(&manifest));
-        if old_read != now_read {
-            let differ = crate::diff::differing_keys(&old_read, &now_read);
-            return Err(RunError::Mismatch {
-                file: RunManifest::path(dir).display().to_string(),
-                detail: format!(
-                    "the directory holds another run ({} on {}); these keys differ (the \
-                     directory's, then this run's): {}; choose another --out or delete it",
-                    old.algo,
-                    old.dataset,
-                    differ.join("; ")
-                ),
-            });
-        }
-        if unrecorded {
-            manifest.write(dir)?;
-        }
-    } else {
+    let mut manifest = open_run_dir(manifest, dir)?;
+    copy_extrinsic(input, dir)?;
+    let t = input.dataset.transitions();
+    let stats = input.dataset.stats();
+    let mut stages = Stages {
+        dir,
+        manifest: &manifest,
+        cfg: &input.config,
+        cache: input.cache.as_deref(),
+        keys: stage_keys(input, &t),
+        stops: Default::default(),
+    };
+    let latent = train_model(input, &t, &stats, &mut stages, on_event)?;
+    let inputs = StageInputs::new(latent.as_ref(), &t, &stats, dir)?;
+    train_bc(input, &t, &inputs, &mut stages, on_event)?;
+    let cfg = &input.config;
+    let rewards: Vec<f32> = match cfg.relabel {
+        Some(o) => o
+            .relabel(&t.rewards, &t.next_obs, t.obs_dim)
+            .into_iter()
+            .map(|r| r as f32)
+            .collect(),
+        None => t.rewards.clone(),
+    };
+    if input.algo.truncated_value(cfg) {
+        train_value(cfg, &t, &inputs, &rewards, &mut stages, on_event)?;
+    }
+    train_critics(input, &t, &inputs, &rewards, &mut stages, on_event)?;
+    let stops = stages.stops;
+    manifest.stages = stops;
+    manifest.write(dir)?;
+    Ok(manifest)
+}
+
+/// `manifest`'s run in `dir`: a new directory gets it written; one that holds a run must hold
+/// this one (the keys its algorithm reads the same), and keeps it.
+fn open_run_dir(manifest: RunManifest, dir: &Path) -> Result<RunManifest, RunError> {
+    if !RunManifest::path(dir).exists() {
         std::fs::create_dir_all(dir).map_err(|e| RunError::Io {
             file: dir.display().to_string(),
             detail: e.to_string(),
         })?;
         manifest.write(dir)?;
+        return Ok(manifest);
     }
-    let cfg = &input.config;
-    let ds = input.dataset;
-    let dev = Default::default();
-    let t = ds.transitions();
-    let stats = ds.stats();
-    let (d, a) = (t.obs_dim, t.act_dim);
+    let mut old = RunManifest::read(dir)?;
+    // A run made before manifests recorded the dataset's reference returns is the same run;
+    // it records them now, for its evaluations.
+    let unrecorded = old.dataset_reference.is_none() && manifest.dataset_reference.is_some();
+    if unrecorded {
+        old.dataset_reference
+            .clone_from(&manifest.dataset_reference);
+    }
+    // The sections the algorithm never reads may differ (a run kept across a change of the
+    // latent default is still the same MBOP run). How stages ended is recorded again as they
+    // end, so it is not part of the identity.
+    let read = |m: &RunManifest| RunManifest {
+        config: m.config.as_read_by(m.algo),
+        stages: Default::default(),
+        ..m.clone()
+    };
+    let (old_read, now_read) = (read(&old), read(&manifest));
+    if old_read != now_read {
+        let differ = crate::diff::differing_keys(&old_read, &now_read);
+        return Err(RunError::Mismatch {
+            file: RunManifest::path(dir).display().to_string(),
+            detail: format!(
+                "the directory holds another run ({} on {}); these keys differ (the \
+                 directory's, then this run's): {}; choose another --out or delete it",
+                old.algo,
+                old.dataset,
+                differ.join("; ")
+            ),
+        });
+    }
+    if unrecorded {
+        manifest.write(dir)?;
+    }
+    Ok(manifest)
+}
+
+/// Copies the extrinsic actors into the run (`extrinsic_<k>.safetensors`); a copy that no
+/// longer reads back as the given actor is written again.
+fn copy_extrinsic(input: &TrainInput<'_>, dir: &Path) -> Result<(), RunError> {
     for (k, (_, actor)) in input.extrinsic.iter().enumerate() {
         let p = dir.join(format!("extrinsic_{k}.safetensors"));
-        // A copy that no longer reads back as the given actor is written again.
         let intact =
             ExtrinsicPolicy::load(&p).is_ok_and(|c| c.fingerprint() == actor.fingerprint());
         if !intact {
-            // The writer's messages name the file.
-            actor.save(&p).map_err(RunError::Named)?;
+            actor.save(&p)?;
         }
     }
-    // Cache keys: the data's fingerprint, then per stage its config and upstream keys.
-    let data_key = data_fingerprint(&t);
+    Ok(())
+}
+
+/// Each stage's cache key: the data's fingerprint, then the stage's config and upstream keys.
+fn stage_keys(
+    input: &TrainInput<'_>,
+    t: &Transitions,
+) -> std::collections::HashMap<String, String> {
+    let cfg = &input.config;
+    let data_key = data_fingerprint(t);
     let critic_seed = seed_key(cfg, SplitStage::Critics);
     let relabel = format!("{:?}", cfg.relabel);
     let model_key = if input.algo.latent() {
@@ -537,84 +580,108 @@ pub fn train_run(
         key_of(&[&data_key, "observations"])
     };
     let uses_prev = input.algo.bc_reads_previous_action(cfg);
-    let keys: std::collections::HashMap<String, String> = {
-        let mut k = std::collections::HashMap::new();
-        k.insert("latent".to_string(), model_key.clone());
-        k.insert("dynamics".to_string(), model_key.clone());
+    let critic = |stage: &str, section: String| {
+        key_of(&[
+            &data_key,
+            stage,
+            &section,
+            &relabel,
+            &critic_seed,
+            &model_key,
+        ])
+    };
+    let mut k = std::collections::HashMap::new();
+    k.insert("latent".to_string(), model_key.clone());
+    k.insert("dynamics".to_string(), model_key.clone());
+    k.insert(
+        "bc".to_string(),
+        bc_key(&data_key, cfg, &model_key, uses_prev),
+    );
+    k.insert("value".to_string(), critic("value", json(&cfg.value)));
+    k.insert("q_b".to_string(), critic("q_b", json(&cfg.fqe)));
+    for (i, (_, actor)) in input.extrinsic.iter().enumerate() {
+        let actor_key = format!("{:016x}", fnv1a(&actor.fingerprint()));
         k.insert(
-            "bc".to_string(),
-            bc_key(&data_key, cfg, &model_key, uses_prev),
-        );
-        k.insert(
-            "value".to_string(),
+            format!("q_c_{i}"),
             key_of(&[
                 &data_key,
-                "value",
-                &json(&cfg.value),
-                &relabel,
-                &critic_seed,
-                &model_key,
-            ]),
-        );
-        k.insert(
-            "q_b".to_string(),
-            key_of(&[
-                &data_key,
-                "q_b",
+                "q_c",
                 &json(&cfg.fqe),
                 &relabel,
                 &critic_seed,
                 &model_key,
+                &actor_key,
             ]),
         );
-        for (i, (_, actor)) in input.extrinsic.iter().enumerate() {
-            let actor_key = format!("{:016x}", fnv1a(&actor.fingerprint()));
-            k.insert(
-                format!("q_c_{i}"),
-                key_of(&[
-                    &data_key,
-                    "q_c",
-                    &json(&cfg.fqe),
-                    &relabel,
-                    &critic_seed,
-                    &model_key,
-                    &actor_key,
-                ]),
-            );
-        }
-        k
-    };
-    // How each stage ended, from its stored curve (trained now, cached or found finished).
-    let mut stops = std::collections::BTreeMap::new();
-    let mut stage = |name: &str,
-                     epochs: usize,
-                     on_event: &mut dyn FnMut(TrainEvent<'_>),
-                     work: &mut StageWork<'_>| {
-        let slot = input.cache.as_ref().map(|c| CacheSlot {
-            dir: c.clone(),
-            key: format!("{name}-{}", keys.get(name).cloned().unwrap_or_default()),
+    }
+    k
+}
+
+/// The run's stages as they run: each found finished, taken from the cache or trained, and
+/// how each ended (from its stored curve).
+struct Stages<'a> {
+    dir: &'a Path,
+    manifest: &'a RunManifest,
+    cfg: &'a TrainConfig,
+    cache: Option<&'a Path>,
+    keys: std::collections::HashMap<String, String>,
+    stops: std::collections::BTreeMap<String, StageStop>,
+}
+
+impl Stages<'_> {
+    /// Runs stage `name` (see [`run_stage`]) and records how it ended; true when its file is
+    /// new.
+    fn run(
+        &mut self,
+        name: &str,
+        epochs: usize,
+        on_event: &mut dyn FnMut(TrainEvent<'_>),
+        work: &mut StageWork<'_>,
+    ) -> Result<bool, RunError> {
+        let slot = self.cache.map(|c| CacheSlot {
+            dir: c.to_path_buf(),
+            key: format!(
+                "{name}-{}",
+                self.keys.get(name).cloned().unwrap_or_default()
+            ),
         });
-        let new = run_stage(dir, &manifest, name, epochs, slot, on_event, work)?;
-        if let Some(stop) = stage_stop(dir, cfg, name)? {
+        let new = run_stage(self.dir, self.manifest, name, epochs, slot, on_event, work)?;
+        if let Some(stop) = stage_stop(self.dir, self.cfg, name)? {
             on_event(TrainEvent::Stopped {
                 stage: name,
                 stop: &stop,
             });
-            stops.insert(name.to_string(), stop);
+            self.stops.insert(name.to_string(), stop);
         }
-        Ok::<bool, RunError>(new)
-    };
-    let err = |name: &str| {
-        let file = component_path(dir, name).display().to_string();
-        move |detail: String| RunError::Mismatch { file, detail }
-    };
+        Ok(new)
+    }
+}
 
-    // The model stage. Every later stage reads its states: when it is new (trained again
-    // after a damaged file, say), what was trained on the old one goes.
+/// A stage's output that does not fit, as an error naming its component file.
+fn mismatch<E: std::fmt::Display>(dir: &Path, name: &str) -> impl Fn(E) -> RunError {
+    let file = component_path(dir, name).display().to_string();
+    move |e: E| RunError::Mismatch {
+        file: file.clone(),
+        detail: e.to_string(),
+    }
+}
+
+/// The model stage: the latent model (returned, every later stage reads its states) or the
+/// observation ensemble. When it is new (trained again after a damaged file, say), what was
+/// trained on the old one goes.
+fn train_model(
+    input: &TrainInput<'_>,
+    t: &Transitions,
+    stats: &crate::dataset::DatasetStats,
+    stages: &mut Stages<'_>,
+    on_event: &mut dyn FnMut(TrainEvent<'_>),
+) -> Result<Option<LatentModel>, RunError> {
+    let (cfg, dir, ds) = (&input.config, stages.dir, input.dataset);
+    let dev = Default::default();
     let mut latent: Option<LatentModel> = None;
     let mut model_is_new = false;
     if input.algo.latent() {
-        model_is_new = stage("latent", cfg.latent.max_epochs, on_event, &mut |tick| {
+        model_is_new = stages.run("latent", cfg.latent.max_epochs, on_event, &mut |tick| {
             let tl = train_latent::<TrainBackend>(ds, &cfg.latent, &dev, &mut |e, tr, va| {
                 tick(EpochLoss {
                     epoch: e,
@@ -622,7 +689,9 @@ pub fn train_run(
                     validation: va.total,
                 })
             });
-            let m = tl.to_planner_model(false).map_err(err("latent"))?;
+            let m = tl
+                .to_planner_model(false)
+                .map_err(mismatch(dir, "latent"))?;
             let curve = tl
                 .curve
                 .iter()
@@ -636,19 +705,19 @@ pub fn train_run(
         })?;
         let file = component_path(dir, "latent");
         latent = Some(latent_from(
-            &Component::read(dir, "latent", &manifest)?,
+            &Component::read(dir, "latent", stages.manifest)?,
             &file,
         )?);
     }
     if input.algo.observation_model() {
-        model_is_new = stage(
+        model_is_new = stages.run(
             "dynamics",
             cfg.ensemble.fit.max_epochs * cfg.ensemble.heads.max(1),
             on_event,
             &mut |tick| {
                 let mut curve = Vec::new();
                 let (m, curves) = train_ensemble::<TrainBackend>(
-                    &t,
+                    t,
                     &stats.observations,
                     &cfg.ensemble,
                     cfg.seed,
@@ -656,7 +725,7 @@ pub fn train_run(
                     &dev,
                     &mut |_, e| tick(*e),
                 )
-                .map_err(err("dynamics"))?;
+                .map_err(mismatch(dir, "dynamics"))?;
                 for c in curves {
                     curve.extend(c);
                 }
@@ -664,9 +733,8 @@ pub fn train_run(
             },
         )?;
         let file = component_path(dir, "dynamics");
-        ensemble_from(&Component::read(dir, "dynamics", &manifest)?, &file)?;
+        ensemble_from(&Component::read(dir, "dynamics", stages.manifest)?, &file)?;
     }
-
     if model_is_new {
         let later = ["bc".to_string(), "value".into(), "q_b".into()]
             .into_iter()
@@ -681,38 +749,74 @@ pub fn train_run(
             }
         }
     }
+    Ok(latent)
+}
 
-    // What the BC policy and the critics read: latent states, or standardised observations
-    // whose standardisation is folded into the exported first layer.
-    let (x, next_x, x_dim) = match &latent {
-        Some(m) => (
-            m.encode_batch(&t.obs, t.len())
-                .map_err(|e| err("latent")(e.to_string()))?,
-            m.encode_batch(&t.next_obs, t.len())
-                .map_err(|e| err("latent")(e.to_string()))?,
-            crate::planner::DynamicsModel::state_dim(m),
-        ),
-        None => (
-            standardized(&stats.observations, &t.obs),
-            standardized(&stats.observations, &t.next_obs),
-            d,
-        ),
-    };
-    let fold = |net: &mut DenseMlp| {
-        if latent.is_none() {
-            net.fold_input_standardization(0, &stats.observations.mean, &stats.observations.std);
+/// What the BC policy and the critics read: latent states, or standardised observations whose
+/// standardisation is folded into each exported first layer.
+struct StageInputs<'a> {
+    x: Vec<f32>,
+    next_x: Vec<f32>,
+    x_dim: usize,
+    /// The observations' statistics to fold into first layers (None with a latent).
+    fold: Option<&'a ColumnStats>,
+}
+
+impl<'a> StageInputs<'a> {
+    fn new(
+        latent: Option<&LatentModel>,
+        t: &Transitions,
+        stats: &'a crate::dataset::DatasetStats,
+        dir: &Path,
+    ) -> Result<Self, RunError> {
+        Ok(match latent {
+            Some(m) => {
+                let err = mismatch(dir, "latent");
+                Self {
+                    x: m.encode_batch(&t.obs, t.len()).map_err(&err)?,
+                    next_x: m.encode_batch(&t.next_obs, t.len()).map_err(&err)?,
+                    x_dim: crate::planner::DynamicsModel::state_dim(m),
+                    fold: None,
+                }
+            }
+            None => Self {
+                x: standardized(&stats.observations, &t.obs),
+                next_x: standardized(&stats.observations, &t.next_obs),
+                x_dim: t.obs_dim,
+                fold: Some(&stats.observations),
+            },
+        })
+    }
+
+    /// Folds the observations' standardisation into `net`'s first layer, so that the exported
+    /// network reads raw observations.
+    fn fold(&self, net: &mut DenseMlp) {
+        if let Some(s) = self.fold {
+            net.fold_input_standardization(0, &s.mean, &s.std);
         }
-    };
+    }
+}
 
-    // BC: latent variants on z, BC on s, MBOP variants on (s, a_prev); `bc_heads` networks,
-    // head 0 the one-head BC itself, head h stored as `bc_h`.
+/// BC: latent variants on z, BC on s, MBOP variants on (s, a_prev); `bc_heads` networks, head
+/// 0 the one-head BC itself, head h stored as `bc_h`.
+fn train_bc(
+    input: &TrainInput<'_>,
+    t: &Transitions,
+    inputs: &StageInputs<'_>,
+    stages: &mut Stages<'_>,
+    on_event: &mut dyn FnMut(TrainEvent<'_>),
+) -> Result<(), RunError> {
+    let (cfg, dir) = (&input.config, stages.dir);
+    let (x_dim, a) = (inputs.x_dim, t.act_dim);
+    let uses_prev = input.algo.bc_reads_previous_action(cfg);
+    let dev = Default::default();
     let heads = cfg.bc_head_count();
-    stage("bc", cfg.bc.max_epochs * heads, on_event, &mut |tick| {
+    stages.run("bc", cfg.bc.max_epochs * heads, on_event, &mut |tick| {
         // `raw_inputs` (refused with a latent): the observations as they are, nothing folded.
         let raw = cfg.bc.raw_inputs;
-        let base = if raw { &t.obs } else { &x };
+        let base = if raw { &t.obs } else { &inputs.x };
         let (bx, bd) = if uses_prev {
-            (concat(base, x_dim, &previous_actions(&t), a), x_dim + a)
+            (concat(base, x_dim, &previous_actions(t), a), x_dim + a)
         } else {
             (base.clone(), x_dim)
         };
@@ -743,7 +847,8 @@ pub fn train_run(
                 &dev,
                 &mut |e| tick(*e),
             );
-            let mut net = DenseMlp::from_named("bc", &f.net.export("bc")).map_err(err("bc"))?;
+            let mut net =
+                DenseMlp::from_named("bc", &f.net.export("bc")).map_err(mismatch(dir, "bc"))?;
             if let Some(sd) = cfg.bc.fixed_std {
                 net.append_constant_outputs(&vec![sd.ln() as f32; a]);
                 if cfg.bc.squash_mean {
@@ -751,58 +856,74 @@ pub fn train_run(
                 }
             }
             if !raw {
-                fold(&mut net);
+                inputs.fold(&mut net);
             }
             c.push_net(&super::checkpoint::bc_head_prefix(h), &net);
             curve.extend(f.curve);
         }
         Ok((c, curve))
     })?;
+    Ok(())
+}
 
-    let rewards: Vec<f32> = match cfg.relabel {
-        Some(o) => o
-            .relabel(&t.rewards, &t.next_obs, d)
-            .into_iter()
-            .map(|r| r as f32)
-            .collect(),
-        None => t.rewards.clone(),
-    };
+/// MBOP's value: a regression of the truncated return on (x, a).
+fn train_value(
+    cfg: &TrainConfig,
+    t: &Transitions,
+    inputs: &StageInputs<'_>,
+    rewards: &[f32],
+    stages: &mut Stages<'_>,
+    on_event: &mut dyn FnMut(TrainEvent<'_>),
+) -> Result<(), RunError> {
+    let (vc, dir, x_dim, a) = (&cfg.value, stages.dir, inputs.x_dim, t.act_dim);
+    let dev = Default::default();
+    stages.run("value", vc.fit.max_epochs, on_event, &mut |tick| {
+        let g = truncated_returns(t, vc.horizon, vc.gamma, rewards);
+        let scale = crate::model::fqe::q_scale_of(rewards, 0.0) * vc.horizon.max(1) as f64;
+        let y: Vec<f32> = g.iter().map(|&v| (v as f64 / scale) as f32).collect();
+        let vx = concat(&inputs.x, x_dim, &t.actions, a);
+        let data = FitData {
+            x: &vx,
+            y: &y,
+            x_dim: x_dim + a,
+            y_dim: 1,
+            episode: &t.episode,
+            split_seed: cfg.stage_held_out_seed(SplitStage::Critics),
+            bootstrap_seed: None,
+        };
+        let f = fit_mlp::<TrainBackend>(
+            data,
+            FitLoss::Mse,
+            &vc.fit,
+            cfg.seed ^ 0x7a1,
+            &dev,
+            &mut |e| tick(*e),
+        );
+        let mut net =
+            DenseMlp::from_named("q", &f.net.export("q")).map_err(mismatch(dir, "value"))?;
+        net.scale_output(scale as f32);
+        inputs.fold(&mut net);
+        let mut c = Component::default();
+        c.push_net("q", &net);
+        Ok((c, f.curve))
+    })?;
+    Ok(())
+}
 
-    if input.algo.truncated_value(cfg) {
-        let vc = &cfg.value;
-        stage("value", vc.fit.max_epochs, on_event, &mut |tick| {
-            let g = truncated_returns(&t, vc.horizon, vc.gamma, &rewards);
-            let scale = crate::model::fqe::q_scale_of(&rewards, 0.0) * vc.horizon.max(1) as f64;
-            let y: Vec<f32> = g.iter().map(|&v| (v as f64 / scale) as f32).collect();
-            let vx = concat(&x, x_dim, &t.actions, a);
-            let data = FitData {
-                x: &vx,
-                y: &y,
-                x_dim: x_dim + a,
-                y_dim: 1,
-                episode: &t.episode,
-                split_seed: cfg.stage_held_out_seed(SplitStage::Critics),
-                bootstrap_seed: None,
-            };
-            let f = fit_mlp::<TrainBackend>(
-                data,
-                FitLoss::Mse,
-                &vc.fit,
-                cfg.seed ^ 0x7a1,
-                &dev,
-                &mut |e| tick(*e),
-            );
-            let mut net = DenseMlp::from_named("q", &f.net.export("q")).map_err(err("value"))?;
-            net.scale_output(scale as f32);
-            fold(&mut net);
-            let mut c = Component::default();
-            c.push_net("q", &net);
-            Ok((c, f.curve))
-        })?;
-    }
-
+/// The FQE critics: Q_b of the data's own actions (where the algorithm has it), and Q_c of each
+/// extrinsic policy. They differ only in the usable rows, the seed and a'.
+fn train_critics(
+    input: &TrainInput<'_>,
+    t: &Transitions,
+    inputs: &StageInputs<'_>,
+    rewards: &[f32],
+    stages: &mut Stages<'_>,
+    on_event: &mut dyn FnMut(TrainEvent<'_>),
+) -> Result<(), RunError> {
+    let (cfg, dir) = (&input.config, stages.dir);
+    let (d, a) = (t.obs_dim, t.act_dim);
+    let dev = Default::default();
     let fqe_epochs = cfg.fqe.td_steps() / cfg.fqe.log_every.max(1);
-    // One FQE stage: Q_b and each Q_c differ only in the usable rows, the seed and a'.
     let fqe_stage = |name: &str,
                      usable: &[bool],
                      seed: u64,
@@ -810,22 +931,22 @@ pub fn train_run(
                      tick: &mut dyn FnMut(EpochLoss)|
      -> Result<(Component, Vec<EpochLoss>), RunError> {
         let data = FqeData {
-            x: &x,
-            next_x: &next_x,
+            x: &inputs.x,
+            next_x: &inputs.next_x,
             actions: &t.actions,
-            rewards: &rewards,
+            rewards,
             terminated: &t.terminated,
             usable,
             episode: &t.episode,
             split_seed: cfg.stage_held_out_seed(SplitStage::Critics),
-            x_dim,
+            x_dim: inputs.x_dim,
             a_dim: a,
         };
         let f =
             fit_fqe::<TrainBackend>(data, &cfg.fqe, seed, &dev, next_actions, &mut |e| tick(*e))
-                .map_err(|e| err(name)(e.to_string()))?;
-        let mut net = f.to_dense("q").map_err(err(name))?;
-        fold(&mut net);
+                .map_err(mismatch(dir, name))?;
+        let mut net = f.to_dense("q").map_err(mismatch(dir, name))?;
+        inputs.fold(&mut net);
         let mut c = Component::default();
         c.push_net("q", &net);
         Ok((c, f.curve))
@@ -835,7 +956,7 @@ pub fn train_run(
         let usable: Vec<bool> = (0..t.len())
             .map(|i| t.has_next_action[i] || t.terminated[i])
             .collect();
-        stage("q_b", fqe_epochs, on_event, &mut |tick| {
+        stages.run("q_b", fqe_epochs, on_event, &mut |tick| {
             fqe_stage(
                 "q_b",
                 &usable,
@@ -849,10 +970,12 @@ pub fn train_run(
     for (k, (_, actor)) in input.extrinsic.iter().enumerate() {
         let name = format!("q_c_{k}");
         let sac = match actor {
-            ExtrinsicPolicy::Sac(a) => Some(SacArm::from_actor(a, None, 1).map_err(err(&name))?),
+            ExtrinsicPolicy::Sac(s) => {
+                Some(SacArm::from_actor(s, None, 1).map_err(mismatch(dir, &name))?)
+            }
             ExtrinsicPolicy::Mlp(_) => None,
         };
-        stage(&name, fqe_epochs, on_event, &mut |tick| {
+        stages.run(&name, fqe_epochs, on_event, &mut |tick| {
             fqe_stage(
                 &name,
                 &all_rows,
@@ -874,9 +997,7 @@ pub fn train_run(
             )
         })?;
     }
-    manifest.stages = stops;
-    manifest.write(dir)?;
-    Ok(manifest)
+    Ok(())
 }
 
 #[cfg(test)]

@@ -18,13 +18,54 @@ use super::hdf5_io::{
 };
 use super::{Dataset, DatasetError, DatasetMeta, EpisodeData, ReadOptions, task_of_id};
 
+/// `infos/qpos` and `infos/qvel` with their widths.
+type States = (Vec<f64>, usize, Vec<f64>, usize);
+
+/// The columns of a D4RL file, their lengths checked against each other.
+struct FlatColumns {
+    obs: Vec<f32>,
+    obs_dim: usize,
+    act: Vec<f32>,
+    act_dim: usize,
+    rew: Vec<f32>,
+    terminals: Vec<bool>,
+    timeouts: Option<Vec<bool>>,
+    next: Option<Vec<f32>>,
+    /// `infos/qpos` and `infos/qvel` with their widths, where both have a row per step.
+    states: Option<States>,
+    /// Steps.
+    t: usize,
+}
+
 /// Reads a D4RL-layout HDF5 file.
 pub fn read_d4rl(path: &Path, opts: ReadOptions) -> Result<Dataset, DatasetError> {
     let f = open(path)?;
     let file = path.display().to_string();
-    let (obs, t_obs, obs_dim) = read_f32(path, &f, "observations", "(T, obs_dim) float")?;
-    let (act, t_act, act_dim) = read_f32(path, &f, "actions", "(T, act_dim) float")?;
-    let (rew, t_rew, rew_cols) = read_f32(path, &f, "rewards", "(T,) float")?;
+    let cols = read_columns(path, &f)?;
+    let bad_rows = nonfinite_rows(&cols, opts, &file)?;
+    let mut meta = DatasetMeta {
+        sources: vec![file.clone()],
+        env_id: str_attr(&f, "env_id"),
+        quality: str_attr(&f, "quality"),
+        policy: str_attr(&f, "policy"),
+        ..Default::default()
+    };
+    meta.task = meta.env_id.as_deref().and_then(task_of_id);
+    meta.seed = int_attr(&f, "seed");
+    let mut ds = Dataset::new(cols.obs_dim, cols.act_dim, meta);
+    split_episodes(&cols, &bad_rows, &file, &mut ds)?;
+    if ds.num_episodes() == 0 {
+        return Err(DatasetError::Empty(file));
+    }
+    Ok(ds)
+}
+
+/// Reads every column and checks that they have a row per step.
+fn read_columns(path: &Path, f: &hdf5_metno::File) -> Result<FlatColumns, DatasetError> {
+    let file = path.display().to_string();
+    let (obs, t_obs, obs_dim) = read_f32(path, f, "observations", "(T, obs_dim) float")?;
+    let (act, t_act, act_dim) = read_f32(path, f, "actions", "(T, act_dim) float")?;
+    let (rew, t_rew, rew_cols) = read_f32(path, f, "rewards", "(T,) float")?;
     if rew_cols != 1 {
         return Err(DatasetError::Shape {
             what: format!("{file}: key 'rewards'"),
@@ -38,14 +79,14 @@ pub fn read_d4rl(path: &Path, opts: ReadOptions) -> Result<Dataset, DatasetError
             expected: "(T,) bool".into(),
         });
     }
-    let terminals = read_flags(path, &f, "terminals")?;
+    let terminals = read_flags(path, f, "terminals")?;
     let timeouts = if f.link_exists("timeouts") {
-        Some(read_flags(path, &f, "timeouts")?)
+        Some(read_flags(path, f, "timeouts")?)
     } else {
         None
     };
     let next = if f.link_exists("next_observations") {
-        let (v, t, d) = read_f32(path, &f, "next_observations", "(T, obs_dim) float")?;
+        let (v, t, d) = read_f32(path, f, "next_observations", "(T, obs_dim) float")?;
         if d != obs_dim {
             return Err(DatasetError::Shape {
                 what: format!("{file}: key 'next_observations'"),
@@ -79,43 +120,68 @@ pub fn read_d4rl(path: &Path, opts: ReadOptions) -> Result<Dataset, DatasetError
     if t == 0 {
         return Err(DatasetError::Empty(file));
     }
-    let states = if f.link_exists("infos") {
-        let g = f
-            .group("infos")
-            .map_err(|e| hdf5_err(path, format!("group 'infos': {e}")))?;
-        if g.link_exists("qpos") && g.link_exists("qvel") {
-            let (q, qs) = read_f64(path, &g, "qpos")?;
-            let (v, vs) = read_f64(path, &g, "qvel")?;
-            (qs.first() == Some(&t) && vs.first() == Some(&t)).then(|| {
-                (
-                    q,
-                    qs[1..].iter().product::<usize>(),
-                    v,
-                    vs[1..].iter().product::<usize>(),
-                )
-            })
-        } else {
-            None
-        }
-    } else {
-        None
-    };
+    Ok(FlatColumns {
+        obs,
+        obs_dim,
+        act,
+        act_dim,
+        rew,
+        terminals,
+        timeouts,
+        next: next.map(|(v, _)| v),
+        states: read_states(path, f, t)?,
+        t,
+    })
+}
 
-    // Non-finite values: refuse, or note the rows to drop.
-    let mut bad_rows = vec![false; t];
-    let mut checks: Vec<(&str, &[f32], usize)> = vec![
-        ("observations", &obs, obs_dim),
-        ("actions", &act, act_dim),
-        ("rewards", &rew, 1),
-    ];
-    if let Some((v, _)) = &next {
-        checks.push(("next_observations", v, obs_dim));
+/// `infos/qpos` and `infos/qvel` with their widths, where both are there with a row per step.
+fn read_states(
+    path: &Path,
+    f: &hdf5_metno::File,
+    t: usize,
+) -> Result<Option<States>, DatasetError> {
+    if !f.link_exists("infos") {
+        return Ok(None);
     }
-    for (key, values, cols) in checks {
-        if let Some((row, col, value)) = first_nonfinite(values, cols) {
+    let g = f
+        .group("infos")
+        .map_err(|e| hdf5_err(path, format!("group 'infos': {e}")))?;
+    if !(g.link_exists("qpos") && g.link_exists("qvel")) {
+        return Ok(None);
+    }
+    let (q, qs) = read_f64(path, &g, "qpos")?;
+    let (v, vs) = read_f64(path, &g, "qvel")?;
+    Ok((qs.first() == Some(&t) && vs.first() == Some(&t)).then(|| {
+        (
+            q,
+            qs[1..].iter().product::<usize>(),
+            v,
+            vs[1..].iter().product::<usize>(),
+        )
+    }))
+}
+
+/// The rows holding a non-finite value (to drop with their episode), or the first such value
+/// as an error unless `opts.drop_nonfinite`.
+fn nonfinite_rows(
+    cols: &FlatColumns,
+    opts: ReadOptions,
+    file: &str,
+) -> Result<Vec<bool>, DatasetError> {
+    let mut bad_rows = vec![false; cols.t];
+    let mut checks: Vec<(&str, &[f32], usize)> = vec![
+        ("observations", &cols.obs, cols.obs_dim),
+        ("actions", &cols.act, cols.act_dim),
+        ("rewards", &cols.rew, 1),
+    ];
+    if let Some(v) = &cols.next {
+        checks.push(("next_observations", v, cols.obs_dim));
+    }
+    for (key, values, width) in checks {
+        if let Some((row, col, value)) = first_nonfinite(values, width) {
             if !opts.drop_nonfinite {
                 return Err(DatasetError::NonFinite {
-                    file,
+                    file: file.to_string(),
                     key: key.to_string(),
                     row,
                     col,
@@ -124,31 +190,30 @@ pub fn read_d4rl(path: &Path, opts: ReadOptions) -> Result<Dataset, DatasetError
             }
             for (i, v) in values.iter().enumerate() {
                 if !v.is_finite() {
-                    bad_rows[i / cols] = true;
+                    bad_rows[i / width] = true;
                 }
             }
         }
     }
+    Ok(bad_rows)
+}
 
-    let mut meta = DatasetMeta {
-        sources: vec![file.clone()],
-        env_id: str_attr(&f, "env_id"),
-        quality: str_attr(&f, "quality"),
-        policy: str_attr(&f, "policy"),
-        ..Default::default()
-    };
-    meta.task = meta.env_id.as_deref().and_then(task_of_id);
-    meta.seed = int_attr(&f, "seed");
-    let mut ds = Dataset::new(obs_dim, act_dim, meta);
-    let row = |v: &[f32], i: usize, d: usize| v[i * d..(i + 1) * d].to_vec();
+/// Cuts the rows into episodes (see the module docs for the boundaries) and pushes them.
+fn split_episodes(
+    cols: &FlatColumns,
+    bad_rows: &[bool],
+    file: &str,
+    ds: &mut Dataset,
+) -> Result<(), DatasetError> {
+    let (t, obs_dim, obs) = (cols.t, cols.obs_dim, &cols.obs);
     let mut start = 0;
     let mut dropped = 0;
     for i in 0..t {
-        let flag_term = terminals[i];
-        let flag_time = timeouts.as_ref().is_some_and(|to| to[i]);
-        let unmarked = match &next {
+        let flag_term = cols.terminals[i];
+        let flag_time = cols.timeouts.as_ref().is_some_and(|to| to[i]);
+        let unmarked = match &cols.next {
             // Rows with NaN are dropped below, not taken for boundaries.
-            Some((nv, _))
+            Some(nv)
                 if i + 1 < t && !flag_term && !flag_time && !bad_rows[i] && !bad_rows[i + 1] =>
             {
                 nv[i * obs_dim..(i + 1) * obs_dim] != obs[(i + 1) * obs_dim..(i + 2) * obs_dim]
@@ -169,57 +234,66 @@ pub fn read_d4rl(path: &Path, opts: ReadOptions) -> Result<Dataset, DatasetError
             ds.meta.dropped_nonfinite_episodes += 1;
             continue;
         }
-        let mut steps: Vec<usize> = range.collect();
-        let mut ep = EpisodeData::default();
-        match &next {
-            Some((nv, _)) => {
-                for &k in &steps {
-                    ep.observations.extend(row(&obs, k, obs_dim));
-                }
-                ep.observations.extend(row(nv, end, obs_dim));
-            }
-            None => {
-                // The next state of the last step is not in the file: drop that step.
-                for &k in &steps {
-                    ep.observations.extend(row(&obs, k, obs_dim));
-                }
-                steps.pop();
-                dropped += 1;
-                if steps.is_empty() {
-                    continue;
-                }
-            }
+        if cols.next.is_none() {
+            // The next state of the last step is not in the file: that step is dropped.
+            dropped += 1;
         }
-        for &k in &steps {
-            ep.actions.extend(row(&act, k, act_dim));
-            ep.rewards.push(rew[k]);
-            ep.terminations.push(false);
-            ep.truncations.push(false);
+        if let Some(ep) = episode_of(cols, range, flag_term) {
+            ds.push_episode(ep, &format!("{file}: episode ending at row {end}"))?;
         }
-        let n = steps.len();
-        ep.terminations[n - 1] = flag_term;
-        ep.truncations[n - 1] = !flag_term;
-        if let Some((q, nq, v, nv)) = &states {
-            ep.qpos = Some(
-                steps
-                    .iter()
-                    .flat_map(|&k| q[k * nq..(k + 1) * nq].iter().copied())
-                    .collect(),
-            );
-            ep.qvel = Some(
-                steps
-                    .iter()
-                    .flat_map(|&k| v[k * nv..(k + 1) * nv].iter().copied())
-                    .collect(),
-            );
-        }
-        ds.push_episode(ep, &format!("{file}: episode ending at row {end}"))?;
     }
     ds.meta.dropped_last_steps = dropped;
-    if ds.num_episodes() == 0 {
-        return Err(DatasetError::Empty(file));
+    Ok(())
+}
+
+/// The episode of rows `range` (None when nothing is left of it), its last step terminated
+/// when `terminated`, else truncated.
+fn episode_of(
+    cols: &FlatColumns,
+    range: std::ops::RangeInclusive<usize>,
+    terminated: bool,
+) -> Option<EpisodeData> {
+    let (obs_dim, act_dim) = (cols.obs_dim, cols.act_dim);
+    let row = |v: &[f32], i: usize, d: usize| v[i * d..(i + 1) * d].to_vec();
+    let end = *range.end();
+    let mut steps: Vec<usize> = range.collect();
+    let mut ep = EpisodeData::default();
+    for &k in &steps {
+        ep.observations.extend(row(&cols.obs, k, obs_dim));
     }
-    Ok(ds)
+    match &cols.next {
+        Some(nv) => ep.observations.extend(row(nv, end, obs_dim)),
+        None => {
+            steps.pop();
+            if steps.is_empty() {
+                return None;
+            }
+        }
+    }
+    for &k in &steps {
+        ep.actions.extend(row(&cols.act, k, act_dim));
+        ep.rewards.push(cols.rew[k]);
+        ep.terminations.push(false);
+        ep.truncations.push(false);
+    }
+    let n = steps.len();
+    ep.terminations[n - 1] = terminated;
+    ep.truncations[n - 1] = !terminated;
+    if let Some((q, nq, v, nv)) = &cols.states {
+        ep.qpos = Some(
+            steps
+                .iter()
+                .flat_map(|&k| q[k * nq..(k + 1) * nq].iter().copied())
+                .collect(),
+        );
+        ep.qvel = Some(
+            steps
+                .iter()
+                .flat_map(|&k| v[k * nv..(k + 1) * nv].iter().copied())
+                .collect(),
+        );
+    }
+    Some(ep)
 }
 
 /// Writes a dataset in D4RL's flat layout (with `next_observations`, and `infos/qpos`,

@@ -33,75 +33,13 @@ fn locate(path: &Path) -> (PathBuf, PathBuf) {
 /// Reads a Minari dataset.
 pub fn read_minari(path: &Path, opts: ReadOptions) -> Result<Dataset, DatasetError> {
     let (meta_path, main) = locate(path);
-    let metadata: Option<Value> = if meta_path.exists() {
-        let text = std::fs::read_to_string(&meta_path).map_err(|e| DatasetError::Metadata {
-            file: meta_path.display().to_string(),
-            detail: e.to_string(),
-        })?;
-        Some(
-            serde_json::from_str(&text).map_err(|e| DatasetError::Metadata {
-                file: meta_path.display().to_string(),
-                detail: format!("not valid JSON: {e}"),
-            })?,
-        )
-    } else if path.is_dir() {
-        return Err(DatasetError::Metadata {
-            file: meta_path.display().to_string(),
-            detail:
-                "missing: a Minari dataset folder holds data/metadata.json and data/main_data.hdf5"
-                    .into(),
-        });
-    } else {
-        None
-    };
+    let metadata = read_metadata(path, &meta_path)?;
     let f = open(&main)?;
     let file = main.display().to_string();
-    let mut names: Vec<(usize, String)> = f
-        .member_names()
-        .map_err(|e| hdf5_err(&main, e))?
-        .into_iter()
-        .filter_map(|n| {
-            n.strip_prefix("episode_")
-                .and_then(|i| i.parse().ok())
-                .map(|i| (i, n.clone()))
-        })
-        .collect();
-    names.sort();
-    if let Some(total) = metadata.as_ref().and_then(|m| m["total_episodes"].as_u64())
-        && total as usize != names.len()
-    {
-        return Err(DatasetError::Shape {
-            what: file.clone(),
-            detail: format!(
-                "metadata.json says total_episodes = {total}, the file holds {} episode groups",
-                names.len()
-            ),
-        });
-    }
-    if names.is_empty() {
-        return Err(DatasetError::Empty(file));
-    }
-    let mut meta = DatasetMeta {
-        sources: vec![path.display().to_string()],
-        ..Default::default()
-    };
-    if let Some(m) = &metadata {
-        meta.dataset_id = m["dataset_id"].as_str().map(str::to_string);
-        meta.env_id = m["env_spec"]
-            .as_str()
-            .and_then(|s| serde_json::from_str::<Value>(s).ok())
-            .and_then(|spec| spec["id"].as_str().map(str::to_string));
-        meta.policy = m["algorithm_name"].as_str().map(str::to_string);
-        meta.quality = m["lmbope_quality"].as_str().map(str::to_string);
-        meta.task = m["lmbope_task"]
-            .as_str()
-            .map(str::to_string)
-            .or_else(|| meta.env_id.as_deref().and_then(task_of_id))
-            .or_else(|| meta.dataset_id.as_deref().and_then(task_of_id));
-        meta.reference_scores = reference_scores(m, &meta_path)?;
-    }
+    let names = episode_names(&f, &main, metadata.as_ref())?;
+    let mut meta = meta_of(path, &meta_path, metadata.as_ref())?;
     let mut ds: Option<Dataset> = None;
-    for (_, name) in &names {
+    for name in &names {
         let g = f
             .group(name)
             .map_err(|e| hdf5_err(&main, format!("group '{name}': {e}")))?;
@@ -111,35 +49,11 @@ pub fn read_minari(path: &Path, opts: ReadOptions) -> Result<Dataset, DatasetErr
                 detail: "is a group (Dict or Tuple observation space); only Box observations are supported".into(),
             });
         }
-        let (obs, rows, d) = read_f32(&main, &g, "observations", "(N+1, obs_dim) float")?;
-        let (act, arows, a) = read_f32(&main, &g, "actions", "(N, act_dim) float")?;
-        let (rew, n, _) = read_f32(&main, &g, "rewards", "(N,) float")?;
-        for key in ["terminations", "truncations"] {
-            if !g.link_exists(key) {
-                return Err(DatasetError::MissingKey {
-                    file: file.clone(),
-                    key: format!("{name}/{key}"),
-                    expected: "(N,) bool".into(),
-                });
-            }
-        }
-        let term = read_flags(&main, &g, "terminations")?;
-        let trunc = read_flags(&main, &g, "truncations")?;
-        if rows != n + 1 || arows != n || term.len() != n || trunc.len() != n {
-            return Err(DatasetError::Shape {
-                what: format!("{file}: group '{name}'"),
-                detail: format!(
-                    "observations {rows}, actions {arows}, rewards {n}, terminations {}, truncations {} rows: \
-                     expected N+1 observations and N of everything else",
-                    term.len(),
-                    trunc.len()
-                ),
-            });
-        }
+        let (ep, d, a) = read_episode(&main, &g, name)?;
         let nonfinite = [
-            ("observations", &obs, d),
-            ("actions", &act, a),
-            ("rewards", &rew, 1),
+            ("observations", &ep.observations, d),
+            ("actions", &ep.actions, a),
+            ("rewards", &ep.rewards, 1),
         ]
         .into_iter()
         .find_map(|(k, v, c)| first_nonfinite(v, c).map(|x| (k, x)));
@@ -167,14 +81,6 @@ pub fn read_minari(path: &Path, opts: ReadOptions) -> Result<Dataset, DatasetErr
                 ),
             });
         }
-        let ep = EpisodeData {
-            observations: obs,
-            actions: act,
-            rewards: rew,
-            terminations: term,
-            truncations: trunc,
-            ..Default::default()
-        };
         ds.push_episode(ep, &format!("{file}: {name}"))?;
     }
     let mut ds = ds.ok_or(DatasetError::Empty(file))?;
@@ -182,7 +88,137 @@ pub fn read_minari(path: &Path, opts: ReadOptions) -> Result<Dataset, DatasetErr
     Ok(ds)
 }
 
-/// The Minari id of a dataset folder `.../NAMESPACE/NAME-vN`: `NAMESPACE/NAME-vN`.
+/// The dataset's `metadata.json`, if it has one; a folder must.
+fn read_metadata(path: &Path, meta_path: &Path) -> Result<Option<Value>, DatasetError> {
+    Ok(if meta_path.exists() {
+        let text = std::fs::read_to_string(meta_path).map_err(|e| DatasetError::Metadata {
+            file: meta_path.display().to_string(),
+            detail: e.to_string(),
+        })?;
+        Some(
+            serde_json::from_str(&text).map_err(|e| DatasetError::Metadata {
+                file: meta_path.display().to_string(),
+                detail: format!("not valid JSON: {e}"),
+            })?,
+        )
+    } else if path.is_dir() {
+        return Err(DatasetError::Metadata {
+            file: meta_path.display().to_string(),
+            detail:
+                "missing: a Minari dataset folder holds data/metadata.json and data/main_data.hdf5"
+                    .into(),
+        });
+    } else {
+        None
+    })
+}
+
+/// The file's `episode_<i>` groups in episode order, as many as the metadata says.
+fn episode_names(
+    f: &hdf5_metno::File,
+    main: &Path,
+    metadata: Option<&Value>,
+) -> Result<Vec<String>, DatasetError> {
+    let file = main.display().to_string();
+    let mut names: Vec<(usize, String)> = f
+        .member_names()
+        .map_err(|e| hdf5_err(main, e))?
+        .into_iter()
+        .filter_map(|n| {
+            n.strip_prefix("episode_")
+                .and_then(|i| i.parse().ok())
+                .map(|i| (i, n.clone()))
+        })
+        .collect();
+    names.sort();
+    if let Some(total) = metadata.and_then(|m| m["total_episodes"].as_u64())
+        && total as usize != names.len()
+    {
+        return Err(DatasetError::Shape {
+            what: file.clone(),
+            detail: format!(
+                "metadata.json says total_episodes = {total}, the file holds {} episode groups",
+                names.len()
+            ),
+        });
+    }
+    if names.is_empty() {
+        return Err(DatasetError::Empty(file));
+    }
+    Ok(names.into_iter().map(|(_, n)| n).collect())
+}
+
+/// What the metadata says of the dataset (ids, task, policy, reference scores).
+fn meta_of(
+    path: &Path,
+    meta_path: &Path,
+    metadata: Option<&Value>,
+) -> Result<DatasetMeta, DatasetError> {
+    let mut meta = DatasetMeta {
+        sources: vec![path.display().to_string()],
+        ..Default::default()
+    };
+    if let Some(m) = metadata {
+        meta.dataset_id = m["dataset_id"].as_str().map(str::to_string);
+        meta.env_id = m["env_spec"]
+            .as_str()
+            .and_then(|s| serde_json::from_str::<Value>(s).ok())
+            .and_then(|spec| spec["id"].as_str().map(str::to_string));
+        meta.policy = m["algorithm_name"].as_str().map(str::to_string);
+        meta.quality = m["lmbope_quality"].as_str().map(str::to_string);
+        meta.task = m["lmbope_task"]
+            .as_str()
+            .map(str::to_string)
+            .or_else(|| meta.env_id.as_deref().and_then(task_of_id))
+            .or_else(|| meta.dataset_id.as_deref().and_then(task_of_id));
+        meta.reference_scores = reference_scores(m, meta_path)?;
+    }
+    Ok(meta)
+}
+
+/// One episode group's columns, their lengths checked, with its observation and action sizes.
+fn read_episode(
+    main: &Path,
+    g: &hdf5_metno::Group,
+    name: &str,
+) -> Result<(EpisodeData, usize, usize), DatasetError> {
+    let file = main.display().to_string();
+    let (obs, rows, d) = read_f32(main, g, "observations", "(N+1, obs_dim) float")?;
+    let (act, arows, a) = read_f32(main, g, "actions", "(N, act_dim) float")?;
+    let (rew, n, _) = read_f32(main, g, "rewards", "(N,) float")?;
+    for key in ["terminations", "truncations"] {
+        if !g.link_exists(key) {
+            return Err(DatasetError::MissingKey {
+                file: file.clone(),
+                key: format!("{name}/{key}"),
+                expected: "(N,) bool".into(),
+            });
+        }
+    }
+    let term = read_flags(main, g, "terminations")?;
+    let trunc = read_flags(main, g, "truncations")?;
+    if rows != n + 1 || arows != n || term.len() != n || trunc.len() != n {
+        return Err(DatasetError::Shape {
+            what: format!("{file}: group '{name}'"),
+            detail: format!(
+                "observations {rows}, actions {arows}, rewards {n}, terminations {}, truncations {} rows: \
+                     expected N+1 observations and N of everything else",
+                term.len(),
+                trunc.len()
+            ),
+        });
+    }
+    let ep = EpisodeData {
+        observations: obs,
+        actions: act,
+        rewards: rew,
+        terminations: term,
+        truncations: trunc,
+        ..Default::default()
+    };
+    Ok((ep, d, a))
+}
+
 /// The reference scores of a Minari metadata file, when it has them: both numbers, finite,
 /// and `ref_min_score < ref_max_score` (a normalised score divides by their difference).
 fn reference_scores(m: &Value, meta_path: &Path) -> Result<Option<ReferenceScores>, DatasetError> {

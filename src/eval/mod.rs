@@ -5,6 +5,7 @@ use serde::{Deserialize, Serialize};
 pub mod calibration;
 pub mod model_quality;
 pub mod pca;
+pub mod sweep;
 pub mod trained;
 
 use std::path::Path;

@@ -11,7 +11,7 @@ use super::{EpisodeOptions, EpisodeResult, EvalError, StepInfo, run_episode_obse
 use crate::algo::agent::{BcPolicy, LoadedRun, PlanningPolicy};
 use crate::planner::PlannerConfig;
 use crate::planner::StepReport;
-use crate::task::{RewardOverride, TaskError};
+use crate::task::{ReferenceScores, RewardOverride, TaskError};
 use crate::validation::{Checker, InvalidSettings, Validate};
 
 /// How a run is evaluated.
@@ -209,6 +209,21 @@ pub fn eval_task(run_task: &str, reward: Option<RewardOverride>) -> Result<Strin
     }
 }
 
+/// Mean and sample standard deviation (n - 1 in the denominator, so that three seeds do not
+/// understate the spread of training runs); the deviation of one value is 0.
+pub fn mean_sample_std(v: &[f64]) -> (f64, f64) {
+    let n = v.len();
+    if n == 0 {
+        return (0.0, 0.0);
+    }
+    let m = v.iter().sum::<f64>() / n as f64;
+    if n == 1 {
+        return (m, 0.0);
+    }
+    let ss = v.iter().map(|x| (x - m).powi(2)).sum::<f64>();
+    (m, (ss / (n - 1) as f64).sqrt())
+}
+
 /// Mean and population standard deviation.
 pub fn mean_std(v: &[f64]) -> (f64, f64) {
     let n = v.len().max(1) as f64;
@@ -241,6 +256,56 @@ pub fn evaluate_run(
 ) -> Result<EvalSummary, EvalError> {
     let task_name = eval_task(&run.manifest.task, cfg.reward).map_err(TaskError::Model)?;
     let spec = crate::task::spec(&task_name)?;
+    let planner_cfg = cfg
+        .planner
+        .clone()
+        .unwrap_or_else(|| run.manifest.config.planner.clone());
+    check_evaluation(run, cfg, &spec, &task_name, &planner_cfg)?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(cfg.threads.max(1))
+        .build()
+        .map_err(|e| TaskError::Model(e.to_string()))?;
+    let start = Instant::now();
+    // The dataset's reference applies to its own reward, not a relabelled one.
+    let dataset_reference = run
+        .manifest
+        .dataset_reference
+        .as_ref()
+        .filter(|_| cfg.reward.is_none());
+    let reference = spec.score_reference(dataset_reference);
+    let episodes = EpisodeRun {
+        run,
+        cfg,
+        task_name: &task_name,
+        spec: &spec,
+        planner_cfg: &planner_cfg,
+        max_steps: cfg.max_steps.unwrap_or(spec.max_episode_steps),
+        reference,
+        observer,
+    };
+    let results: Vec<Result<PlayedEpisode, EvalError>> = pool.install(|| {
+        (0..cfg.episodes)
+            .into_par_iter()
+            .map(|i| episodes.play(i))
+            .collect()
+    });
+    let played = results.into_iter().collect::<Result<Vec<_>, _>>()?;
+    let other = [dataset_reference, Some(&spec.reference_scores)]
+        .into_iter()
+        .flatten()
+        .find(|r| (r.min, r.max) != (reference.min, reference.max));
+    Ok(episodes.summary(played, other, start.elapsed().as_secs_f64()))
+}
+
+/// Refuses an evaluation that cannot run: a run of other sizes than the task's, settings out
+/// of range, a planner over the memory limit, a log folder that cannot be made.
+fn check_evaluation(
+    run: &LoadedRun,
+    cfg: &EvalConfig,
+    spec: &crate::task::TaskSpec,
+    task_name: &str,
+    planner_cfg: &PlannerConfig,
+) -> Result<(), EvalError> {
     if spec.obs_dim != run.manifest.obs_dim || spec.act_dim != run.manifest.act_dim {
         return Err(TaskError::Model(format!(
             "{}: the run has obs_dim {} / act_dim {}, task '{task_name}' has {} / {}",
@@ -253,12 +318,7 @@ pub fn evaluate_run(
         .into());
     }
     cfg.validate().map_err(EvalError::Settings)?;
-    let planner_cfg = cfg
-        .planner
-        .clone()
-        .unwrap_or_else(|| run.manifest.config.planner.clone());
-    let plans = run.manifest.algo != crate::algo::Algo::Bc;
-    if plans {
+    if run.manifest.algo != crate::algo::Algo::Bc {
         let mut train_cfg = run.manifest.config.clone();
         train_cfg.arms = run.arm_config.clone();
         let sizes = train_cfg.plan_sizes(run.manifest.algo, spec.obs_dim, spec.act_dim);
@@ -272,138 +332,146 @@ pub fn evaluate_run(
             detail: format!("cannot create the episode log folder: {e}"),
         })?;
     }
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(cfg.threads.max(1))
-        .build()
-        .map_err(|e| TaskError::Model(e.to_string()))?;
-    let start = Instant::now();
-    let max_steps = cfg.max_steps.unwrap_or(spec.max_episode_steps);
-    // The dataset's reference applies to its own reward, not a relabelled one.
-    let dataset_reference = run
-        .manifest
-        .dataset_reference
-        .as_ref()
-        .filter(|_| cfg.reward.is_none());
-    let reference = spec.score_reference(dataset_reference);
-    let other = [dataset_reference, Some(&spec.reference_scores)]
-        .into_iter()
-        .flatten()
-        .find(|r| (r.min, r.max) != (reference.min, reference.max));
-    type Episode = (EpisodeResult, (f64, f64, usize));
-    let results: Vec<Result<Episode, EvalError>> = pool.install(|| {
-        (0..cfg.episodes)
-            .into_par_iter()
-            .map(|i| {
-                let seed = cfg.seed.wrapping_add(i as u64);
-                let mut task = crate::task::make(&task_name)?;
-                let (low, high) = (spec.action_low.clone(), spec.action_high.clone());
-                let log = cfg
-                    .log_dir
-                    .as_ref()
-                    .map(|d| d.join(format!("episode_{i:04}.mcap")));
-                let opts = EpisodeOptions {
-                    max_steps,
-                    log: log.as_deref(),
-                    reference: Some(reference),
-                };
-                let plan_reward = cfg.reward.filter(|_| cfg.reward_in_rollouts);
-                // Sums of ESS and p_t over the episode's planning steps, and their count.
-                let mut sums = (0.0f64, 0.0f64, 0usize);
-                let r = match run.planner(&planner_cfg, spec.termination, plan_reward) {
-                    Some(p) => {
-                        let mut policy = PlanningPolicy::new(p, low, high);
-                        run_episode_observed(
-                            &mut task,
-                            &mut policy,
-                            seed,
-                            &opts,
-                            &mut |p: &PlanningPolicy<'_>, s| {
-                                if let Some(r) = &p.last {
-                                    sums.0 += r.effective_sample_size;
-                                    sums.1 += r.p_bc;
-                                    sums.2 += 1;
-                                }
-                                observer.on_step(i, s, p.last.as_ref())
-                            },
-                        )?
-                    }
-                    None => {
-                        let mut policy = BcPolicy {
-                            net: run.bc.clone(),
-                            low,
-                            high,
-                        };
-                        run_episode_observed(
-                            &mut task,
-                            &mut policy,
-                            seed,
-                            &opts,
-                            &mut |_: &BcPolicy, s| observer.on_step(i, s, None),
-                        )?
-                    }
-                };
-                observer.on_episode(i, &r);
-                Ok((r, sums))
-            })
-            .collect()
-    });
-    let (episodes, sums): (Vec<EpisodeResult>, Vec<(f64, f64, usize)>) = results
-        .into_iter()
-        .collect::<Result<Vec<_>, _>>()?
-        .into_iter()
-        .unzip();
-    let planned: usize = sums.iter().map(|s| s.2).sum();
-    let planning = (planned > 0).then(|| {
-        let ess = sums.iter().map(|s| s.0).sum::<f64>() / planned as f64;
-        PlanningStats {
-            mean_effective_sample_size: ess,
-            mean_ess_fraction: ess / planner_cfg.rollouts.max(1) as f64,
-            mean_p_t: sums.iter().map(|s| s.1).sum::<f64>() / planned as f64,
-            settings: planner_cfg.clone(),
-        }
-    });
-    let returns: Vec<f64> = episodes.iter().map(|e| e.episode_return).collect();
-    let scores: Vec<f64> = episodes.iter().map(|e| e.normalized_score).collect();
-    let (mean_return, std_return) = mean_std(&returns);
-    let (mean_normalized_score, std_normalized_score) = mean_std(&scores);
-    let steps: usize = episodes.iter().map(|e| e.steps).sum();
-    let act: f64 = episodes.iter().map(|e| e.act_secs).sum();
-    Ok(EvalSummary {
-        run: run.dir.display().to_string(),
-        algo: run.manifest.algo.name().into(),
-        task: task_name,
-        episodes,
-        mean_return,
-        std_return,
-        mean_normalized_score,
-        std_normalized_score,
-        score_reference: reference.source.clone(),
-        score_range: Some((reference.min, reference.max)),
-        other_normalization: other.map(|r| {
-            let (mean_normalized_score, std_normalized_score) =
-                mean_std(&returns.iter().map(|&g| r.normalize(g)).collect::<Vec<_>>());
-            OtherNormalization {
-                source: r.source.clone(),
-                range: Some((r.min, r.max)),
-                mean_normalized_score,
-                std_normalized_score,
+    Ok(())
+}
+
+/// An episode's result, and the sums of ESS and p_t over its planning steps with their count.
+type PlayedEpisode = (EpisodeResult, (f64, f64, usize));
+
+/// What every episode of one evaluation shares.
+struct EpisodeRun<'a> {
+    run: &'a LoadedRun,
+    cfg: &'a EvalConfig,
+    task_name: &'a str,
+    spec: &'a crate::task::TaskSpec,
+    planner_cfg: &'a PlannerConfig,
+    max_steps: usize,
+    reference: &'a ReferenceScores,
+    observer: &'a dyn EvalObserver,
+}
+
+impl EpisodeRun<'_> {
+    /// Plays episode `i` (seed `cfg.seed + i`) with the run's planner, or its BC policy.
+    fn play(&self, i: usize) -> Result<PlayedEpisode, EvalError> {
+        let (cfg, spec, observer) = (self.cfg, self.spec, self.observer);
+        let seed = cfg.seed.wrapping_add(i as u64);
+        let mut task = crate::task::make(self.task_name)?;
+        let (low, high) = (spec.action_low.clone(), spec.action_high.clone());
+        let log = cfg
+            .log_dir
+            .as_ref()
+            .map(|d| d.join(format!("episode_{i:04}.mcap")));
+        let opts = EpisodeOptions {
+            max_steps: self.max_steps,
+            log: log.as_deref(),
+            reference: Some(self.reference),
+        };
+        let plan_reward = cfg.reward.filter(|_| cfg.reward_in_rollouts);
+        let mut sums = (0.0f64, 0.0f64, 0usize);
+        let r = match self
+            .run
+            .planner(self.planner_cfg, spec.termination, plan_reward)
+        {
+            Some(p) => {
+                let mut policy = PlanningPolicy::new(p, low, high);
+                run_episode_observed(
+                    &mut task,
+                    &mut policy,
+                    seed,
+                    &opts,
+                    &mut |p: &PlanningPolicy<'_>, s| {
+                        if let Some(r) = &p.last {
+                            sums.0 += r.effective_sample_size;
+                            sums.1 += r.p_bc;
+                            sums.2 += 1;
+                        }
+                        observer.on_step(i, s, p.last.as_ref())
+                    },
+                )?
             }
-        }),
-        wall_secs: start.elapsed().as_secs_f64(),
-        planning_ms_per_step: 1e3 * act / steps.max(1) as f64,
-        planning,
-        settings: EvalSettings {
-            episodes: cfg.episodes,
-            threads: cfg.threads,
-            seed: cfg.seed,
-            max_steps,
-            reward: cfg.reward,
-            reward_in_rollouts: cfg.reward_in_rollouts,
-            planner: plans.then(|| planner_cfg.clone()),
-            arms: plans.then(|| run.arm_config.clone()),
-            memory_limit_mb: cfg.memory_limit_mb,
-        },
-    })
+            None => {
+                let mut policy = BcPolicy {
+                    net: self.run.bc.clone(),
+                    low,
+                    high,
+                };
+                run_episode_observed(
+                    &mut task,
+                    &mut policy,
+                    seed,
+                    &opts,
+                    &mut |_: &BcPolicy, s| observer.on_step(i, s, None),
+                )?
+            }
+        };
+        observer.on_episode(i, &r);
+        Ok((r, sums))
+    }
+
+    /// The summary of the played episodes (`other`: a second normalisation to report beside).
+    fn summary(
+        &self,
+        played: Vec<PlayedEpisode>,
+        other: Option<&ReferenceScores>,
+        wall_secs: f64,
+    ) -> EvalSummary {
+        let (run, cfg, planner_cfg) = (self.run, self.cfg, self.planner_cfg);
+        let (episodes, sums): (Vec<EpisodeResult>, Vec<(f64, f64, usize)>) =
+            played.into_iter().unzip();
+        let planned: usize = sums.iter().map(|s| s.2).sum();
+        let planning = (planned > 0).then(|| {
+            let ess = sums.iter().map(|s| s.0).sum::<f64>() / planned as f64;
+            PlanningStats {
+                mean_effective_sample_size: ess,
+                mean_ess_fraction: ess / planner_cfg.rollouts.max(1) as f64,
+                mean_p_t: sums.iter().map(|s| s.1).sum::<f64>() / planned as f64,
+                settings: planner_cfg.clone(),
+            }
+        });
+        let returns: Vec<f64> = episodes.iter().map(|e| e.episode_return).collect();
+        let scores: Vec<f64> = episodes.iter().map(|e| e.normalized_score).collect();
+        let (mean_return, std_return) = mean_std(&returns);
+        let (mean_normalized_score, std_normalized_score) = mean_std(&scores);
+        let steps: usize = episodes.iter().map(|e| e.steps).sum();
+        let act: f64 = episodes.iter().map(|e| e.act_secs).sum();
+        let plans = run.manifest.algo != crate::algo::Algo::Bc;
+        EvalSummary {
+            run: run.dir.display().to_string(),
+            algo: run.manifest.algo.name().into(),
+            task: self.task_name.to_string(),
+            episodes,
+            mean_return,
+            std_return,
+            mean_normalized_score,
+            std_normalized_score,
+            score_reference: self.reference.source.clone(),
+            score_range: Some((self.reference.min, self.reference.max)),
+            other_normalization: other.map(|r| {
+                let (mean_normalized_score, std_normalized_score) =
+                    mean_std(&returns.iter().map(|&g| r.normalize(g)).collect::<Vec<_>>());
+                OtherNormalization {
+                    source: r.source.clone(),
+                    range: Some((r.min, r.max)),
+                    mean_normalized_score,
+                    std_normalized_score,
+                }
+            }),
+            wall_secs,
+            planning_ms_per_step: 1e3 * act / steps.max(1) as f64,
+            planning,
+            settings: EvalSettings {
+                episodes: cfg.episodes,
+                threads: cfg.threads,
+                seed: cfg.seed,
+                max_steps: self.max_steps,
+                reward: cfg.reward,
+                reward_in_rollouts: cfg.reward_in_rollouts,
+                planner: plans.then(|| planner_cfg.clone()),
+                arms: plans.then(|| run.arm_config.clone()),
+                memory_limit_mb: cfg.memory_limit_mb,
+            },
+        }
+    }
 }
 
 /// Evaluates `run` into the folder `out`: `out/eval.json` (the summary) and

@@ -303,6 +303,15 @@ pub struct ExperimentFile {
     /// Evaluation.
     #[serde(default)]
     pub eval: EvalSection,
+    /// The order cells run in: groups of dataset names, first group first; within a group
+    /// seed by seed (the first seed of every dataset of the group before the second), each
+    /// (dataset, seed)'s variants together, so that they share its stages through the cache
+    /// and the first seed fills each row of a table once before the others start. Datasets
+    /// in no group run after, in the file's order. Empty (the default): the grid's order.
+    /// It decides when a cell runs, never what it is: results and cell ids do not depend on
+    /// it.
+    #[serde(default)]
+    pub run_order: Vec<Vec<String>>,
 }
 
 fn value_text(v: &toml::Value) -> String {
@@ -356,6 +365,48 @@ impl ExperimentFile {
         let mut c = Checker::new();
         c.section("eval", &exp.eval);
         c.finish().map_err(|e| format!("{what}: {e}"))?;
+        exp.check_variants(what)?;
+        exp.check_datasets(what)?;
+        for c in exp.cells() {
+            if c.algo.extrinsic() && exp.extrinsic_of(&c).is_empty() {
+                return Err(format!(
+                    "{what}: cell {} ({}) needs an extrinsic policy and gets none: no \
+                     [[extrinsic]] is in both dataset '{}'s `extrinsic` list and variant '{}'s",
+                    c.id,
+                    c.algo.name(),
+                    c.dataset,
+                    c.variant
+                ));
+            }
+        }
+        let mut ordered = std::collections::BTreeSet::new();
+        for n in exp.run_order.iter().flatten() {
+            if !exp.datasets.iter().any(|d| &d.name == n) {
+                return Err(format!(
+                    "{what}: run_order names '{n}', which no [[datasets]] defines"
+                ));
+            }
+            if !ordered.insert(n.as_str()) {
+                return Err(format!("{what}: run_order names '{n}' twice"));
+            }
+        }
+        if let Some(s) = exp.sweep.as_ref().filter(|s| s.key == "extrinsic") {
+            for v in &s.values {
+                let n = value_text(v);
+                if !exp.extrinsic.iter().any(|e| e.name == n) {
+                    return Err(format!(
+                        "{what}: sweep value '{n}' is no [[extrinsic]] name"
+                    ));
+                }
+            }
+        }
+        Ok(exp)
+    }
+
+    /// Every variant's datasets and extrinsic policies exist, and a name given twice covers
+    /// disjoint datasets.
+    fn check_variants(&self, what: &str) -> Result<(), String> {
+        let exp = self;
         let variants = exp.variants();
         for (i, v) in variants.iter().enumerate() {
             for n in v.datasets.iter().flatten() {
@@ -388,6 +439,12 @@ impl ExperimentFile {
                 }
             }
         }
+        Ok(())
+    }
+
+    /// Every dataset's extrinsic policies exist, and its extrinsic pick has what it needs.
+    fn check_datasets(&self, what: &str) -> Result<(), String> {
+        let exp = self;
         for d in &exp.datasets {
             for n in d.extrinsic.iter().flatten() {
                 if !exp.extrinsic.iter().any(|e| &e.name == n) {
@@ -430,29 +487,7 @@ impl ExperimentFile {
                 ));
             }
         }
-        for c in exp.cells() {
-            if c.algo.extrinsic() && exp.extrinsic_of(&c).is_empty() {
-                return Err(format!(
-                    "{what}: cell {} ({}) needs an extrinsic policy and gets none: no \
-                     [[extrinsic]] is in both dataset '{}'s `extrinsic` list and variant '{}'s",
-                    c.id,
-                    c.algo.name(),
-                    c.dataset,
-                    c.variant
-                ));
-            }
-        }
-        if let Some(s) = exp.sweep.as_ref().filter(|s| s.key == "extrinsic") {
-            for v in &s.values {
-                let n = value_text(v);
-                if !exp.extrinsic.iter().any(|e| e.name == n) {
-                    return Err(format!(
-                        "{what}: sweep value '{n}' is no [[extrinsic]] name"
-                    ));
-                }
-            }
-        }
-        Ok(exp)
+        Ok(())
     }
 
     /// Reads and checks a file.
@@ -609,6 +644,27 @@ impl ExperimentFile {
         cells
     }
 
+    /// `cells` in the order [`Self::run_order`] gives (a stable sort: cells of one dataset
+    /// and seed keep the grid's order).
+    pub fn in_run_order(&self, mut cells: Vec<Cell>) -> Vec<Cell> {
+        let groups = self.run_order.len();
+        let key = |c: &Cell| {
+            let seed = self.seeds.iter().position(|&s| s == c.seed).unwrap_or(0);
+            match self
+                .run_order
+                .iter()
+                .enumerate()
+                .find_map(|(g, names)| Some((g, names.iter().position(|n| n == &c.dataset)?)))
+            {
+                Some((g, d)) => (g, seed, d),
+                // Unordered datasets after every group, in the grid's order.
+                None => (groups, 0, 0),
+            }
+        };
+        cells.sort_by_key(key);
+        cells
+    }
+
     /// The training config of a cell: preset, defaults, variant overrides, swept value, seed.
     /// A key or value no config takes is named by its layer and key path
     /// (`t: [defaults] arms.kapa: unknown field ...`).
@@ -659,13 +715,11 @@ impl ExperimentFile {
         }
         let mut seed = toml::Table::new();
         seed.insert("seed".into(), toml::Value::Integer(cell.seed as i64));
-        let mut cfg = super::base_config(
+        super::base_config(
             v.algo,
             &[&self.defaults, &v.config, &sweep, &seed],
             &format!("{} (cell {})", self.name, cell.id),
-        )?;
-        cfg.resolve();
-        Ok(cfg)
+        )
     }
 
     /// Whether a dataset picks its extrinsic policy from the BC cells' scores.

@@ -50,6 +50,15 @@ fn compact_result(from: &Path) -> Result<String, ExperimentError> {
     Ok(serde_json::to_string(&r).map_err(|e| ExperimentError::io(from, e))? + "\n")
 }
 
+/// Keeps one finished result under `to`, compact and written whole (what `experiment run
+/// --keep-to` does as each cell ends, so that a kept folder grows cell by cell); true when
+/// written, false when `to` held it already.
+pub fn keep_result(result: &super::CellResult, to: &Path) -> Result<bool, ExperimentError> {
+    let path = result_path(to, &result.cell);
+    let text = serde_json::to_string(result).map_err(|e| ExperimentError::io(&path, e))? + "\n";
+    write_if_changed(&path, &text)
+}
+
 /// Copies the finished cells of `exp`'s grid from `from` to `to` (see the module docs), and the
 /// extrinsic scores the source measured. With `data` a cell made on other data than the
 /// file's now counts as stale too. Nothing is copied when a source result cannot be read.

@@ -7,6 +7,7 @@
 //! The runner knows nothing of recordings: a [`CellSink`] gets an observer per cell (the CLI
 //! passes the Rerun recorder of `viz/`).
 
+pub mod adopt;
 mod data_check;
 pub mod diff;
 pub mod extrinsic_score;
@@ -122,6 +123,9 @@ pub struct RunOptions {
     pub cache: Option<PathBuf>,
     /// The caller's commit and command line, for each result's provenance.
     pub invocation: Invocation,
+    /// After the shard's own cells, go on with the other shards' cells that no process holds
+    /// (lanes: N processes on one folder share out its cells, each starting with its own).
+    pub then_other_shards: bool,
 }
 
 /// Where recordings of cells go.
@@ -181,8 +185,16 @@ pub enum ExperimentEvent<'a> {
     /// The datasets' `extrinsic_pick`s were decided by their BC cells (before the cells that
     /// use them start).
     Picked(&'a [PickedExtrinsic]),
-    /// Another process (a shard) is running this cell: this one waits for it, then keeps its
-    /// result.
+    /// Another process (a shard, a second run on the folder) holds this cell: this one goes
+    /// on with the others and comes back to it at the end.
+    PutOff {
+        /// The cell.
+        cell: &'a Cell,
+        /// Who runs it (`pid 123: lmbope experiment run ...`).
+        holder: &'a str,
+    },
+    /// Another process still holds this cell when every other is done: this one waits for
+    /// it, then keeps its result.
     WaitingFor {
         /// The cell.
         cell: &'a Cell,
@@ -344,6 +356,11 @@ impl Shard {
 
     /// All cells.
     pub const ALL: Self = Self { index: 0, count: 1 };
+
+    /// Whether the cell is this shard's.
+    pub fn owns(&self, cell: &Cell) -> bool {
+        cell.index % self.count == self.index
+    }
 }
 
 /// The result file of a cell.
@@ -511,7 +528,7 @@ fn check_extrinsic_fits(
                 Some(&d) => d,
                 None => {
                     let p = ExtrinsicPolicy::load(&base.join(&e.path))
-                        .map_err(ExperimentError::File)?;
+                        .map_err(|e| ExperimentError::File(e.to_string()))?;
                     let d = (p.obs_dim(), p.act_dim());
                     dims.insert(name.clone(), d);
                     d
@@ -552,27 +569,21 @@ pub fn run_experiment(
     check
         .finish()
         .map_err(|e| ExperimentError::File(format!("{}: {e}", exp.name)))?;
-    let cells: Vec<Cell> = exp
-        .cells()
-        .into_iter()
-        .filter(|c| c.index % shard.count == shard.index)
-        .filter(|c| opts.only.is_empty() || opts.only.iter().any(|p| c.id.contains(p.as_str())))
-        .collect();
-    if cells.is_empty() && !opts.only.is_empty() {
-        return Err(ExperimentError::File(format!(
-            "{}: no cell of this shard has an id containing {}",
-            exp.name,
-            opts.only
-                .iter()
-                .map(|p| format!("'{p}'"))
-                .collect::<Vec<_>>()
-                .join(" or ")
-        )));
-    }
+    let cells = selected_cells(exp, shard, opts)?;
     let reads = DatasetReads::default();
     check_extrinsic_fits(exp, base, &reads, &cells)?;
     if !exp.has_picks() {
-        return run_cells(exp, base, &reads, out, &cells, opts, sink, on_event);
+        return run_cells(
+            exp,
+            base,
+            &reads,
+            out,
+            &cells,
+            Some(shard),
+            opts,
+            sink,
+            on_event,
+        );
     }
     // Candidates without a `score` are measured alone in their dataset's task, once.
     let picking: Vec<&DatasetEntry> = exp
@@ -599,7 +610,17 @@ pub fn run_experiment(
     let (waiting, mut ready): (Vec<Cell>, Vec<Cell>) =
         cells.into_iter().partition(|c| waits(&picks, c));
     ready.sort_by_key(|c| c.algo != Algo::Bc);
-    let mut results = run_cells(&picks.file, base, &reads, out, &ready, opts, sink, on_event)?;
+    let mut results = run_cells(
+        &picks.file,
+        base,
+        &reads,
+        out,
+        &ready,
+        Some(shard),
+        opts,
+        sink,
+        on_event,
+    )?;
     if waiting.is_empty() {
         return Ok(results);
     }
@@ -620,7 +641,7 @@ pub fn run_experiment(
         .collect();
     if !missing.is_empty() {
         results.extend(run_cells(
-            exp, base, &reads, out, &missing, opts, sink, on_event,
+            exp, base, &reads, out, &missing, None, opts, sink, on_event,
         )?);
     }
     let decided = resolve();
@@ -648,11 +669,45 @@ pub fn run_experiment(
         &reads,
         out,
         &waiting,
+        Some(shard),
         opts,
         sink,
         on_event,
     )?);
     Ok(results)
+}
+
+/// The cells a run takes on, in the order it runs them: the shard's own (those of `--only`),
+/// in the file's run order; with `then_other_shards` the other shards' after them.
+fn selected_cells(
+    exp: &ExperimentFile,
+    shard: Shard,
+    opts: &RunOptions,
+) -> Result<Vec<Cell>, ExperimentError> {
+    let selected =
+        |c: &Cell| opts.only.is_empty() || opts.only.iter().any(|p| c.id.contains(p.as_str()));
+    let (own, others): (Vec<Cell>, Vec<Cell>) = exp
+        .in_run_order(exp.cells())
+        .into_iter()
+        .filter(|c| selected(c))
+        .partition(|c| shard.owns(c));
+    let cells: Vec<Cell> = if opts.then_other_shards {
+        own.into_iter().chain(others).collect()
+    } else {
+        own
+    };
+    if cells.is_empty() && !opts.only.is_empty() {
+        return Err(ExperimentError::File(format!(
+            "{}: no cell of this shard has an id containing {}",
+            exp.name,
+            opts.only
+                .iter()
+                .map(|p| format!("'{p}'"))
+                .collect::<Vec<_>>()
+                .join(" or ")
+        )));
+    }
+    Ok(cells)
 }
 
 /// The file's extrinsic picks as the results under `out` decide them: the finished BC cells'
@@ -724,7 +779,8 @@ fn measure_unscored(
     let spec = crate::task::spec(&task).map_err(|e| ExperimentError::File(e.to_string()))?;
     let reference = spec.score_reference(ds.meta.reference_scores.as_ref());
     for e in unscored {
-        let policy = ExtrinsicPolicy::load(&base.join(&e.path)).map_err(ExperimentError::File)?;
+        let policy = ExtrinsicPolicy::load(&base.join(&e.path))
+            .map_err(|e| ExperimentError::File(e.to_string()))?;
         let fingerprint = actor_print(&policy);
         let req = extrinsic_score::ScoreRequest {
             name: &e.name,
@@ -740,6 +796,10 @@ fn measure_unscored(
 }
 
 /// Runs `cells` of a file whose extrinsic picks are decided for them (see [`run_experiment`]).
+/// A cell another process holds (a second `experiment run` on the same folder, a shard) is
+/// put off to the end of the list, so that processes on one folder share out its cells; at
+/// the end this one waits for those still held and keeps their results: every one with
+/// `wait_for` None, else those of that shard (another shard's cell is its own process's).
 #[allow(clippy::too_many_arguments)]
 fn run_cells(
     exp: &ExperimentFile,
@@ -747,10 +807,84 @@ fn run_cells(
     reads: &DatasetReads,
     out: &Path,
     cells: &[Cell],
+    wait_for: Option<Shard>,
     opts: &RunOptions,
     sink: &dyn CellSink,
     on_event: &mut dyn FnMut(ExperimentEvent<'_>),
 ) -> Result<Vec<CellResult>, ExperimentError> {
+    let prepared = prepare_cells(exp, base, reads, cells)?;
+    clear_changed(out, cells, &prepared.inputs, opts, on_event)?;
+    let ctx = CellRun {
+        exp,
+        out,
+        opts,
+        sink,
+        prepared: &prepared,
+    };
+    let mut results = Vec::new();
+    let mut deferred = Vec::new();
+    let total = cells.len();
+    for (position, (cell, inputs)) in cells.iter().zip(&prepared.inputs).enumerate() {
+        if result_path(out, cell).exists() {
+            on_event(ExperimentEvent::Skipped(cell));
+            continue;
+        }
+        let dir = out.join("cells").join(&cell.id);
+        let lock = match crate::output_lock::OutputLock::exclusive(&dir, CELL_LOCK) {
+            Ok(lock) => lock,
+            Err(crate::output_lock::LockError::Held { holder, .. }) => {
+                on_event(ExperimentEvent::PutOff {
+                    cell,
+                    holder: &holder,
+                });
+                deferred.push((position, cell, inputs));
+                continue;
+            }
+            Err(e) => return Err(e.into()),
+        };
+        results.extend(ctx.run_locked(cell, inputs, (position, total), lock, on_event)?);
+    }
+    for (position, cell, inputs) in deferred {
+        if result_path(out, cell).exists() {
+            on_event(ExperimentEvent::Skipped(cell));
+            continue;
+        }
+        // Another shard's cell that its own process runs: that process keeps its result.
+        if wait_for.is_some_and(|s| !s.owns(cell)) {
+            continue;
+        }
+        let dir = out.join("cells").join(&cell.id);
+        let mut holder = None;
+        let lock = crate::output_lock::OutputLock::exclusive_waiting(&dir, CELL_LOCK, &mut |h| {
+            holder = Some(h.to_string())
+        })?;
+        if let Some(h) = &holder {
+            on_event(ExperimentEvent::WaitingFor { cell, holder: h });
+        }
+        results.extend(ctx.run_locked(cell, inputs, (position, total), lock, on_event)?);
+    }
+    Ok(results)
+}
+
+/// The lock file in a cell's folder: one process runs a cell.
+const CELL_LOCK: &str = ".lmbope-cell.lock";
+
+/// Everything the cells of one `run_cells` call read, checked before the first long step.
+struct PreparedCells {
+    data: CellData,
+    extrinsic: HashMap<String, ExtrinsicPolicy>,
+    /// Each cell's inputs, in the cells' order.
+    inputs: Vec<CellInputs>,
+}
+
+/// Reads the cells' datasets and extrinsic policies, checks each planner's memory and makes
+/// each cell's inputs.
+fn prepare_cells(
+    exp: &ExperimentFile,
+    base: &Path,
+    reads: &DatasetReads,
+    cells: &[Cell],
+) -> Result<PreparedCells, ExperimentError> {
     // Check every input before the first long step (the datasets of the cells to run).
     let mut datasets: HashMap<String, Rc<Dataset>> = HashMap::new();
     for d in &exp.datasets {
@@ -761,7 +895,7 @@ fn run_cells(
     let mut extrinsic: HashMap<String, ExtrinsicPolicy> = HashMap::new();
     for e in &exp.extrinsic {
         let p = base.join(&e.path);
-        let pol = ExtrinsicPolicy::load(&p).map_err(ExperimentError::File)?;
+        let pol = ExtrinsicPolicy::load(&p).map_err(|e| ExperimentError::File(e.to_string()))?;
         extrinsic.insert(e.name.clone(), pol);
     }
     let data = CellData::new(exp, cells, datasets)?;
@@ -814,9 +948,24 @@ fn run_cells(
             eval_inputs(exp, c),
         ));
     }
-    // Finished cells that no longer match the file.
+    Ok(PreparedCells {
+        data,
+        extrinsic,
+        inputs: all_inputs,
+    })
+}
+
+/// Finished cells whose inputs no longer match the file: refused, or with
+/// `opts.rerun_changed` cleared so that they run again.
+fn clear_changed(
+    out: &Path,
+    cells: &[Cell],
+    all_inputs: &[CellInputs],
+    opts: &RunOptions,
+    on_event: &mut dyn FnMut(ExperimentEvent<'_>),
+) -> Result<(), ExperimentError> {
     let mut changed: Vec<ChangedCell> = Vec::new();
-    for (cell, now) in cells.iter().zip(&all_inputs) {
+    for (cell, now) in cells.iter().zip(all_inputs) {
         let p = result_path(out, cell);
         if !p.exists() {
             continue;
@@ -866,36 +1015,79 @@ fn run_cells(
         }
     }
     on_event(ExperimentEvent::InputsChecked { rerun: &changed });
-    let mut results = Vec::new();
-    let total = cells.len();
-    for (position, (cell, inputs)) in cells.iter().zip(all_inputs).enumerate() {
+    Ok(())
+}
+
+/// Seconds each stage a cell trained took, by stage.
+type TrainedSecs = std::collections::BTreeMap<String, f64>;
+
+/// What running one cell needs besides the cell.
+struct CellRun<'a> {
+    exp: &'a ExperimentFile,
+    out: &'a Path,
+    opts: &'a RunOptions,
+    sink: &'a dyn CellSink,
+    prepared: &'a PreparedCells,
+}
+
+impl CellRun<'_> {
+    /// Runs a cell whose lock this process holds: trains (or finds trained) its run,
+    /// evaluates it and writes its result; None when another process finished it first.
+    fn run_locked(
+        &self,
+        cell: &Cell,
+        inputs: &CellInputs,
+        (position, total): (usize, usize),
+        _lock: crate::output_lock::OutputLock,
+        on_event: &mut dyn FnMut(ExperimentEvent<'_>),
+    ) -> Result<Option<CellResult>, ExperimentError> {
+        let (out, opts, sink) = (self.out, self.opts, self.sink);
         let res_path = result_path(out, cell);
         if res_path.exists() {
             on_event(ExperimentEvent::Skipped(cell));
-            continue;
+            return Ok(None);
         }
-        // One process runs a cell (two shards may both need a BC cell): the other waits for
-        // it and keeps its result.
         let dir = out.join("cells").join(&cell.id);
-        let mut holder = None;
-        let _cell_lock = crate::output_lock::OutputLock::exclusive_waiting(
-            &dir,
-            ".lmbope-cell.lock",
-            &mut |h| holder = Some(h.to_string()),
-        )?;
-        if let Some(h) = &holder {
-            on_event(ExperimentEvent::WaitingFor { cell, holder: h });
-        }
-        if res_path.exists() {
-            on_event(ExperimentEvent::Skipped(cell));
-            continue;
-        }
         on_event(ExperimentEvent::Cell {
             cell,
             position,
             total,
         });
         let started = provenance::now_utc();
+        let (manifest, train_secs, stage_secs) = self.train(cell, inputs, &dir)?;
+        let (summary, converged_p_t, step_stats) = self.evaluate(cell, inputs, &dir, on_event)?;
+        let result = CellResult {
+            schema_version: RESULT_SCHEMA_VERSION,
+            cell: cell.clone(),
+            summary,
+            converged_p_t,
+            train_secs,
+            stage_secs,
+            stages: manifest.stages,
+            provenance: Some(Provenance::of(&opts.invocation, started, cell.seed)),
+            inputs: Some(inputs.clone()),
+            step_stats,
+        };
+        sink.finished(&result, &dir)?;
+        let json = serde_json::to_string_pretty(&result).map_err(|e| ExperimentError::Io {
+            file: res_path.display().to_string(),
+            detail: e.to_string(),
+        })?;
+        crate::algo::checkpoint::write_atomic(&res_path, json.as_bytes())?;
+        on_event(ExperimentEvent::Finished(&result));
+        Ok(Some(result))
+    }
+
+    /// Trains the cell's run (stages found finished or in the cache are taken as they are):
+    /// its manifest, the seconds of training and each trained stage's seconds.
+    fn train(
+        &self,
+        cell: &Cell,
+        inputs: &CellInputs,
+        dir: &Path,
+    ) -> Result<(crate::algo::checkpoint::RunManifest, f64, TrainedSecs), ExperimentError> {
+        let (exp, out, opts, sink) = (self.exp, self.out, self.opts, self.sink);
+        let (data, extrinsic) = (&self.prepared.data, &self.prepared.extrinsic);
         let entry = exp
             .datasets
             .iter()
@@ -936,13 +1128,25 @@ fn run_cells(
                 }
                 _ => {}
             }
-            sink.on_train(cell, &dir, &e);
+            sink.on_train(cell, dir, &e);
         })?;
         let train_secs = if trained {
             start.elapsed().as_secs_f64()
         } else {
             0.0
         };
+        Ok((manifest, train_secs, stage_secs))
+    }
+
+    /// Evaluates the cell's trained run: its summary, converged p_t and per-step signals.
+    fn evaluate(
+        &self,
+        cell: &Cell,
+        inputs: &CellInputs,
+        dir: &Path,
+        on_event: &mut dyn FnMut(ExperimentEvent<'_>),
+    ) -> Result<(EvalSummary, Option<f64>, Option<step_stats::StepStats>), ExperimentError> {
+        let (exp, sink) = (self.exp, self.sink);
         let run = LoadedRun::load(&dir.join("run"))?;
         let eval_cfg = EvalConfig {
             episodes: inputs.eval.episodes,
@@ -955,8 +1159,8 @@ fn run_cells(
             log_dir: None,
             memory_limit_mb: exp.eval.memory_limit_mb,
         };
-        let (summary, converged_p_t, step_stats) = {
-            let obs = sink.observer(cell, &dir);
+        let evaluated = {
+            let obs = sink.observer(cell, dir);
             let (tx, rx) = std::sync::mpsc::channel::<EpisodeResult>();
             let tx = std::sync::Mutex::new(tx);
             let collector = PtCollector {
@@ -972,28 +1176,8 @@ fn run_cells(
             }
             (summary, collector.converged(), collector.step_stats())
         };
-        let result = CellResult {
-            schema_version: RESULT_SCHEMA_VERSION,
-            cell: cell.clone(),
-            summary,
-            converged_p_t,
-            train_secs,
-            stage_secs,
-            stages: manifest.stages,
-            provenance: Some(Provenance::of(&opts.invocation, started, cell.seed)),
-            inputs: Some(inputs),
-            step_stats,
-        };
-        sink.finished(&result, &dir)?;
-        let json = serde_json::to_string_pretty(&result).map_err(|e| ExperimentError::Io {
-            file: res_path.display().to_string(),
-            detail: e.to_string(),
-        })?;
-        crate::algo::checkpoint::write_atomic(&res_path, json.as_bytes())?;
-        on_event(ExperimentEvent::Finished(&result));
-        results.push(result);
+        Ok(evaluated)
     }
-    Ok(results)
 }
 
 /// A Slurm array script that runs the experiment's cells in `shards` shards.
@@ -1020,13 +1204,7 @@ pub fn slurm_script(file: &Path, out: &Path, shards: usize, exp: &ExperimentFile
 /// The configuration of a variant's training before the sweep and seed: its algorithm's
 /// preset with the experiment's defaults and the variant's overrides laid over it.
 pub fn base_config(algo: Algo, layers: &[&toml::Table], what: &str) -> Result<TrainConfig, String> {
-    let mut text = String::new();
-    let mut merged = toml::Table::new();
-    for l in layers {
-        crate::algo::merge(&mut merged, (*l).clone());
-    }
-    text.push_str(&toml::to_string(&merged).map_err(|e| format!("{what}: {e}"))?);
-    TrainConfig::from_toml(algo, &text, what)
+    TrainConfig::from_table(algo, crate::algo::merged(layers), what)
 }
 
 #[cfg(test)]

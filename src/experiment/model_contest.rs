@@ -77,6 +77,12 @@ pub struct ContestRule {
     pub horizon: usize,
     /// A cheaper candidate within this fraction of the lowest criterion wins. Default 0.05.
     pub tolerance: f64,
+    /// With it, the first candidate (the cheapest, listed first) whose criterion is at most
+    /// this multiple of the reference's error wins, and only where none is does the rule
+    /// above decide (the rule that chose the DeepMind Control latent sizes: `horizon = 1`,
+    /// `within_reference = 1.5`). Default none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub within_reference: Option<f64>,
 }
 
 impl Default for ContestRule {
@@ -84,6 +90,7 @@ impl Default for ContestRule {
         Self {
             horizon: 10,
             tolerance: 0.05,
+            within_reference: None,
         }
     }
 }
@@ -138,6 +145,8 @@ pub struct ContestCandidate {
     pub config: toml::Table,
     /// Its latent size as a multiple of the observation size.
     pub latent_scale: Option<f64>,
+    /// Its latent size itself, the same on every task (instead of `latent_scale`).
+    pub latent_dim: Option<usize>,
 }
 
 /// One candidate's figures on one dataset.
@@ -174,6 +183,9 @@ pub struct CandidateResult {
     pub config: toml::Table,
     /// Its latent size as a multiple of the observation size.
     pub latent_scale: f64,
+    /// Its latent size where the candidate gives it itself (then `latent_scale` is unused).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub latent_dim: Option<usize>,
     /// Per dataset.
     pub datasets: BTreeMap<String, CandidateOnDataset>,
     /// The geometric mean of the ratios (over all datasets, or the task's in a per-task round).
@@ -223,6 +235,9 @@ pub struct ContestReport {
     pub chosen_config: toml::Table,
     /// The latent size multiple of the last winner.
     pub chosen_latent_scale: f64,
+    /// The last winner's latent size, where it gave one itself (`latent_dim`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub chosen_latent_dim: Option<usize>,
 }
 
 /// Why a contest stopped.
@@ -250,6 +265,15 @@ impl ContestFile {
         if c.datasets.is_empty() || c.rounds.is_empty() {
             return Err(bad("needs at least one of `datasets` and `rounds`".into()));
         }
+        if let Some(w) = c
+            .rule
+            .within_reference
+            .filter(|w| !(*w > 0.0 && w.is_finite()))
+        {
+            return Err(bad(format!(
+                "rule: within_reference {w}; expected a finite number > 0"
+            )));
+        }
         if c.rule.horizon == 0 || !(c.rule.tolerance >= 0.0 && c.rule.tolerance.is_finite()) {
             return Err(bad(format!(
                 "rule: horizon {} and tolerance {}; expected a horizon >= 1 and a finite \
@@ -265,6 +289,15 @@ impl ContestFile {
                 return Err(bad(format!(
                     "round '{}': only the last round may choose per task",
                     r.name
+                )));
+            }
+            if let Some(x) = r.candidates.iter().find(|x| {
+                x.latent_dim == Some(0) || (x.latent_dim.is_some() && x.latent_scale.is_some())
+            }) {
+                return Err(bad(format!(
+                    "round '{}': candidate '{}': latent_dim {:?} with latent_scale {:?}; \
+                     expected one of them, a latent_dim >= 1",
+                    r.name, x.name, x.latent_dim, x.latent_scale
                 )));
             }
             for s in r.candidates.iter().filter_map(|x| x.latent_scale) {
@@ -295,15 +328,6 @@ pub enum ContestEvent<'a> {
 
 fn algo_of(name: &str) -> Result<Algo, ContestError> {
     Algo::from_name(name).ok_or_else(|| ContestError::Input(format!("unknown algo '{name}'")))
-}
-
-/// `base` with the layers laid over it, key by key.
-fn merged(layers: &[&toml::Table]) -> toml::Table {
-    let mut out = toml::Table::new();
-    for l in layers {
-        crate::algo::merge(&mut out, (*l).clone());
-    }
-    out
 }
 
 /// A table `{latent = {latent_dim = D}}`.
@@ -383,19 +407,50 @@ fn trained(
     Ok((e, stops))
 }
 
+/// A round's candidates laid over the winner so far (its config, latent scale and size).
+fn candidates_of(
+    round: &ContestRound,
+    win_config: &toml::Table,
+    win_scale: f64,
+    win_dim: Option<usize>,
+) -> Vec<CandidateResult> {
+    round
+        .candidates
+        .iter()
+        .map(|cand| CandidateResult {
+            name: cand.name.clone(),
+            config: crate::algo::merged(&[win_config, &cand.config]),
+            latent_scale: cand.latent_scale.unwrap_or(win_scale),
+            // A size a winner gave itself holds until a candidate sets a scale.
+            latent_dim: cand
+                .latent_dim
+                .or(win_dim.filter(|_| cand.latent_scale.is_none())),
+            datasets: BTreeMap::new(),
+            criterion: f64::NAN,
+        })
+        .collect()
+}
+
 /// The criterion of each candidate over `names` (geometric mean of the ratios), and the rule's
-/// winner: the first candidate within `tolerance` of the lowest.
-fn choose(rows: &mut [CandidateResult], names: &[&str], tolerance: f64) -> usize {
+/// winner: the first candidate within `within_reference` of the reference, if the rule has
+/// one and a candidate is; else the first within `tolerance` of the lowest.
+fn choose(rows: &mut [CandidateResult], names: &[&str], rule: &ContestRule) -> usize {
     for r in rows.iter_mut() {
         let logs: Vec<f64> = names.iter().map(|n| r.datasets[*n].ratio.ln()).collect();
         r.criterion = (logs.iter().sum::<f64>() / logs.len().max(1) as f64).exp();
+    }
+    if let Some(w) = rule
+        .within_reference
+        .and_then(|w| rows.iter().position(|r| r.criterion <= w))
+    {
+        return w;
     }
     let best = rows
         .iter()
         .map(|r| r.criterion)
         .fold(f64::INFINITY, f64::min);
     rows.iter()
-        .position(|r| r.criterion <= best * (1.0 + tolerance))
+        .position(|r| r.criterion <= best * (1.0 + rule.tolerance))
         .unwrap_or(0)
 }
 
@@ -444,7 +499,7 @@ fn tuning_sets(c: &ContestFile, file: &Path) -> Result<Vec<Tuning>, ContestError
 fn per_task_choice(
     sets: &[Tuning],
     rows: &mut [CandidateResult],
-    tolerance: f64,
+    rule: &ContestRule,
 ) -> BTreeMap<String, TaskChoice> {
     let mut per_task = BTreeMap::new();
     let tasks: std::collections::BTreeSet<&str> = sets.iter().map(|t| t.task.as_str()).collect();
@@ -458,13 +513,15 @@ fn per_task_choice(
             .iter()
             .find(|t| t.task == task)
             .map_or(1, |t| t.data.obs_dim());
-        let w = choose(rows, &names, tolerance);
+        let w = choose(rows, &names, rule);
         per_task.insert(
             task.to_string(),
             TaskChoice {
                 name: rows[w].name.clone(),
                 criterion: rows[w].criterion,
-                latent_dim: latent_dim_of(rows[w].latent_scale, obs),
+                latent_dim: rows[w]
+                    .latent_dim
+                    .unwrap_or_else(|| latent_dim_of(rows[w].latent_scale, obs)),
                 criteria: rows.iter().map(|r| (r.name.clone(), r.criterion)).collect(),
             },
         );
@@ -509,20 +566,12 @@ pub fn run_contest(
         rounds: Vec::new(),
         chosen_config: toml::Table::new(),
         chosen_latent_scale: c.latent_scale,
+        chosen_latent_dim: None,
     };
+    let mut win_dim: Option<usize> = None;
     for round in &c.rounds {
         let algo = algo_of(&round.algo)?;
-        let mut rows: Vec<CandidateResult> = round
-            .candidates
-            .iter()
-            .map(|cand| CandidateResult {
-                name: cand.name.clone(),
-                config: merged(&[&win_config, &cand.config]),
-                latent_scale: cand.latent_scale.unwrap_or(win_scale),
-                datasets: BTreeMap::new(),
-                criterion: f64::NAN,
-            })
-            .collect();
+        let mut rows = candidates_of(round, &win_config, win_scale, win_dim);
         for t in &sets {
             let ref_run = out.join(&t.name).join("reference");
             let ref_cfg = config(
@@ -544,7 +593,10 @@ pub fn run_contest(
                 let run = out
                     .join(&t.name)
                     .join(format!("{}-{}", round.name, row.name));
-                let size = latent_dim_table(latent_dim_of(row.latent_scale, t.data.obs_dim()));
+                let size = latent_dim_table(
+                    row.latent_dim
+                        .unwrap_or_else(|| latent_dim_of(row.latent_scale, t.data.obs_dim())),
+                );
                 let cfg = config(
                     algo,
                     &[&c.base, &row.config, &size],
@@ -576,14 +628,15 @@ pub fn run_contest(
             chosen_per_task: None,
         };
         if round.per_task {
-            let per_task = per_task_choice(&sets, &mut rows, c.rule.tolerance);
+            let per_task = per_task_choice(&sets, &mut rows, &c.rule);
             // The rows keep their criterion over every dataset.
-            choose(&mut rows, &all, c.rule.tolerance);
+            choose(&mut rows, &all, &c.rule);
             result.chosen_per_task = Some(per_task);
         } else {
-            let w = choose(&mut rows, &all, c.rule.tolerance);
+            let w = choose(&mut rows, &all, &c.rule);
             win_config = rows[w].config.clone();
             win_scale = rows[w].latent_scale;
+            win_dim = rows[w].latent_dim;
             result.chosen = Some(rows[w].name.clone());
         }
         result.candidates = rows;
@@ -591,6 +644,7 @@ pub fn run_contest(
         report.rounds.push(result);
         report.chosen_config = win_config.clone();
         report.chosen_latent_scale = win_scale;
+        report.chosen_latent_dim = win_dim;
         write_report(out, &report)?;
         if stop_after == Some(round.name.as_str()) {
             break;
@@ -720,5 +774,103 @@ candidates = [{{ name = "x0.5", latent_scale = 0.5 }}, {{ name = "x1", latent_sc
             .expect_err("obs_dim")
             .to_string();
         assert!(e.contains("obs_dim = 12") && e.contains("11"), "{e}");
+    }
+
+    fn row(name: &str, ratio: f64) -> CandidateResult {
+        let mut datasets = BTreeMap::new();
+        datasets.insert(
+            "d".to_string(),
+            CandidateOnDataset {
+                run: String::new(),
+                ratio,
+                state_mse: vec![],
+                reward_mae: vec![],
+                disagreement_state: vec![],
+                disagreement_obs: vec![],
+                reference_state_mse: vec![],
+                reference_disagreement_obs: vec![],
+                stages: BTreeMap::new(),
+                reference_stages: BTreeMap::new(),
+            },
+        );
+        CandidateResult {
+            name: name.into(),
+            config: toml::Table::new(),
+            latent_scale: 1.0,
+            latent_dim: None,
+            datasets,
+            criterion: f64::NAN,
+        }
+    }
+
+    /// The two rules: the cheapest within 5% of the lowest; with `within_reference`, the
+    /// cheapest within that multiple of the reference, the first rule only where none is.
+    #[test]
+    fn the_rule_takes_the_cheapest_close_enough() {
+        let mut rows = vec![row("a", 1.8), row("b", 1.4), row("c", 1.34)];
+        let plain = ContestRule::default();
+        assert_eq!(choose(&mut rows, &["d"], &plain), 1, "b is within 5% of c");
+        let within = ContestRule {
+            within_reference: Some(1.5),
+            ..ContestRule::default()
+        };
+        assert_eq!(
+            choose(&mut rows, &["d"], &within),
+            1,
+            "b is the first within 1.5x"
+        );
+        let loose = ContestRule {
+            within_reference: Some(2.0),
+            ..ContestRule::default()
+        };
+        assert_eq!(choose(&mut rows, &["d"], &loose), 0, "a is within 2x");
+        let tight = ContestRule {
+            within_reference: Some(1.0),
+            ..ContestRule::default()
+        };
+        assert_eq!(
+            choose(&mut rows, &["d"], &tight),
+            1,
+            "none within 1x: the first rule"
+        );
+    }
+
+    #[test]
+    fn a_candidate_gives_a_scale_or_a_size_not_both() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let file = tiny_file(dir.path());
+        let text = std::fs::read_to_string(&file).expect("read");
+        let bad = dir.path().join("bad.toml");
+        for (from, to, says) in [
+            (
+                r#"name = "x0.5", latent_scale = 0.5"#,
+                r#"name = "x0.5", latent_scale = 0.5, latent_dim = 9"#,
+                "expected one of them",
+            ),
+            (
+                r#"name = "x0.5", latent_scale = 0.5"#,
+                r#"name = "x0.5", latent_dim = 0"#,
+                "latent_dim >= 1",
+            ),
+            (
+                "horizon = 3",
+                "horizon = 3\nwithin_reference = -1",
+                "within_reference -1",
+            ),
+        ] {
+            std::fs::write(&bad, text.replace(from, to)).expect("write");
+            let e = ContestFile::read(&bad).expect_err(to).to_string();
+            assert!(e.contains("bad.toml") && e.contains(says), "{e}");
+        }
+        std::fs::write(
+            &bad,
+            text.replace(
+                r#"name = "x0.5", latent_scale = 0.5"#,
+                r#"name = "d9", latent_dim = 9"#,
+            ),
+        )
+        .expect("write");
+        let c = ContestFile::read(&bad).expect("a size of its own");
+        assert_eq!(c.rounds[1].candidates[0].latent_dim, Some(9));
     }
 }

@@ -8,7 +8,10 @@ use serde::{Deserialize, Serialize};
 
 use super::file::first_seen;
 use super::status::CellState;
-use super::{CellResult, ChangedCell, DataCheck, ExperimentFile, FigureKind, PickedExtrinsic};
+use super::{
+    Cell, CellResult, ChangedCell, DataCheck, ExperimentFile, FigureKind, PickedExtrinsic,
+    ResolvedPicks,
+};
 use crate::eval::trained::mean_std;
 
 /// The cells of one (dataset, variant, swept value) over seeds.
@@ -141,20 +144,7 @@ impl Report {
     }
 }
 
-/// Mean and sample standard deviation (n - 1 in the denominator, so that three seeds do not
-/// understate the spread of training runs); the deviation of one value is 0.
-pub fn mean_sample_std(v: &[f64]) -> (f64, f64) {
-    let n = v.len();
-    if n == 0 {
-        return (0.0, 0.0);
-    }
-    let m = v.iter().sum::<f64>() / n as f64;
-    if n == 1 {
-        return (m, 0.0);
-    }
-    let ss = v.iter().map(|x| (x - m).powi(2)).sum::<f64>();
-    (m, (ss / (n - 1) as f64).sqrt())
-}
+pub use crate::eval::trained::mean_sample_std;
 
 /// Reads the finished cells of `exp` under `out` and merges them; with `data`, a cell made on
 /// other data than the file's now is left out as stale (see [`super::cell_states`]).
@@ -183,8 +173,34 @@ pub fn report(
             CellState::Missing => {}
         }
     }
+    let groups = groups_of(&cells, &results);
+    let sweep_key = exp.sweep.as_ref().map(|s| s.key.clone());
+    let mut md = table_markdown(exp, &cells, &groups, results.len());
+    md.push_str(&picks_markdown(&resolved, &waiting, &cells));
+    md.push_str(&references_markdown(&results));
+    md.push_str(&notes_markdown(&results, &stale));
+    let csv = csv_of(&groups, sweep_key.as_deref());
+    Ok((
+        Report {
+            groups,
+            finished: results.len(),
+            cells: cells.len(),
+            picks: resolved.picked.clone(),
+            waiting,
+            stage_timed: results.iter().filter(|r| !r.stage_secs.is_empty()).count(),
+            markdown: md,
+            csv,
+            stale,
+        },
+        results,
+    ))
+}
+
+/// One group per (dataset, variant, swept value) with finished cells, in grid order: the mean
+/// and sample spread of its seeds' scores and its other figures.
+fn groups_of(cells: &[Cell], results: &[CellResult]) -> Vec<Group> {
     let mut groups: Vec<Group> = Vec::new();
-    for c in &cells {
+    for c in cells {
         let key = (&c.dataset, &c.variant, &c.sweep_value);
         if groups
             .iter()
@@ -239,6 +255,17 @@ pub fn report(
             other_score_mean: other.map(|v| mean_std(&v).0),
         });
     }
+    groups
+}
+
+/// The title, the sentence on what the figures are, and the table: a row per (dataset, swept
+/// value), a column per variant.
+fn table_markdown(
+    exp: &ExperimentFile,
+    cells: &[Cell],
+    groups: &[Group],
+    finished: usize,
+) -> String {
     let variants = exp.variant_names();
     let mut md = format!(
         "# {}\n\n{}\n\nNormalised score, mean ± sample std over seeds' means (episodes in brackets; one seed: the std over its episodes), and for \
@@ -246,7 +273,7 @@ pub fn report(
          of {} cells finished.\n\n",
         exp.name,
         exp.description,
-        results.len(),
+        finished,
         cells.len()
     );
     let sweep_key = exp.sweep.as_ref().map(|s| s.key.clone());
@@ -292,6 +319,12 @@ pub fn report(
         }
         md.push('\n');
     }
+    md
+}
+
+/// The extrinsic picks made and those still waiting, with the cells they leave out.
+fn picks_markdown(resolved: &ResolvedPicks, waiting: &[String], cells: &[Cell]) -> String {
+    let mut md = String::new();
     if !resolved.picked.is_empty() || !resolved.pending.is_empty() {
         md.push_str("\nExtrinsic policies picked by the BC's score (`extrinsic_pick`):\n\n");
         for p in &resolved.picked {
@@ -317,12 +350,17 @@ pub fn report(
             ));
         }
     }
-    // Which reference returns the scores stand on, per dataset (a DMC dataset's own, with
-    // the task's beside them).
+    md
+}
+
+/// Which reference returns the scores stand on, per dataset (a DMC dataset's own, with the
+/// task's beside them).
+fn references_markdown(results: &[CellResult]) -> String {
+    let mut md = String::new();
     // A second reference recorded without its returns (by a summary written before they were)
     // is the same one as recorded with them: listed once, with them.
     let mut references: Vec<Reference> = Vec::new();
-    for r in &results {
+    for r in results {
         let s = &r.summary;
         let entry = Reference {
             dataset: r.cell.dataset.clone(),
@@ -340,6 +378,13 @@ pub fn report(
             md.push_str(&e.line());
         }
     }
+    md
+}
+
+/// The notes under the table: model stages that ended at their budget, and finished cells
+/// left out as stale.
+fn notes_markdown(results: &[CellResult], stale: &[ChangedCell]) -> String {
+    let mut md = String::new();
     // Model stages that ran out of budget have not converged: name them under the table.
     let unconverged: Vec<String> = results
         .iter()
@@ -365,20 +410,25 @@ pub fn report(
              --out OUT --rerun-changed`.\n",
             stale.len()
         ));
-        for c in &stale {
+        for c in stale {
             md.push_str(&format!("\n- `{}`: {}", c.cell, c.changes.join("; ")));
         }
         md.push('\n');
     }
+    md
+}
+
+/// The groups as CSV, one line each.
+fn csv_of(groups: &[Group], sweep_key: Option<&str>) -> String {
     let mut csv = String::from(
         "dataset,variant,sweep_key,sweep_value,seeds,episodes,score_mean,score_spread,converged_p_t,ess_fraction,train_secs,eval_secs,other_score_mean\n",
     );
-    for g in &groups {
+    for g in groups {
         csv.push_str(&format!(
             "{},{},{},{},{},{},{:.4},{:.4},{},{},{:.3},{:.3},{}\n",
             g.dataset,
             g.variant,
-            sweep_key.clone().unwrap_or_default(),
+            sweep_key.unwrap_or_default(),
             g.sweep_value.clone().unwrap_or_default(),
             g.seeds.len(),
             g.episodes,
@@ -392,20 +442,7 @@ pub fn report(
                 .map_or(String::new(), |m| format!("{m:.4}"))
         ));
     }
-    Ok((
-        Report {
-            groups,
-            finished: results.len(),
-            cells: cells.len(),
-            picks: resolved.picked.clone(),
-            waiting,
-            stage_timed: results.iter().filter(|r| !r.stage_secs.is_empty()).count(),
-            markdown: md,
-            csv,
-            stale,
-        },
-        results,
-    ))
+    csv
 }
 
 /// The reference returns one dataset's scores stand on, as report.md lists them.

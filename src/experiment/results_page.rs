@@ -304,6 +304,74 @@ fn judge(claim: &Claim, cells: &BTreeMap<String, Measured>) -> Option<Verdict> {
     Some(Verdict::of(better, best))
 }
 
+/// One kept experiment of Table I: its groups and extrinsic picks of the task's datasets go
+/// into `groups` and `picks`, and its cells' state is returned.
+fn read_source(
+    root: &Path,
+    s: &Table1Source,
+    paper: &PaperTable,
+    groups: &mut BTreeMap<(String, String), Measured>,
+    picks: &mut BTreeMap<String, (String, f64)>,
+) -> Result<SourceStatus, ResultsPageError> {
+    let file = root.join(&s.file);
+    let err = |detail: String| ResultsPageError::Experiment {
+        file: file.clone(),
+        detail,
+    };
+    let exp = ExperimentFile::read(&file).map_err(err)?;
+    let kept = root.join(&s.kept);
+    if !kept.join("cells").is_dir() {
+        return Err(err(format!(
+            "its kept folder {} has no cells/ (expected the experiment's finished cells)",
+            kept.display()
+        )));
+    }
+    let (rep, results) = report(&exp, &kept, None).map_err(err)?;
+    // One file may hold several tasks (hopper and walker2d): count this task's cells.
+    let datasets: Vec<String> = paper
+        .rows
+        .iter()
+        .filter(|r| r.task == s.task)
+        .map(|r| format!("{}-{}", r.task, r.quality))
+        .collect();
+    let ours = |d: &String| datasets.contains(d);
+    let cells = exp.cells();
+    let dataset_of = |id: &String| {
+        cells
+            .iter()
+            .find(|c| &c.id == id)
+            .map(|c| c.dataset.clone())
+            .unwrap_or_default()
+    };
+    for g in rep.groups.iter().filter(|g| g.sweep_value.is_none()) {
+        if ours(&g.dataset) {
+            groups.insert((g.dataset.clone(), g.variant.clone()), g.into());
+        }
+    }
+    for p in rep.picks.iter().filter(|p| ours(&p.dataset)) {
+        picks.insert(p.dataset.clone(), (p.chosen.clone(), p.chosen_score));
+    }
+    Ok(SourceStatus {
+        source: Table1Source {
+            file: root.join(&s.file),
+            kept: root.join(&s.kept),
+            ..s.clone()
+        },
+        finished: results.iter().filter(|r| ours(&r.cell.dataset)).count(),
+        cells: cells.iter().filter(|c| ours(&c.dataset)).count(),
+        stale: rep
+            .stale
+            .iter()
+            .filter(|c| ours(&dataset_of(&c.cell)))
+            .count(),
+        waiting: rep
+            .waiting
+            .iter()
+            .filter(|id| ours(&dataset_of(id)))
+            .count(),
+    })
+}
+
 /// Reads the manifest at `manifest`, its paper table and every kept experiment, and builds
 /// Table I. A kept cell made with other settings than its file's now is left out (counted in
 /// [`SourceStatus::stale`]); the data the cells read is not needed.
@@ -322,63 +390,7 @@ pub fn table1(manifest: &Path) -> Result<Table1, ResultsPageError> {
                 detail: format!("table1[{i}]: task '{}' is listed twice", s.task),
             });
         }
-        let file = root.join(&s.file);
-        let err = |detail: String| ResultsPageError::Experiment {
-            file: file.clone(),
-            detail,
-        };
-        let exp = ExperimentFile::read(&file).map_err(err)?;
-        let kept = root.join(&s.kept);
-        if !kept.join("cells").is_dir() {
-            return Err(err(format!(
-                "its kept folder {} has no cells/ (expected the experiment's finished cells)",
-                kept.display()
-            )));
-        }
-        let (rep, results) = report(&exp, &kept, None).map_err(err)?;
-        // One file may hold several tasks (hopper and walker2d): count this task's cells.
-        let datasets: Vec<String> = paper
-            .rows
-            .iter()
-            .filter(|r| r.task == s.task)
-            .map(|r| format!("{}-{}", r.task, r.quality))
-            .collect();
-        let ours = |d: &String| datasets.contains(d);
-        let cells = exp.cells();
-        let dataset_of = |id: &String| {
-            cells
-                .iter()
-                .find(|c| &c.id == id)
-                .map(|c| c.dataset.clone())
-                .unwrap_or_default()
-        };
-        for g in rep.groups.iter().filter(|g| g.sweep_value.is_none()) {
-            if ours(&g.dataset) {
-                groups.insert((g.dataset.clone(), g.variant.clone()), g.into());
-            }
-        }
-        for p in rep.picks.iter().filter(|p| ours(&p.dataset)) {
-            picks.insert(p.dataset.clone(), (p.chosen.clone(), p.chosen_score));
-        }
-        sources.push(SourceStatus {
-            source: Table1Source {
-                file: root.join(&s.file),
-                kept: root.join(&s.kept),
-                ..s.clone()
-            },
-            finished: results.iter().filter(|r| ours(&r.cell.dataset)).count(),
-            cells: cells.iter().filter(|c| ours(&c.dataset)).count(),
-            stale: rep
-                .stale
-                .iter()
-                .filter(|c| ours(&dataset_of(&c.cell)))
-                .count(),
-            waiting: rep
-                .waiting
-                .iter()
-                .filter(|id| ours(&dataset_of(id)))
-                .count(),
-        });
+        sources.push(read_source(root, s, &paper, &mut groups, &mut picks)?);
     }
     let mut rows = Vec::new();
     for (i, r) in paper.rows.iter().enumerate() {

@@ -1019,3 +1019,143 @@ fn the_report_names_the_model_stages_that_ended_at_their_budget() {
         rep.markdown
     );
 }
+
+/// `experiment adopt`: a re-run cell whose episodes return the same takes the kept cell's
+/// place (the kept one moved aside, the result pointing at its new folder); one whose returns
+/// differ, or that has no recording yet, is left alone.
+#[test]
+fn re_run_cells_with_equal_returns_adopt_their_recordings() {
+    use crate::eval::EpisodeResult;
+    let exp = ExperimentFile::parse(FILE, "t.toml").expect("file");
+    let cells: Vec<Cell> = exp.cells().into_iter().take(3).collect();
+    let root = tempfile::tempdir().expect("temp dir");
+    let (src, dst) = (root.path().join("rerec"), root.path().join("kept"));
+    let with_returns = |cell: &Cell, run: &Path, rs: &[f64]| {
+        let mut r = finished(cell, "mbop", inputs_of(&exp, cell, &|_| {}));
+        r.summary.run = run
+            .join("cells")
+            .join(&cell.id)
+            .join("run")
+            .display()
+            .to_string();
+        r.summary.episodes = rs
+            .iter()
+            .enumerate()
+            .map(|(i, &x)| EpisodeResult {
+                seed: 1000 + i as u64,
+                episode_return: x,
+                normalized_score: 0.0,
+                steps: 10,
+                terminated: false,
+                act_secs: 0.0,
+            })
+            .collect();
+        let text = serde_json::to_string_pretty(&r).expect("json");
+        crate::algo::checkpoint::write_atomic(&result_path(run, cell), text.as_bytes())
+            .expect("write");
+    };
+    // Cell 0 re-runs equal, cell 1 differs in the last digit, cell 2 has no re-run yet.
+    for (i, c) in cells.iter().enumerate() {
+        with_returns(c, &dst, &[1.0, 2.5]);
+        if i < 2 {
+            with_returns(c, &src, &[1.0, if i == 0 { 2.5 } else { 2.5000001 }]);
+            std::fs::write(src.join("cells").join(&c.id).join("recording.rrd"), b"rrd")
+                .expect("rrd");
+        }
+    }
+    let dry = adopt::adopt_recordings(&src, &dst, true).expect("dry run");
+    assert_eq!(dry.adopted, vec![cells[0].id.clone()]);
+    assert!(
+        !dst.join("cells")
+            .join(&cells[0].id)
+            .join("recording.rrd")
+            .exists()
+    );
+    let done = adopt::adopt_recordings(&src, &dst, false).expect("adopts");
+    assert_eq!(done.adopted, dry.adopted);
+    assert_eq!(done.differ.len(), 1);
+    assert_eq!(done.differ[0].0, cells[1].id);
+    assert_eq!(done.waiting, 1);
+    let cell0 = dst.join("cells").join(&cells[0].id);
+    assert!(cell0.join("recording.rrd").exists());
+    assert!(
+        root.path()
+            .join("kept.kept")
+            .join(&cells[0].id)
+            .join("result.json")
+            .exists()
+    );
+    let r = read_result(&cell0.join("result.json")).expect("adopted result");
+    assert_eq!(r.summary.run, cell0.join("run").display().to_string());
+    assert!(
+        !dst.join("cells")
+            .join(&cells[1].id)
+            .join("recording.rrd")
+            .exists()
+    );
+    // Adopted cells have their recording now: a second pass moves nothing.
+    let again = adopt::adopt_recordings(&src, &dst, false).expect("again");
+    assert!(again.adopted.is_empty());
+    let e = adopt::adopt_recordings(&root.path().join("none"), &dst, true)
+        .expect_err("no source")
+        .to_string();
+    assert!(e.contains("none") && e.contains("cells/"), "{e}");
+}
+
+/// `run_order`: groups first to last, seed by seed inside a group, a (dataset, seed)'s
+/// variants together, unordered datasets last; the cells themselves do not change.
+#[test]
+fn run_order_runs_groups_seed_by_seed_and_leaves_the_cells_as_they_are() {
+    let text = r#"
+name = "o"
+seeds = [0, 1]
+algos = ["bc", "mbop"]
+run_order = [["c", "a"]]
+[[datasets]]
+name = "a"
+paths = ["a.hdf5"]
+[[datasets]]
+name = "b"
+paths = ["b.hdf5"]
+[[datasets]]
+name = "c"
+paths = ["c.hdf5"]
+"#;
+    let e = ExperimentFile::parse(text, "o.toml").expect("parses");
+    let ordered: Vec<String> = e
+        .in_run_order(e.cells())
+        .into_iter()
+        .map(|c| c.id)
+        .collect();
+    assert_eq!(
+        ordered,
+        [
+            "c__bc__seed0",
+            "c__mbop__seed0",
+            "a__bc__seed0",
+            "a__mbop__seed0",
+            "c__bc__seed1",
+            "c__mbop__seed1",
+            "a__bc__seed1",
+            "a__mbop__seed1",
+            "b__bc__seed0",
+            "b__bc__seed1",
+            "b__mbop__seed0",
+            "b__mbop__seed1",
+        ]
+    );
+    let mut same: Vec<Cell> = e.in_run_order(e.cells());
+    same.sort_by_key(|c| c.index);
+    assert_eq!(same, e.cells(), "only the order changes");
+    for (order, says) in [
+        (
+            r#"[["a", "zz"]]"#,
+            "run_order names 'zz', which no [[datasets]] defines",
+        ),
+        (r#"[["a"], ["a"]]"#, "run_order names 'a' twice"),
+    ] {
+        let bad = text.replace(r#"[["c", "a"]]"#, order);
+        let err = ExperimentFile::parse(&bad, "o.toml").expect_err(order);
+        assert!(err.contains("o.toml") && err.contains(says), "{err}");
+    }
+}

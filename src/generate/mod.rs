@@ -283,23 +283,7 @@ pub fn remake<B: burn::tensor::backend::AutodiffBackend>(
 ) -> Result<GenerateSummary, GenerateError> {
     check_settings(&file.generate)?;
     let kept_path = kept.join("summary.json");
-    let old: GenerateSummary = std::fs::read_to_string(&kept_path)
-        .map_err(|e| GenerateError::Other(format!("{}: {e}", kept_path.display())))
-        .and_then(|t| {
-            serde_json::from_str(&t).map_err(|e| {
-                GenerateError::Other(format!(
-                    "{}: expected a `data generate` summary: {e}",
-                    kept_path.display()
-                ))
-            })
-        })?;
-    if old.task != task {
-        return Err(GenerateError::Other(format!(
-            "{}: task: expected {task}, the kept generation is of {}",
-            kept_path.display(),
-            old.task
-        )));
-    }
+    let old = read_kept_summary(&kept_path, task)?;
     let medium_step = old
         .actors
         .iter()
@@ -337,28 +321,7 @@ pub fn remake<B: burn::tensor::backend::AutodiffBackend>(
             )),
         }
     }
-    std::fs::create_dir_all(out.join("policies"))
-        .map_err(|e| GenerateError::Other(e.to_string()))?;
-    let mut actors = Vec::new();
-    for a in &old.actors {
-        let from = kept
-            .join("policies")
-            .join(format!("sac-{}.safetensors", a.quality));
-        let actor = SacActor::load(&from)
-            .map_err(|e| GenerateError::Other(format!("{}: {e}", from.display())))?;
-        let file = out
-            .join("policies")
-            .join(format!("sac-{}.safetensors", a.quality));
-        actor
-            .save(&file)
-            .map_err(|e| GenerateError::Other(format!("{}: {e}", file.display())))?;
-        actors.push(ActorChoice {
-            file: file.display().to_string(),
-            measured_return: f64::NAN,
-            episode_logs: String::new(),
-            ..a.clone()
-        });
-    }
+    let mut actors = copy_kept_actors(&old, kept, out)?;
     measure_actors(task, &mut actors, file.sac.eval_episodes, out)?;
     for (a, k) in actors.iter().zip(&old.actors) {
         if !same(a.measured_return, k.measured_return) {
@@ -395,6 +358,72 @@ pub fn remake<B: burn::tensor::backend::AutodiffBackend>(
         out,
         on_event,
     )?;
+    differences.extend(dataset_differences(&summary, &old));
+    summary.remade_from = Some(RemadeFrom {
+        kept: kept.display().to_string(),
+        sac_steps_retrained: sac.total_steps,
+        differences,
+    });
+    write_summary(&summary, out)?;
+    Ok(summary)
+}
+
+/// The kept generation's summary, of `task`.
+fn read_kept_summary(kept_path: &Path, task: &str) -> Result<GenerateSummary, GenerateError> {
+    let old: GenerateSummary = std::fs::read_to_string(kept_path)
+        .map_err(|e| GenerateError::Other(format!("{}: {e}", kept_path.display())))
+        .and_then(|t| {
+            serde_json::from_str(&t).map_err(|e| {
+                GenerateError::Other(format!(
+                    "{}: expected a `data generate` summary: {e}",
+                    kept_path.display()
+                ))
+            })
+        })?;
+    if old.task != task {
+        return Err(GenerateError::Other(format!(
+            "{}: task: expected {task}, the kept generation is of {}",
+            kept_path.display(),
+            old.task
+        )));
+    }
+    Ok(old)
+}
+
+/// The kept actors copied into `out/policies/`, their returns to be measured again.
+fn copy_kept_actors(
+    old: &GenerateSummary,
+    kept: &Path,
+    out: &Path,
+) -> Result<Vec<ActorChoice>, GenerateError> {
+    std::fs::create_dir_all(out.join("policies"))
+        .map_err(|e| GenerateError::Other(e.to_string()))?;
+    let mut actors = Vec::new();
+    for a in &old.actors {
+        let from = kept
+            .join("policies")
+            .join(format!("sac-{}.safetensors", a.quality));
+        let actor = SacActor::load(&from)
+            .map_err(|e| GenerateError::Other(format!("{}: {e}", from.display())))?;
+        let file = out
+            .join("policies")
+            .join(format!("sac-{}.safetensors", a.quality));
+        actor
+            .save(&file)
+            .map_err(|e| GenerateError::Other(format!("{}: {e}", file.display())))?;
+        actors.push(ActorChoice {
+            file: file.display().to_string(),
+            measured_return: f64::NAN,
+            episode_logs: String::new(),
+            ..a.clone()
+        });
+    }
+    Ok(actors)
+}
+
+/// How the remade datasets differ from the kept summary's (episodes, transitions, mean return).
+fn dataset_differences(summary: &GenerateSummary, old: &GenerateSummary) -> Vec<String> {
+    let mut differences = Vec::new();
     for d in &summary.datasets {
         match old.datasets.iter().find(|k| k.quality == d.quality) {
             Some(k)
@@ -414,13 +443,7 @@ pub fn remake<B: burn::tensor::backend::AutodiffBackend>(
             None => differences.push(format!("{}: not in the kept summary", d.quality)),
         }
     }
-    summary.remade_from = Some(RemadeFrom {
-        kept: kept.display().to_string(),
-        sac_steps_retrained: sac.total_steps,
-        differences,
-    });
-    write_summary(&summary, out)?;
-    Ok(summary)
+    differences
 }
 
 /// Whether `out` already holds the medium-replay dataset.

@@ -52,7 +52,7 @@ pub fn train_ensemble<B: AutodiffBackend>(
     split_seed: u64,
     device: &B::Device,
     on_epoch: &mut dyn FnMut(usize, &EpochLoss),
-) -> Result<(ObservationModel, Vec<Vec<EpochLoss>>), String> {
+) -> Result<(ObservationModel, Vec<Vec<EpochLoss>>), crate::nn::LayoutError> {
     let (d, a) = (t.obs_dim, t.act_dim);
     let n = t.len();
     let delta: Vec<f32> = t

@@ -186,7 +186,7 @@ pub struct Fqe<B: Backend> {
 
 impl<B: Backend> Fqe<B> {
     /// The critic in return units for the planner, named `prefix`.
-    pub fn to_dense(&self, prefix: &str) -> Result<DenseMlp, String> {
+    pub fn to_dense(&self, prefix: &str) -> Result<DenseMlp, crate::nn::LayoutError> {
         let mut d = DenseMlp::from_named(prefix, &self.net.export(prefix))?;
         d.scale_output(self.q_scale as f32);
         Ok(d)
@@ -199,6 +199,91 @@ pub fn q_scale_of(rewards: &[f32], gamma: f64) -> f64 {
     let m = rewards.iter().map(|&r| r as f64).sum::<f64>() / n;
     let v = rewards.iter().map(|&r| (r as f64 - m).powi(2)).sum::<f64>() / n;
     ((m.abs() + v.sqrt()) / (1.0 - gamma).max(1e-3)).max(1e-3)
+}
+
+/// The rows of an FQE fit as the TD steps read them: inputs (x, a) and bootstrapped targets,
+/// on the scale `q_scale`.
+struct TdRows<'a, 'd> {
+    data: &'a FqeData<'d>,
+    in_dim: usize,
+    gamma: f32,
+    q_scale: f64,
+}
+
+impl TdRows<'_, '_> {
+    /// The network inputs (x_i, a_j) of rows `idx` with their actions `acts`, one per row.
+    fn inputs(&self, x: &[f32], idx: &[usize], acts: &[f32]) -> Vec<f32> {
+        let (xd, ad) = (self.data.x_dim, self.data.a_dim);
+        let mut out = Vec::with_capacity(idx.len() * self.in_dim);
+        for (j, &i) in idx.iter().enumerate() {
+            out.extend_from_slice(&x[i * xd..(i + 1) * xd]);
+            out.extend_from_slice(&acts[j * ad..(j + 1) * ad]);
+        }
+        out
+    }
+
+    /// The TD targets r / scale + gamma Q_target(x', a') of rows `idx` (no bootstrap where
+    /// the row terminated).
+    fn targets<C: Backend>(
+        &self,
+        target: &Mlp<C>,
+        idx: &[usize],
+        a2: &[f32],
+        device: &C::Device,
+    ) -> Vec<f32> {
+        let d = self.data;
+        let x2 = tensor2::<C>(
+            self.inputs(d.next_x, idx, a2),
+            idx.len(),
+            self.in_dim,
+            device,
+        );
+        let q2 = to_vec(target.forward(x2));
+        idx.iter()
+            .zip(q2)
+            .map(|(&i, q)| {
+                let boot = if d.terminated[i] { 0.0 } else { self.gamma * q };
+                (d.rewards[i] as f64 / self.q_scale) as f32 + boot
+            })
+            .collect()
+    }
+
+    /// The held-out TD error of `valid` against `target` on rows `val`, and its mean Q in
+    /// reward units (NaN, NaN without held-out rows).
+    fn validation<C: Backend>(
+        &self,
+        valid: &Mlp<C>,
+        target: &Mlp<C>,
+        val: &[usize],
+        next_actions: &mut NextActions<'_>,
+        rng: &mut Pcg64Mcg,
+        device: &C::Device,
+    ) -> Result<(f64, f64), crate::nn::ShapeError> {
+        let d = self.data;
+        let (mut acc, mut q_sum) = (0.0, 0.0);
+        for c in val.chunks(4096) {
+            let a2 = next_actions(c, rng)?;
+            crate::nn::ShapeError::check("next actions", &a2, c.len(), d.a_dim)?;
+            let y = self.targets(target, c, &a2, device);
+            let acts = gather(d.actions, d.a_dim, c);
+            let x = tensor2::<C>(self.inputs(d.x, c, &acts), c.len(), self.in_dim, device);
+            let q = to_vec(valid.forward(x));
+            q_sum += q.iter().map(|&v| v as f64).sum::<f64>();
+            acc += q
+                .iter()
+                .zip(&y)
+                .map(|(a, b)| ((a - b) as f64).powi(2))
+                .sum::<f64>();
+        }
+        Ok(if val.is_empty() {
+            (f64::NAN, f64::NAN)
+        } else {
+            (
+                acc / val.len() as f64,
+                q_sum / val.len() as f64 * self.q_scale,
+            )
+        })
+    }
 }
 
 /// Runs FQE (see the module docs for the stopping rule). `next_actions` gives a' for a
@@ -235,14 +320,13 @@ pub fn fit_fqe<B: AutodiffBackend>(
             probe_means,
         });
     }
-    let inputs = |x: &[f32], idx: &[usize], acts: &[f32]| -> Vec<f32> {
-        let mut out = Vec::with_capacity(idx.len() * in_dim);
-        for (j, &i) in idx.iter().enumerate() {
-            out.extend_from_slice(&x[i * data.x_dim..(i + 1) * data.x_dim]);
-            out.extend_from_slice(&acts[j * data.a_dim..(j + 1) * data.a_dim]);
-        }
-        out
+    let rows = TdRows {
+        data: &data,
+        in_dim,
+        gamma: cfg.gamma as f32,
+        q_scale,
     };
+    let inputs = |x: &[f32], idx: &[usize], acts: &[f32]| rows.inputs(x, idx, acts);
     let batch = |rng: &mut Pcg64Mcg| -> Vec<usize> {
         (0..cfg.batch_size.max(1))
             .map(|_| *train.choose(rng).unwrap_or(&train[0]))
@@ -262,21 +346,8 @@ pub fn fit_fqe<B: AutodiffBackend>(
         net = opt.step(cfg.learning_rate, net, grads);
     }
     let mut target = net.valid();
-    let targets = |target: &Mlp<B::InnerBackend>, idx: &[usize], a2: &[f32]| -> Vec<f32> {
-        let x2 =
-            tensor2::<B::InnerBackend>(inputs(data.next_x, idx, a2), idx.len(), in_dim, device);
-        let q2 = to_vec(target.forward(x2));
-        idx.iter()
-            .zip(q2)
-            .map(|(&i, q)| {
-                let boot = if data.terminated[i] {
-                    0.0
-                } else {
-                    cfg.gamma as f32 * q
-                };
-                (data.rewards[i] as f64 / q_scale) as f32 + boot
-            })
-            .collect()
+    let targets = |target: &Mlp<B::InnerBackend>, idx: &[usize], a2: &[f32]| {
+        rows.targets(target, idx, a2, device)
     };
     let steps = cfg.td_steps();
     let log_every = cfg.log_every.max(1);
@@ -296,28 +367,8 @@ pub fn fit_fqe<B: AutodiffBackend>(
         net = opt.step(cfg.learning_rate, net, grads);
         target = target.polyak(&net.valid(), cfg.tau);
         if (step + 1) % log_every == 0 || step + 1 == steps {
-            let valid = net.valid();
-            let (mut acc, mut q_sum) = (0.0, 0.0);
-            for c in val.chunks(4096) {
-                let a2 = next_actions(c, &mut rng)?;
-                crate::nn::ShapeError::check("next actions", &a2, c.len(), data.a_dim)?;
-                let y = targets(&target, c, &a2);
-                let acts = gather(data.actions, data.a_dim, c);
-                let x =
-                    tensor2::<B::InnerBackend>(inputs(data.x, c, &acts), c.len(), in_dim, device);
-                let q = to_vec(valid.forward(x));
-                q_sum += q.iter().map(|&v| v as f64).sum::<f64>();
-                acc += q
-                    .iter()
-                    .zip(&y)
-                    .map(|(a, b)| ((a - b) as f64).powi(2))
-                    .sum::<f64>();
-            }
-            let (validation, probe) = if val.is_empty() {
-                (f64::NAN, f64::NAN)
-            } else {
-                (acc / val.len() as f64, q_sum / val.len() as f64 * q_scale)
-            };
+            let (validation, probe) =
+                rows.validation(&net.valid(), &target, &val, next_actions, &mut rng, device)?;
             let e = EpochLoss {
                 epoch: step + 1,
                 train: sum / count.max(1) as f64,

@@ -424,7 +424,7 @@ pub fn train_latent<B: AutodiffBackend>(
 
 impl<B: Backend> TrainedLatent<B> {
     /// The planner's inference model (GEMM weights).
-    pub fn to_planner_model(&self, parallel: bool) -> Result<LatentModel, String> {
+    pub fn to_planner_model(&self, parallel: bool) -> Result<LatentModel, crate::nn::LayoutError> {
         Ok(LatentModel {
             obs_stats: self.obs_stats.clone(),
             reward_stats: self.reward_stats.clone(),

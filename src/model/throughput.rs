@@ -93,23 +93,63 @@ fn speed(
     }
 }
 
-/// Times each stage on `ds` at `plan` (no early stop: every epoch runs).
-pub fn measure_stages(
-    ds: &Dataset,
+/// FQE's speed: `plan.fqe_steps` TD steps of Q_b.
+fn fqe_speed(
+    t: &crate::dataset::Transitions,
+    x: &[f32],
+    stats: &crate::dataset::DatasetStats,
     plan: &ThroughputPlan,
-) -> Result<Vec<StageSpeed>, ThroughputError> {
+) -> Result<StageSpeed, ThroughputError> {
     let dev = Default::default();
-    let t = ds.transitions();
-    let stats = ds.stats();
     let (d, a) = (t.obs_dim, t.act_dim);
-    let fit = FitConfig {
+    let next_x = standardized(&stats.observations, &t.next_obs);
+    let usable: Vec<bool> = (0..t.len())
+        .map(|i| t.has_next_action[i] || t.terminated[i])
+        .collect();
+    let fqe = FqeConfig {
         hidden: plan.hidden.clone(),
         batch_size: plan.batch_size,
-        max_epochs: plan.epochs,
-        patience: usize::MAX,
-        ..FitConfig::default()
+        max_steps: plan.fqe_steps,
+        // The rule asks for more than the cap: exactly `fqe_steps` TD steps run.
+        target_residual: 1e-9,
+        warm_start_steps: 0,
+        log_every: plan.fqe_steps.max(1),
+        ..FqeConfig::default()
     };
-    let train_rows = split_rows(&t.episode, fit.validation_fraction, 0).0.len();
+    let fdata = FqeData {
+        x,
+        next_x: &next_x,
+        actions: &t.actions,
+        rewards: &t.rewards,
+        terminated: &t.terminated,
+        usable: &usable,
+        episode: &t.episode,
+        split_seed: 0,
+        x_dim: d,
+        a_dim: a,
+    };
+    let start = std::time::Instant::now();
+    fit_fqe::<TrainBackend>(
+        fdata,
+        &fqe,
+        0,
+        &dev,
+        &mut |idx, _| Ok(super::fit::gather(&t.next_actions, a, idx)),
+        &mut |_| {},
+    )?;
+    Ok(speed(
+        ("fqe", 1, false),
+        plan.batch_size,
+        plan.fqe_steps,
+        1,
+        start.elapsed().as_secs_f64(),
+    ))
+}
+
+/// The latent model's speed at each head count of `plan` (split and bootstrap batches with
+/// more than one head).
+fn latent_speeds(ds: &Dataset, plan: &ThroughputPlan) -> Vec<StageSpeed> {
+    let dev = Default::default();
     let mut out = Vec::new();
     for &heads in &plan.latent_heads {
         for bootstrap in if heads > 1 {
@@ -138,6 +178,27 @@ pub fn measure_stages(
             ));
         }
     }
+    out
+}
+
+/// Times each stage on `ds` at `plan` (no early stop: every epoch runs).
+pub fn measure_stages(
+    ds: &Dataset,
+    plan: &ThroughputPlan,
+) -> Result<Vec<StageSpeed>, ThroughputError> {
+    let dev = Default::default();
+    let t = ds.transitions();
+    let stats = ds.stats();
+    let (d, a) = (t.obs_dim, t.act_dim);
+    let fit = FitConfig {
+        hidden: plan.hidden.clone(),
+        batch_size: plan.batch_size,
+        max_epochs: plan.epochs,
+        patience: usize::MAX,
+        ..FitConfig::default()
+    };
+    let train_rows = split_rows(&t.episode, fit.validation_fraction, 0).0.len();
+    let mut out = latent_speeds(ds, plan);
     let ens = EnsembleConfig {
         heads: plan.ensemble_heads,
         bootstrap: true,
@@ -145,7 +206,7 @@ pub fn measure_stages(
     };
     let start = std::time::Instant::now();
     train_ensemble::<TrainBackend>(&t, &stats.observations, &ens, 0, 0, &dev, &mut |_, _| {})
-        .map_err(ThroughputError::Ensemble)?;
+        .map_err(|e| ThroughputError::Ensemble(e.to_string()))?;
     out.push(speed(
         ("ensemble", plan.ensemble_heads, true),
         train_rows,
@@ -209,48 +270,7 @@ pub fn measure_stages(
         1,
         start.elapsed().as_secs_f64(),
     ));
-    let next_x = standardized(&stats.observations, &t.next_obs);
-    let usable: Vec<bool> = (0..t.len())
-        .map(|i| t.has_next_action[i] || t.terminated[i])
-        .collect();
-    let fqe = FqeConfig {
-        hidden: plan.hidden.clone(),
-        batch_size: plan.batch_size,
-        max_steps: plan.fqe_steps,
-        // The rule asks for more than the cap: exactly `fqe_steps` TD steps run.
-        target_residual: 1e-9,
-        warm_start_steps: 0,
-        log_every: plan.fqe_steps.max(1),
-        ..FqeConfig::default()
-    };
-    let fdata = FqeData {
-        x: &x,
-        next_x: &next_x,
-        actions: &t.actions,
-        rewards: &t.rewards,
-        terminated: &t.terminated,
-        usable: &usable,
-        episode: &t.episode,
-        split_seed: 0,
-        x_dim: d,
-        a_dim: a,
-    };
-    let start = std::time::Instant::now();
-    fit_fqe::<TrainBackend>(
-        fdata,
-        &fqe,
-        0,
-        &dev,
-        &mut |idx, _| Ok(super::fit::gather(&t.next_actions, a, idx)),
-        &mut |_| {},
-    )?;
-    out.push(speed(
-        ("fqe", 1, false),
-        plan.batch_size,
-        plan.fqe_steps,
-        1,
-        start.elapsed().as_secs_f64(),
-    ));
+    out.push(fqe_speed(&t, &x, &stats, plan)?);
     Ok(out)
 }
 

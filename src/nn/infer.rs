@@ -8,7 +8,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use rayon::prelude::*;
 
-use super::NamedTensor;
+use super::{LayoutError, NamedTensor};
 
 /// A batch whose buffer does not hold `rows x cols` values for the network it was given to:
 /// returned instead of reading past the end of a buffer.
@@ -101,7 +101,7 @@ impl DenseMlp {
     }
 
     /// From named tensors `PREFIX.i.weight` (out, in) / `PREFIX.i.bias`, i = 0.. while present.
-    pub fn from_named(prefix: &str, tensors: &[NamedTensor]) -> Result<Self, String> {
+    pub fn from_named(prefix: &str, tensors: &[NamedTensor]) -> Result<Self, LayoutError> {
         let mut layers = Vec::new();
         for i in 0.. {
             let Some(w) = tensors
@@ -113,12 +113,22 @@ impl DenseMlp {
             let b = tensors
                 .iter()
                 .find(|t| t.name == format!("{prefix}.{i}.bias"))
-                .ok_or_else(|| format!("no tensor {prefix}.{i}.bias"))?;
+                .ok_or_else(|| LayoutError::Missing {
+                    tensor: format!("{prefix}.{i}.bias"),
+                })?;
             let [out, inp] = w.shape[..] else {
-                return Err(format!("{}: expected 2 dims", w.name));
+                return Err(LayoutError::Shape {
+                    tensor: w.name.clone(),
+                    got: w.shape.clone(),
+                    expected: "2 dims".into(),
+                });
             };
             if b.shape != [out] {
-                return Err(format!("{}: shape {:?}, expected [{out}]", b.name, b.shape));
+                return Err(LayoutError::Shape {
+                    tensor: b.name.clone(),
+                    got: b.shape.clone(),
+                    expected: format!("[{out}]"),
+                });
             }
             let mut weight = vec![0.0; inp * out];
             for o in 0..out {
@@ -134,7 +144,9 @@ impl DenseMlp {
             });
         }
         if layers.is_empty() {
-            return Err(format!("no tensor {prefix}.0.weight"));
+            return Err(LayoutError::Missing {
+                tensor: format!("{prefix}.0.weight"),
+            });
         }
         let out = layers.last().map_or(0, |l| l.out);
         let tanh_outputs = match tensors
@@ -145,10 +157,11 @@ impl DenseMlp {
             Some(t) => match t.data[..] {
                 [k] if k >= 0.0 && k.fract() == 0.0 && (k as usize) <= out => k as usize,
                 _ => {
-                    return Err(format!(
-                        "{}: {:?}, expected one whole number in [0, {out}]",
-                        t.name, t.data
-                    ));
+                    return Err(LayoutError::Shape {
+                        tensor: t.name.clone(),
+                        got: t.shape.clone(),
+                        expected: format!("one whole number in [0, {out}] (it holds {:?})", t.data),
+                    });
                 }
             },
         };

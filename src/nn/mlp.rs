@@ -6,7 +6,7 @@ use burn::nn::{Linear, LinearConfig};
 use burn::prelude::{Backend, Tensor};
 use burn::tensor::activation::relu;
 
-use super::{NamedTensor, to_vec};
+use super::{LayoutError, NamedTensor, to_vec};
 
 /// Sizes of an MLP: input, hidden layers, output.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -96,7 +96,7 @@ impl<B: Backend> Mlp<B> {
         prefix: &str,
         tensors: &[NamedTensor],
         device: &B::Device,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, LayoutError> {
         let layers = self
             .layers
             .into_iter()
@@ -132,18 +132,19 @@ pub fn linear_import<B: Backend>(
     name: &str,
     tensors: &[NamedTensor],
     device: &B::Device,
-) -> Result<Linear<B>, String> {
+) -> Result<Linear<B>, LayoutError> {
     let [d_in, d_out] = l.weight.val().dims();
-    let find = |n: &str, shape: &[usize]| -> Result<&NamedTensor, String> {
+    let find = |n: &str, shape: &[usize]| -> Result<&NamedTensor, LayoutError> {
         let t = tensors
             .iter()
             .find(|t| t.name == n)
-            .ok_or_else(|| format!("no tensor '{n}'"))?;
+            .ok_or_else(|| LayoutError::Missing { tensor: n.into() })?;
         if t.shape != shape {
-            return Err(format!(
-                "tensor '{n}' has shape {:?}, expected {shape:?}",
-                t.shape
-            ));
+            return Err(LayoutError::Shape {
+                tensor: n.into(),
+                got: t.shape.clone(),
+                expected: format!("{shape:?}"),
+            });
         }
         Ok(t)
     };

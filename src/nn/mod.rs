@@ -8,7 +8,7 @@ mod tensors;
 
 pub use infer::{DenseLayer, DenseMlp, ShapeError};
 pub use mlp::{Mlp, MlpConfig};
-pub use tensors::{NamedTensor, TensorFile, TensorFileError};
+pub use tensors::{LayoutError, NamedTensor, TensorFile, TensorFileError};
 
 /// The inference backend of the default CPU build.
 pub type CpuBackend = burn::backend::Flex;

@@ -27,6 +27,55 @@ pub struct TensorFile {
     pub metadata: HashMap<String, String>,
 }
 
+/// Named tensors that do not make what was asked for.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum LayoutError {
+    /// A tensor is not there.
+    #[error("no tensor '{tensor}'")]
+    Missing {
+        /// Its name.
+        tensor: String,
+    },
+    /// A tensor has another shape than the network needs.
+    #[error("tensor '{tensor}' has shape {got:?}, expected {expected}")]
+    Shape {
+        /// Its name.
+        tensor: String,
+        /// Its shape.
+        got: Vec<usize>,
+        /// What was expected.
+        expected: String,
+    },
+    /// A tensor holds another number of values than its shape says.
+    #[error("tensor '{tensor}' holds {len} values, its shape {shape:?} says {expected}")]
+    Length {
+        /// Its name.
+        tensor: String,
+        /// Values it holds.
+        len: usize,
+        /// Its shape.
+        shape: Vec<usize>,
+        /// Values the shape says.
+        expected: usize,
+    },
+    /// A tensor holds NaN or an infinity.
+    #[error(
+        "tensor '{tensor}' holds a non-finite value ({value}) at index {index}: the training \
+         that wrote it diverged or the file is damaged"
+    )]
+    NonFinite {
+        /// Its name.
+        tensor: String,
+        /// The value.
+        value: f32,
+        /// Where.
+        index: usize,
+    },
+    /// The tensors' checksum is missing or differs from the one written with them.
+    #[error("{0}")]
+    Checksum(String),
+}
+
 /// Errors reading or writing tensor files.
 #[derive(Debug, thiserror::Error)]
 pub enum TensorFileError {

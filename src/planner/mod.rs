@@ -587,138 +587,29 @@ impl Planner<'_> {
         ShapeError::check("previous action", &state.prev_action, 1, a_dim)?;
         let z0 = self.model.encode(obs)?;
         ShapeError::check("encoded observation", &z0, 1, s_dim)?;
-        let mut z: Vec<f32> = z0.iter().copied().cycle().take(n * s_dim).collect();
         // The bandit floor's probes, the first rollouts: they feed the bandit, not the plan.
         let probes = state.bandit.reserved(n, self.cfg.bandit_min_rollouts);
         let arms_of = state.bandit.assign(n, probes, &mut state.rng);
         let rows_of: Vec<Vec<usize>> = (0..self.arms.len())
             .map(|k| (0..n).filter(|&i| arms_of[i] == k).collect())
             .collect();
-        let mut actions = vec![0.0f32; n * h_len * a_dim];
-        let mut prev: Vec<f32> = state
-            .prev_action
-            .iter()
-            .copied()
-            .cycle()
-            .take(n * a_dim)
-            .collect();
-        let mut returns = vec![0.0f64; n];
-        let mut done = vec![false; n];
-        let mut max_dis = vec![0.0f32; n];
-        // Each rollout's mixing with the previous plan, by its arm (arm 0 is the BC arm).
-        let beta_of: Vec<f32> = arms_of
-            .iter()
-            .map(|&k| match (k, self.cfg.extrinsic_beta) {
-                (1.., Some(b)) => b as f32,
-                _ => self.cfg.beta as f32,
-            })
-            .collect();
-        let needs_obs = self.needs_observations();
-        // At h = 0 the arms act on the real s_t (Eq. 1), not on d(e(s_t)): the autoencoder's
-        // error must not reach the executed action.
-        let mut obs_rows: Vec<f32> = if needs_obs {
-            obs.iter().copied().cycle().take(n * o_dim).collect()
-        } else {
-            Vec::new()
-        };
-        for h in 0..h_len {
-            let mut step_actions = vec![0.0f32; n * a_dim];
-            for (k, arm) in self.arms.iter().enumerate() {
-                let rows = &rows_of[k];
-                if rows.is_empty() {
-                    continue;
-                }
-                let src = RolloutRows {
-                    states: (&z, s_dim),
-                    obs: needs_obs.then_some((&obs_rows[..], o_dim)),
-                    prev_actions: (&prev, a_dim),
-                };
-                let input = Gathered::of(&src, rows);
-                let proposed = arm.propose(input.rows()?, &mut state.rng)?;
-                ShapeError::check("proposed actions", &proposed, rows.len(), a_dim)?;
-                for (j, &i) in rows.iter().enumerate() {
-                    step_actions[i * a_dim..(i + 1) * a_dim]
-                        .copy_from_slice(&proposed[j * a_dim..(j + 1) * a_dim]);
-                }
-            }
-            // A[n,h] = (1 - beta) a_h + beta T_prev[min(h + 1, H - 1)]
-            let shifted = &state.prev_plan
-                [(h + 1).min(h_len - 1) * a_dim..((h + 1).min(h_len - 1) + 1) * a_dim];
-            for (i, &beta) in beta_of.iter().enumerate() {
-                for j in 0..a_dim {
-                    let v = (1.0 - beta) * step_actions[i * a_dim + j] + beta * shifted[j];
-                    step_actions[i * a_dim + j] = v;
-                    actions[(i * h_len + h) * a_dim + j] = v;
-                }
-            }
-            let out = self.model.step(&z, &step_actions, n)?;
-            ShapeError::check("model next states", &out.next_states, n, s_dim)?;
-            ShapeError::check("model rewards", &out.rewards, n, 1)?;
-            let next_obs = if needs_obs {
-                let o = self.model.decode(&out.next_states, n)?;
-                ShapeError::check("decoded states", &o, n, o_dim)?;
-                o
-            } else {
-                Vec::new()
-            };
-            for i in 0..n {
-                if done[i] {
-                    continue;
-                }
-                let row = || -> Vec<f64> {
-                    next_obs[i * o_dim..(i + 1) * o_dim]
-                        .iter()
-                        .map(|&x| x as f64)
-                        .collect()
-                };
-                let mut r = out.rewards[i] as f64;
-                if let Some(o) = self.reward_override {
-                    r = o.apply(r, &row());
-                }
-                returns[i] += r;
-                max_dis[i] = max_dis[i].max(out.disagreement.get(i).copied().unwrap_or(0.0));
-                if self.cfg.stop_at_termination && needs_obs {
-                    done[i] = self.termination.is_terminal(&row());
-                }
-            }
-            z = out.next_states;
-            obs_rows = next_obs;
-            prev = step_actions;
-        }
-        // Terminal values of the rollouts that did not terminate, from their own arm, with
-        // each rollout's last action as the previous action (MBOP's BC reads it).
-        for (k, arm) in self.arms.iter().enumerate() {
-            let rows: Vec<usize> = rows_of[k].iter().copied().filter(|&i| !done[i]).collect();
-            if rows.is_empty() {
-                continue;
-            }
-            let src = RolloutRows {
-                states: (&z, s_dim),
-                obs: needs_obs.then_some((&obs_rows[..], o_dim)),
-                prev_actions: (&prev, a_dim),
-            };
-            let input = Gathered::of(&src, &rows);
-            let v = arm.value(input.rows()?, &mut state.rng)?;
-            ShapeError::check("terminal values", &v, rows.len(), 1)?;
-            for (j, &i) in rows.iter().enumerate() {
-                returns[i] += v[j] as f64;
-            }
-        }
+        let mut r = self.roll_out(obs, &z0, state, &arms_of, &rows_of)?;
+        self.add_terminal_values(&mut r, &rows_of, &mut state.rng)?;
         // Bandit update with this step's returns per arm (Eq. 2).
         let arm_returns: Vec<Vec<f64>> = rows_of
             .iter()
-            .map(|rows| rows.iter().map(|&i| returns[i]).collect())
+            .map(|rows| rows.iter().map(|&i| r.returns[i]).collect())
             .collect();
-        for (k, r) in arm_returns.iter().enumerate() {
-            state.bandit.arms[k].update(r);
+        for (k, ret) in arm_returns.iter().enumerate() {
+            state.bandit.arms[k].update(ret);
         }
         // Pruning ranks the drawn rollouts; the probes take no part in the average.
         let mut kept = vec![false; probes];
-        kept.extend(self.cfg.pruned(&max_dis[probes..]));
+        kept.extend(self.cfg.pruned(&r.max_disagreement[probes..]));
         let masked: Vec<f64> = (0..n)
             .map(|i| {
                 if kept[i] {
-                    returns[i]
+                    r.returns[i]
                 } else {
                     f64::NEG_INFINITY
                 }
@@ -728,7 +619,7 @@ impl Planner<'_> {
             &scaled_returns(&masked, self.cfg.return_scale),
             self.cfg.kappa,
         );
-        let plan = weighted_plan(&w, &actions, h_len * a_dim);
+        let plan = weighted_plan(&w, &r.actions, h_len * a_dim);
         let action = plan[..a_dim].to_vec();
         state.prev_plan = plan;
         state.prev_action = action.clone();
@@ -739,7 +630,7 @@ impl Planner<'_> {
                 .map(|k| state.bandit.p_first_ge(k))
                 .collect(),
             rollout_arms: arms_of,
-            rollout_returns: returns,
+            rollout_returns: r.returns,
             arm_mean_returns: arm_returns
                 .iter()
                 .map(|r| (!r.is_empty()).then(|| r.iter().sum::<f64>() / r.len() as f64))
@@ -748,6 +639,192 @@ impl Planner<'_> {
             effective_sample_size: effective_sample_size(&w),
             latent: z0,
         })
+    }
+
+    /// The N rollouts over the horizon from `z0`: each rollout's arm proposes, the proposal is
+    /// mixed with the previous plan, the model steps, and the rewards add up until the
+    /// termination rule fires on a decoded state.
+    fn roll_out(
+        &self,
+        obs: &[f32],
+        z0: &[f32],
+        state: &mut PlannerState,
+        arms_of: &[usize],
+        rows_of: &[Vec<usize>],
+    ) -> Result<Rollouts, ShapeError> {
+        let (n, h_len, a_dim) = (
+            self.cfg.rollouts.max(1),
+            self.cfg.horizon.max(1),
+            self.model.act_dim(),
+        );
+        let (s_dim, o_dim) = (self.model.state_dim(), self.model.obs_dim());
+        let needs_obs = self.needs_observations();
+        let mut r = Rollouts {
+            actions: vec![0.0f32; n * h_len * a_dim],
+            returns: vec![0.0f64; n],
+            done: vec![false; n],
+            max_disagreement: vec![0.0f32; n],
+            states: z0.iter().copied().cycle().take(n * s_dim).collect(),
+            // At h = 0 the arms act on the real s_t (Eq. 1), not on d(e(s_t)): the
+            // autoencoder's error must not reach the executed action.
+            obs: if needs_obs {
+                obs.iter().copied().cycle().take(n * o_dim).collect()
+            } else {
+                Vec::new()
+            },
+            prev_actions: state
+                .prev_action
+                .iter()
+                .copied()
+                .cycle()
+                .take(n * a_dim)
+                .collect(),
+            needs_obs,
+        };
+        // Each rollout's mixing with the previous plan, by its arm (arm 0 is the BC arm).
+        let beta_of: Vec<f32> = arms_of
+            .iter()
+            .map(|&k| match (k, self.cfg.extrinsic_beta) {
+                (1.., Some(b)) => b as f32,
+                _ => self.cfg.beta as f32,
+            })
+            .collect();
+        for h in 0..h_len {
+            let mut step_actions = self.propose(&r, rows_of, &mut state.rng)?;
+            // A[n,h] = (1 - beta) a_h + beta T_prev[min(h + 1, H - 1)]
+            let shifted = &state.prev_plan
+                [(h + 1).min(h_len - 1) * a_dim..((h + 1).min(h_len - 1) + 1) * a_dim];
+            for (i, &beta) in beta_of.iter().enumerate() {
+                for j in 0..a_dim {
+                    let v = (1.0 - beta) * step_actions[i * a_dim + j] + beta * shifted[j];
+                    step_actions[i * a_dim + j] = v;
+                    r.actions[(i * h_len + h) * a_dim + j] = v;
+                }
+            }
+            let out = self.model.step(&r.states, &step_actions, n)?;
+            ShapeError::check("model next states", &out.next_states, n, s_dim)?;
+            ShapeError::check("model rewards", &out.rewards, n, 1)?;
+            let next_obs = if needs_obs {
+                let o = self.model.decode(&out.next_states, n)?;
+                ShapeError::check("decoded states", &o, n, o_dim)?;
+                o
+            } else {
+                Vec::new()
+            };
+            for i in 0..n {
+                if r.done[i] {
+                    continue;
+                }
+                let row = || -> Vec<f64> {
+                    next_obs[i * o_dim..(i + 1) * o_dim]
+                        .iter()
+                        .map(|&x| x as f64)
+                        .collect()
+                };
+                let mut reward = out.rewards[i] as f64;
+                if let Some(o) = self.reward_override {
+                    reward = o.apply(reward, &row());
+                }
+                r.returns[i] += reward;
+                let d = out.disagreement.get(i).copied().unwrap_or(0.0);
+                r.max_disagreement[i] = r.max_disagreement[i].max(d);
+                if self.cfg.stop_at_termination && needs_obs {
+                    r.done[i] = self.termination.is_terminal(&row());
+                }
+            }
+            r.states = out.next_states;
+            r.obs = next_obs;
+            r.prev_actions = step_actions;
+        }
+        Ok(r)
+    }
+
+    /// Each arm's proposals for its rollouts at the rollouts' current states, one row per
+    /// rollout.
+    fn propose(
+        &self,
+        r: &Rollouts,
+        rows_of: &[Vec<usize>],
+        rng: &mut Pcg64Mcg,
+    ) -> Result<Vec<f32>, ShapeError> {
+        let a_dim = self.model.act_dim();
+        let mut step_actions = vec![0.0f32; r.returns.len() * a_dim];
+        for (k, arm) in self.arms.iter().enumerate() {
+            let rows = &rows_of[k];
+            if rows.is_empty() {
+                continue;
+            }
+            let input = Gathered::of(
+                &r.rows(self.model.state_dim(), self.model.obs_dim(), a_dim),
+                rows,
+            );
+            let proposed = arm.propose(input.rows()?, rng)?;
+            ShapeError::check("proposed actions", &proposed, rows.len(), a_dim)?;
+            for (j, &i) in rows.iter().enumerate() {
+                step_actions[i * a_dim..(i + 1) * a_dim]
+                    .copy_from_slice(&proposed[j * a_dim..(j + 1) * a_dim]);
+            }
+        }
+        Ok(step_actions)
+    }
+
+    /// Adds the terminal values of the rollouts that did not terminate, from their own arm,
+    /// with each rollout's last action as the previous action (MBOP's BC reads it).
+    fn add_terminal_values(
+        &self,
+        r: &mut Rollouts,
+        rows_of: &[Vec<usize>],
+        rng: &mut Pcg64Mcg,
+    ) -> Result<(), ShapeError> {
+        let (s_dim, o_dim, a_dim) = (
+            self.model.state_dim(),
+            self.model.obs_dim(),
+            self.model.act_dim(),
+        );
+        for (k, arm) in self.arms.iter().enumerate() {
+            let rows: Vec<usize> = rows_of[k].iter().copied().filter(|&i| !r.done[i]).collect();
+            if rows.is_empty() {
+                continue;
+            }
+            let input = Gathered::of(&r.rows(s_dim, o_dim, a_dim), &rows);
+            let v = arm.value(input.rows()?, rng)?;
+            ShapeError::check("terminal values", &v, rows.len(), 1)?;
+            for (j, &i) in rows.iter().enumerate() {
+                r.returns[i] += v[j] as f64;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The rollouts of one planning step as they go.
+struct Rollouts {
+    /// Every rollout's mixed actions, N x H x action size.
+    actions: Vec<f32>,
+    /// Returns so far.
+    returns: Vec<f64>,
+    /// Whether each rollout has terminated.
+    done: Vec<bool>,
+    /// Each rollout's largest disagreement between heads so far.
+    max_disagreement: Vec<f32>,
+    /// Current model states, N x state size.
+    states: Vec<f32>,
+    /// Current (decoded) observations, N x observation size; empty when nothing reads them.
+    obs: Vec<f32>,
+    /// Each rollout's last action, N x action size.
+    prev_actions: Vec<f32>,
+    /// Whether observations are decoded.
+    needs_obs: bool,
+}
+
+impl Rollouts {
+    /// The rollouts' current rows, as arms read them.
+    fn rows(&self, s_dim: usize, o_dim: usize, a_dim: usize) -> RolloutRows<'_> {
+        RolloutRows {
+            states: (&self.states, s_dim),
+            obs: self.needs_obs.then_some((&self.obs[..], o_dim)),
+            prev_actions: (&self.prev_actions, a_dim),
+        }
     }
 }
 

@@ -9,6 +9,8 @@ pub use sac_actor::{Dense, SacActor, SacPolicy};
 
 use std::path::Path;
 
+use crate::nn::TensorFileError;
+
 /// An extrinsic policy for the planner's bandit: a SAC actor (sampling from its own
 /// distribution) or a deterministic MLP read from ONNX.
 #[derive(Debug, Clone, PartialEq)]
@@ -22,38 +24,45 @@ pub enum ExtrinsicPolicy {
 impl ExtrinsicPolicy {
     /// Reads `path`: ONNX when it ends in `.onnx`, else a SAC actor (safetensors); a
     /// safetensors file that [`Self::save`] wrote for an MLP reads back as one.
-    pub fn load(path: &Path) -> Result<Self, String> {
+    pub fn load(path: &Path) -> Result<Self, TensorFileError> {
         if path.extension().is_some_and(|e| e == "onnx") {
             return MlpPolicy::from_onnx(path).map(Self::Mlp);
         }
-        let f = crate::nn::TensorFile::read(path).map_err(|e| e.to_string())?;
+        let f = crate::nn::TensorFile::read(path)?;
+        let layout = |detail: String| TensorFileError::Layout {
+            file: path.display().to_string(),
+            detail,
+        };
         // A policy with a NaN or infinite weight acts NaN somewhere: refused here, by file,
         // not at the first such action mid-evaluation.
         for t in &f.tensors {
             if let Some(i) = t.data.iter().position(|x| !x.is_finite()) {
-                return Err(format!(
-                    "{}: tensor {} holds {} at index {i}: expected finite weights",
-                    path.display(),
-                    t.name,
-                    t.data[i]
-                ));
+                return Err(layout(format!(
+                    "tensor {} holds {} at index {i}: expected finite weights",
+                    t.name, t.data[i]
+                )));
             }
         }
         if f.metadata.get("kind").map(String::as_str) == Some(MLP_KIND) {
-            let net = DenseMlp::from_named("p", &f.tensors)
-                .map_err(|e| format!("{}: {e}", path.display()))?;
+            let net = DenseMlp::from_named("p", &f.tensors).map_err(|e| layout(e.to_string()))?;
             let tanh_output = f.metadata.get("tanh_output").map(String::as_str) == Some("true");
             return Ok(Self::Mlp(MlpPolicy { net, tanh_output }));
         }
-        SacActor::load(path).map(Self::Sac).map_err(|e| {
-            format!("{e} (expected a SAC actor in the safetensors layout or an ONNX MLP)")
+        SacActor::load(path).map(Self::Sac).map_err(|e| match e {
+            TensorFileError::Layout { file, detail } => TensorFileError::Layout {
+                file,
+                detail: format!(
+                    "{detail} (expected a SAC actor in the safetensors layout or an ONNX MLP)"
+                ),
+            },
+            other => other,
         })
     }
 
     /// Writes the policy as safetensors (SAC layout, or `p.<i>.*` with metadata for an MLP).
-    pub fn save(&self, path: &Path) -> Result<(), String> {
+    pub fn save(&self, path: &Path) -> Result<(), TensorFileError> {
         match self {
-            Self::Sac(a) => a.save(path).map_err(|e| e.to_string()),
+            Self::Sac(a) => a.save(path),
             Self::Mlp(m) => crate::nn::TensorFile {
                 tensors: m.net.to_named("p"),
                 metadata: std::collections::HashMap::from([
@@ -61,8 +70,7 @@ impl ExtrinsicPolicy {
                     ("tanh_output".to_string(), m.tanh_output.to_string()),
                 ]),
             }
-            .write(path)
-            .map_err(|e| e.to_string()),
+            .write(path),
         }
     }
 

@@ -8,7 +8,7 @@
 use std::path::Path;
 
 use super::Policy;
-use crate::nn::{DenseMlp, NamedTensor};
+use crate::nn::{DenseMlp, NamedTensor, TensorFileError};
 
 /// The ONNX messages read (field numbers of onnx.proto3; other fields are skipped).
 mod schema {
@@ -130,165 +130,215 @@ impl MlpPolicy {
     }
 
     /// Reads an ONNX file (see the module docs for what it may hold).
-    pub fn from_onnx(path: &Path) -> Result<Self, String> {
+    pub fn from_onnx(path: &Path) -> Result<Self, TensorFileError> {
+        let file = path.display().to_string();
+        let bytes = std::fs::read(path).map_err(|e| TensorFileError::Io {
+            file: file.clone(),
+            detail: e.to_string(),
+        })?;
+        Self::from_onnx_bytes(&bytes).map_err(|detail| TensorFileError::Layout { file, detail })
+    }
+
+    /// [`Self::from_onnx`] of a file's bytes; the error says what is wrong in it.
+    fn from_onnx_bytes(bytes: &[u8]) -> Result<Self, String> {
         use prost::Message;
-        let file = path.display();
-        let bytes = std::fs::read(path).map_err(|e| format!("{file}: {e}"))?;
-        let model = schema::Model::decode(bytes.as_slice())
-            .map_err(|e| format!("{file}: not an ONNX model (protobuf: {e})"))?;
+        let model = schema::Model::decode(bytes)
+            .map_err(|e| format!("not an ONNX model (protobuf: {e})"))?;
         let g = model
             .graph
-            .ok_or_else(|| format!("{file}: the ONNX model has no graph"))?;
-        let init = |name: &str| -> Option<&schema::TensorProto> {
-            g.initializer.iter().find(|t| t.name == name)
-        };
-        let values = |t: &schema::TensorProto| -> Result<(Vec<usize>, Vec<f32>), String> {
-            if t.data_type != 1 || t.data_location == 1 {
-                return Err(format!(
-                    "{file}: initializer '{}' is not an embedded float32 tensor (data_type {})",
-                    t.name, t.data_type
-                ));
-            }
-            let dims: Vec<usize> = t.dims.iter().map(|&d| d.max(0) as usize).collect();
-            let data: Vec<f32> = if t.raw_data.is_empty() {
-                t.float_data.clone()
-            } else {
-                t.raw_data
-                    .chunks_exact(4)
-                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                    .collect()
-            };
-            if data.len() != dims.iter().product::<usize>() {
-                return Err(format!(
-                    "{file}: initializer '{}' has {} values for dims {dims:?}",
-                    t.name,
-                    data.len()
-                ));
-            }
-            Ok((dims, data))
-        };
-        let inputs: Vec<&schema::ValueInfo> =
-            g.input.iter().filter(|i| init(&i.name).is_none()).collect();
+            .ok_or_else(|| "the ONNX model has no graph".to_string())?;
+        let inputs: Vec<&schema::ValueInfo> = g
+            .input
+            .iter()
+            .filter(|i| initializer(&g, &i.name).is_none())
+            .collect();
         let [input] = inputs[..] else {
             return Err(format!(
-                "{file}: expected one graph input (the observation), found {}",
+                "expected one graph input (the observation), found {}",
                 inputs.len()
             ));
         };
         // Walk the chain from the input, collecting (weight (out, in), bias) layers.
+        let mut chain = Chain::default();
         let mut current = input.name.clone();
-        let mut layers: Vec<(usize, usize, Vec<f32>, Vec<f32>)> = Vec::new();
-        let mut relu_after: Vec<bool> = Vec::new();
-        let mut tanh_output = false;
-        let attr = |n: &schema::Node, name: &str, default: f64| -> f64 {
-            n.attribute
-                .iter()
-                .find(|a| a.name == name)
-                .map_or(default, |a| {
-                    if a.name.starts_with("trans") {
-                        a.i as f64
-                    } else {
-                        a.f as f64
-                    }
-                })
-        };
-        let mut pending_matmul: Option<(usize, usize, Vec<f32>)> = None;
         for n in &g.node {
             if n.input.first() != Some(&current) {
                 return Err(format!(
-                    "{file}: node {} does not continue the chain from '{current}' (only MLP \
-                     chains are supported)",
+                    "node {} does not continue the chain from '{current}' (only MLP chains \
+                     are supported)",
                     n.op_type
                 ));
             }
-            if tanh_output {
-                return Err(format!(
-                    "{file}: {} after the final Tanh is not supported",
-                    n.op_type
-                ));
-            }
-            let weight = |name: &str| -> Result<(Vec<usize>, Vec<f32>), String> {
-                values(init(name).ok_or_else(|| {
-                    format!("{file}: {} input '{name}' is not an initializer", n.op_type)
-                })?)
-            };
-            match n.op_type.as_str() {
-                "Gemm" => {
-                    if attr(n, "transA", 0.0) != 0.0 {
-                        return Err(format!("{file}: Gemm with transA = 1 is not supported"));
-                    }
-                    let (alpha, beta) = (attr(n, "alpha", 1.0) as f32, attr(n, "beta", 1.0) as f32);
-                    let (dims, w) = weight(&n.input[1])?;
-                    let [r, c] = dims[..] else {
-                        return Err(format!("{file}: Gemm weight of dims {dims:?}"));
-                    };
-                    // (out, in) layout, as the named tensors use.
-                    let (out, inp, w) = if attr(n, "transB", 0.0) != 0.0 {
-                        (r, c, w)
-                    } else {
-                        (c, r, transpose(&w, r, c))
-                    };
-                    let mut b = match n.input.get(2) {
-                        Some(name) => weight(name)?.1,
-                        None => vec![0.0; out],
-                    };
-                    if b.len() != out {
-                        return Err(format!(
-                            "{file}: Gemm bias of {} values for {out} outputs",
-                            b.len()
-                        ));
-                    }
-                    b.iter_mut().for_each(|v| *v *= beta);
-                    layers.push((out, inp, w.iter().map(|v| v * alpha).collect(), b));
-                    relu_after.push(false);
-                }
-                "MatMul" => {
-                    let (dims, w) = weight(&n.input[1])?;
-                    let [inp, out] = dims[..] else {
-                        return Err(format!("{file}: MatMul weight of dims {dims:?}"));
-                    };
-                    pending_matmul = Some((out, inp, transpose(&w, inp, out)));
-                }
-                "Add" => {
-                    let (out, inp, w) = pending_matmul
-                        .take()
-                        .ok_or_else(|| format!("{file}: Add not after a MatMul"))?;
-                    let b = weight(&n.input[1])?.1;
-                    if b.len() != out {
-                        return Err(format!(
-                            "{file}: Add of {} values after {out} outputs",
-                            b.len()
-                        ));
-                    }
-                    layers.push((out, inp, w, b));
-                    relu_after.push(false);
-                }
-                "Relu" => match relu_after.last_mut() {
-                    Some(r) if !*r && pending_matmul.is_none() => *r = true,
-                    _ => return Err(format!("{file}: Relu not after a linear layer")),
-                },
-                "Tanh" => tanh_output = true,
-                op => {
-                    return Err(format!(
-                        "{file}: ONNX operator '{op}' is not supported (MLP chains of Gemm, \
-                         MatMul + Add, Relu and a final Tanh are)"
-                    ));
-                }
-            }
+            chain.push(&g, n)?;
             current = n.output.first().cloned().unwrap_or_default();
         }
-        if let Some((out, inp, w)) = pending_matmul {
-            layers.push((out, inp, w, vec![0.0; out]));
-            relu_after.push(false);
+        let (named, tanh_output) = chain.finish()?;
+        let net = DenseMlp::from_named("p", &named).map_err(|e| e.to_string())?;
+        for w in net.layers.windows(2) {
+            if w[0].out != w[1].inp {
+                return Err(format!(
+                    "layer sizes do not chain ({} -> {})",
+                    w[0].out, w[1].inp
+                ));
+            }
         }
-        let last = layers.len().saturating_sub(1);
-        if layers.is_empty() || relu_after[last] || relu_after[..last].iter().any(|r| !r) {
+        Ok(Self { net, tanh_output })
+    }
+}
+
+/// The graph's initializer of this name.
+fn initializer<'a>(g: &'a schema::Graph, name: &str) -> Option<&'a schema::TensorProto> {
+    g.initializer.iter().find(|t| t.name == name)
+}
+
+/// An embedded float32 initializer's dims and values.
+fn tensor_values(t: &schema::TensorProto) -> Result<(Vec<usize>, Vec<f32>), String> {
+    if t.data_type != 1 || t.data_location == 1 {
+        return Err(format!(
+            "initializer '{}' is not an embedded float32 tensor (data_type {})",
+            t.name, t.data_type
+        ));
+    }
+    let dims: Vec<usize> = t.dims.iter().map(|&d| d.max(0) as usize).collect();
+    let data: Vec<f32> = if t.raw_data.is_empty() {
+        t.float_data.clone()
+    } else {
+        t.raw_data
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect()
+    };
+    if data.len() != dims.iter().product::<usize>() {
+        return Err(format!(
+            "initializer '{}' has {} values for dims {dims:?}",
+            t.name,
+            data.len()
+        ));
+    }
+    Ok((dims, data))
+}
+
+/// A node's numeric attribute (`trans*` are integers, the others floats), or `default`.
+fn attr(n: &schema::Node, name: &str, default: f64) -> f64 {
+    n.attribute
+        .iter()
+        .find(|a| a.name == name)
+        .map_or(default, |a| {
+            if a.name.starts_with("trans") {
+                a.i as f64
+            } else {
+                a.f as f64
+            }
+        })
+}
+
+/// An MLP chain as its nodes are read: linear layers (out, in, weight (out, in), bias), whether
+/// a Relu follows each, a MatMul waiting for its Add, and a final Tanh.
+#[derive(Default)]
+struct Chain {
+    layers: Vec<(usize, usize, Vec<f32>, Vec<f32>)>,
+    relu_after: Vec<bool>,
+    pending_matmul: Option<(usize, usize, Vec<f32>)>,
+    tanh_output: bool,
+}
+
+impl Chain {
+    /// Adds node `n` of graph `g` to the chain.
+    fn push(&mut self, g: &schema::Graph, n: &schema::Node) -> Result<(), String> {
+        if self.tanh_output {
             return Err(format!(
-                "{file}: expected Linear (Relu Linear)* [Tanh]; the graph's activations do not \
-                 follow that pattern"
+                "{} after the final Tanh is not supported",
+                n.op_type
             ));
         }
-        let named: Vec<NamedTensor> = layers
+        let weight = |name: &str| -> Result<(Vec<usize>, Vec<f32>), String> {
+            tensor_values(
+                initializer(g, name)
+                    .ok_or_else(|| format!("{} input '{name}' is not an initializer", n.op_type))?,
+            )
+        };
+        match n.op_type.as_str() {
+            "Gemm" => {
+                if attr(n, "transA", 0.0) != 0.0 {
+                    return Err("Gemm with transA = 1 is not supported".into());
+                }
+                let (alpha, beta) = (attr(n, "alpha", 1.0) as f32, attr(n, "beta", 1.0) as f32);
+                let (dims, w) = weight(&n.input[1])?;
+                let [r, c] = dims[..] else {
+                    return Err(format!("Gemm weight of dims {dims:?}"));
+                };
+                // (out, in) layout, as the named tensors use.
+                let (out, inp, w) = if attr(n, "transB", 0.0) != 0.0 {
+                    (r, c, w)
+                } else {
+                    (c, r, transpose(&w, r, c))
+                };
+                let mut b = match n.input.get(2) {
+                    Some(name) => weight(name)?.1,
+                    None => vec![0.0; out],
+                };
+                if b.len() != out {
+                    return Err(format!("Gemm bias of {} values for {out} outputs", b.len()));
+                }
+                b.iter_mut().for_each(|v| *v *= beta);
+                self.layers
+                    .push((out, inp, w.iter().map(|v| v * alpha).collect(), b));
+                self.relu_after.push(false);
+            }
+            "MatMul" => {
+                let (dims, w) = weight(&n.input[1])?;
+                let [inp, out] = dims[..] else {
+                    return Err(format!("MatMul weight of dims {dims:?}"));
+                };
+                self.pending_matmul = Some((out, inp, transpose(&w, inp, out)));
+            }
+            "Add" => {
+                let (out, inp, w) = self
+                    .pending_matmul
+                    .take()
+                    .ok_or_else(|| "Add not after a MatMul".to_string())?;
+                let b = weight(&n.input[1])?.1;
+                if b.len() != out {
+                    return Err(format!("Add of {} values after {out} outputs", b.len()));
+                }
+                self.layers.push((out, inp, w, b));
+                self.relu_after.push(false);
+            }
+            "Relu" => match self.relu_after.last_mut() {
+                Some(r) if !*r && self.pending_matmul.is_none() => *r = true,
+                _ => return Err("Relu not after a linear layer".into()),
+            },
+            "Tanh" => self.tanh_output = true,
+            op => {
+                return Err(format!(
+                    "ONNX operator '{op}' is not supported (MLP chains of Gemm, \
+                     MatMul + Add, Relu and a final Tanh are)"
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// The chain's layers as named tensors (`p.<i>.weight`, `p.<i>.bias`), and whether it ends
+    /// in a Tanh; refused unless it is Linear (Relu Linear)* [Tanh].
+    fn finish(mut self) -> Result<(Vec<NamedTensor>, bool), String> {
+        if let Some((out, inp, w)) = self.pending_matmul.take() {
+            self.layers.push((out, inp, w, vec![0.0; out]));
+            self.relu_after.push(false);
+        }
+        let last = self.layers.len().saturating_sub(1);
+        if self.layers.is_empty()
+            || self.relu_after[last]
+            || self.relu_after[..last].iter().any(|r| !r)
+        {
+            return Err(
+                "expected Linear (Relu Linear)* [Tanh]; the graph's activations do not \
+                 follow that pattern"
+                    .into(),
+            );
+        }
+        let named = self
+            .layers
             .into_iter()
             .enumerate()
             .flat_map(|(i, (out, inp, w, b))| {
@@ -306,16 +356,7 @@ impl MlpPolicy {
                 ]
             })
             .collect();
-        let net = DenseMlp::from_named("p", &named).map_err(|e| format!("{file}: {e}"))?;
-        for w in net.layers.windows(2) {
-            if w[0].out != w[1].inp {
-                return Err(format!(
-                    "{file}: layer sizes do not chain ({} -> {})",
-                    w[0].out, w[1].inp
-                ));
-            }
-        }
-        Ok(Self { net, tanh_output })
+        Ok((named, self.tanh_output))
     }
 }
 
@@ -414,12 +455,15 @@ mod tests {
                 node("Sigmoid", &["h"], "action", &[]),
             ],
         );
-        let e = MlpPolicy::from_onnx(&p).expect_err("unsupported");
+        let e = MlpPolicy::from_onnx(&p)
+            .expect_err("unsupported")
+            .to_string();
         assert!(e.contains("m.onnx") && e.contains("Sigmoid"), "{e}");
         std::fs::write(&p, b"\xff\xff\xff junk").expect("write");
         assert!(
             MlpPolicy::from_onnx(&p)
                 .expect_err("junk")
+                .to_string()
                 .contains("m.onnx")
         );
     }

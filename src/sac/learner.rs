@@ -11,7 +11,7 @@
 use burn::module::AutodiffModule;
 use burn::optim::adaptor::OptimizerAdaptor;
 use burn::optim::{Adam, AdamConfig, GradientsParams, Optimizer};
-use burn::prelude::Tensor;
+use burn::prelude::{Backend, Tensor};
 use burn::tensor::backend::AutodiffBackend;
 use std::sync::Arc;
 
@@ -20,7 +20,7 @@ use rand_distr::{Distribution, StandardNormal};
 use rand_pcg::Pcg64Mcg;
 
 use super::SacConfig;
-use super::backprop::{register_scalar, stack_backward, stack_forward};
+use super::backprop::{ActorTape, register_scalar, stack_backward, stack_forward};
 use super::networks::{ActorNet, Critics, Temperature};
 use crate::nn::{Mlp, tensor2, to_vec};
 
@@ -228,41 +228,8 @@ impl<B: AutodiffBackend> SacLearner<B> {
         // (min_pair's choice: Q2 where Q2 < Q1, else Q1), then the actor's backward with
         // d loss/da = -(dmin Q/da)/n. The halves' weight gradients add up.
         let critics = critics_ad.valid();
-        let mid = n / 2;
-        let actor_half = |lo: usize, hi: usize| {
-            let m = hi - lo;
-            let sa = Tensor::cat(
-                vec![
-                    obs.clone().slice([lo..hi, 0..d]),
-                    pi.clone().slice([lo..hi, 0..a]),
-                ],
-                1,
-            );
-            let q_and_grad = |q: &Mlp<B::InnerBackend>| {
-                let (out, tape) = stack_forward(q.layers(), sa.clone(), false);
-                let ones = Tensor::<B::InnerBackend, 2>::ones([m, 1], &dev);
-                let dx = stack_backward(q.layers(), &tape, ones, None, true)
-                    .expect("the input gradient was asked for");
-                (out, dx.slice([0..m, d..d + a]))
-            };
-            let (pq1, g1) = q_and_grad(&critics.q1);
-            let (pq2, g2) = q_and_grad(&critics.q2);
-            let q2_lower = pq2.clone().lower(pq1.clone());
-            let dmin = g1.mask_where(q2_lower.expand([m, a]), g2);
-            let min_q_sum = to_vec(pq1.min_pair(pq2).sum())[0] as f64;
-            let mut grads = GradientsParams::new();
-            let d_pi = dmin.mul_scalar(-1.0 / n as f64);
-            actor.backward(tape.rows(lo, hi), d_pi, alpha / n as f64, range, &mut grads);
-            (grads, min_q_sum)
-        };
-        let (grads, min_q_sum) = if mid == 0 {
-            actor_half(0, n)
-        } else {
-            let ((mut grads, min_q0), (grads1, min_q1)) =
-                rayon::join(|| actor_half(0, mid), || actor_half(mid, n));
-            actor.sum_gradients(&mut grads, grads1);
-            (grads, min_q0 + min_q1)
-        };
+        let (grads, min_q_sum) =
+            actor_gradients(&actor, &critics, &obs, &pi, &tape, alpha, range, &dev);
         let logp_sum = to_vec(logp.sum())[0] as f64;
         let actor_loss = (alpha * logp_sum - min_q_sum) / n as f64;
 
@@ -292,6 +259,60 @@ impl<B: AutodiffBackend> SacLearner<B> {
         let o = tensor2::<B::InnerBackend>(obs.to_vec(), n, self.obs_dim, &self.device);
         let eps = tensor2::<B::InnerBackend>(self.noise(n), n, self.act_dim, &self.device);
         to_vec(self.actor.valid().sample(o, eps, self.cfg.log_std_range).0)
+    }
+}
+
+/// The gradient of the actor's loss mean(alpha log pi(a|s) - min Q(s, a)) through `critics`,
+/// one half of the rows per thread: each critic's dQ/da, the one min Q picks per row
+/// (min_pair's choice: Q2 where Q2 < Q1, else Q1), then the actor's backward with
+/// d loss/da = -(dmin Q/da)/n. The halves' weight gradients add up. Also the sum of min Q.
+#[allow(clippy::too_many_arguments)]
+fn actor_gradients<C: Backend>(
+    actor: &ActorNet<C>,
+    critics: &Critics<C>,
+    obs: &Tensor<C, 2>,
+    pi: &Tensor<C, 2>,
+    tape: &ActorTape<C>,
+    alpha: f64,
+    range: (f64, f64),
+    dev: &C::Device,
+) -> (GradientsParams, f64) {
+    let [n, d] = obs.dims();
+    let a = pi.dims()[1];
+    let mid = n / 2;
+    let actor_half = |lo: usize, hi: usize| {
+        let m = hi - lo;
+        let sa = Tensor::cat(
+            vec![
+                obs.clone().slice([lo..hi, 0..d]),
+                pi.clone().slice([lo..hi, 0..a]),
+            ],
+            1,
+        );
+        let q_and_grad = |q: &Mlp<C>| {
+            let (out, tape) = stack_forward(q.layers(), sa.clone(), false);
+            let ones = Tensor::<C, 2>::ones([m, 1], dev);
+            let dx = stack_backward(q.layers(), &tape, ones, None, true)
+                .expect("the input gradient was asked for");
+            (out, dx.slice([0..m, d..d + a]))
+        };
+        let (pq1, g1) = q_and_grad(&critics.q1);
+        let (pq2, g2) = q_and_grad(&critics.q2);
+        let q2_lower = pq2.clone().lower(pq1.clone());
+        let dmin = g1.mask_where(q2_lower.expand([m, a]), g2);
+        let min_q_sum = to_vec(pq1.min_pair(pq2).sum())[0] as f64;
+        let mut grads = GradientsParams::new();
+        let d_pi = dmin.mul_scalar(-1.0 / n as f64);
+        actor.backward(tape.rows(lo, hi), d_pi, alpha / n as f64, range, &mut grads);
+        (grads, min_q_sum)
+    };
+    if mid == 0 {
+        actor_half(0, n)
+    } else {
+        let ((mut grads, min_q0), (grads1, min_q1)) =
+            rayon::join(|| actor_half(0, mid), || actor_half(mid, n));
+        actor.sum_gradients(&mut grads, grads1);
+        (grads, min_q0 + min_q1)
     }
 }
 

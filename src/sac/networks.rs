@@ -100,7 +100,11 @@ impl<B: Backend> ActorNet<B> {
     }
 
     /// An actor with the weights of `actor` (same sizes).
-    pub fn from_sac_actor(self, actor: &SacActor, device: &B::Device) -> Result<Self, String> {
+    pub fn from_sac_actor(
+        self,
+        actor: &SacActor,
+        device: &B::Device,
+    ) -> Result<Self, crate::nn::LayoutError> {
         let tensors = actor.to_named();
         Ok(Self {
             hidden: self

@@ -239,37 +239,7 @@ pub fn train_sac<B: AutodiffBackend>(
     for sub in ["actors", "episodes"] {
         std::fs::create_dir_all(dir.join(sub)).map_err(|e| io_err(dir, e))?;
     }
-    let run_cfg = RunConfig {
-        task: task.to_string(),
-        sac: cfg.clone(),
-        library_version: env!("CARGO_PKG_VERSION").into(),
-    };
-    let cfg_path = dir.join("config.json");
-    let mut old_sac = None;
-    if cfg_path.exists() {
-        let old: RunConfig = serde_json::from_str(
-            &std::fs::read_to_string(&cfg_path).map_err(|e| io_err(&cfg_path, e))?,
-        )
-        .map_err(|e| io_err(&cfg_path, e))?;
-        if old.task != run_cfg.task || !run_cfg.sac.continues(&old.sac) {
-            return Err(SacRunError::Config(format!(
-                "{} holds a run of task {} with other settings; use another folder or the same settings",
-                dir.display(),
-                old.task
-            )));
-        }
-        old_sac = Some(old.sac);
-        if !dir.join("checkpoint").join("state.json").exists() {
-            // Killed before its first checkpoint: a fresh start, the same seeded run.
-            on_event(TrainEvent::Resumed(0));
-        }
-    }
-    if old_sac.as_ref() != Some(&run_cfg.sac) {
-        // A new run, or one going on with other threads or step budget: record its settings.
-        let text = serde_json::to_string_pretty(&run_cfg).map_err(|e| io_err(&cfg_path, e))?;
-        crate::algo::checkpoint::write_atomic(&cfg_path, text.as_bytes())
-            .map_err(|e| SacRunError::Config(e.to_string()))?;
-    }
+    record_run_config(task, cfg, dir, on_event)?;
 
     let mut envs = VecTask::new(task, cfg.num_envs, cfg.env_threads)?;
     let spec = envs.spec().clone();
@@ -290,28 +260,15 @@ pub fn train_sac<B: AutodiffBackend>(
     let mut finished = Dataset::new(d, a, episode_meta(task));
     let ckpt = dir.join("checkpoint");
     if ckpt.join("state.json").exists() {
-        let with_replay;
-        (state, with_replay) = load_checkpoint(&ckpt, &mut learner, &mut buffer, device)?;
-        // Checkpoints written before episodes were cut there: the episodes that were running
-        // enter the record cut.
-        let partial = dir
-            .join("episodes")
-            .join(format!("partial_{:08}.hdf5", state.step));
-        if partial.exists() {
-            finished.extend(&read_d4rl(&partial, ReadOptions::default())?)?;
-        }
-        if with_replay {
-            on_event(TrainEvent::Resumed(state.step));
-        } else {
-            if state.portable_resumes.last() != Some(&state.step) {
-                state.portable_resumes.push(state.step);
-                state.refill_until = state.step + cfg.learning_starts.max(cfg.batch_size);
-            }
-            on_event(TrainEvent::ResumedWithoutReplay(
-                state.step,
-                state.refill_until,
-            ));
-        }
+        state = resume(
+            dir,
+            cfg,
+            &mut learner,
+            &mut buffer,
+            device,
+            &mut finished,
+            on_event,
+        )?;
     }
     let evals_path = dir.join("eval.jsonl");
     let mut evals = read_evals(&evals_path)?;
@@ -335,24 +292,7 @@ pub fn train_sac<B: AutodiffBackend>(
     let mut last_eval = (Instant::now(), state.step);
     while state.step < cfg.total_steps {
         let flat: Vec<f32> = obs.iter().flatten().map(|&x| x as f32).collect();
-        let actions: Vec<Vec<f64>> = if state.step < cfg.learning_starts {
-            (0..n)
-                .map(|_| {
-                    (0..a)
-                        .map(|j| {
-                            state
-                                .rng
-                                .random_range(spec.action_low[j]..=spec.action_high[j])
-                        })
-                        .collect()
-                })
-                .collect()
-        } else {
-            let act = learner.act_sample(&flat, n);
-            act.chunks(a)
-                .map(|c| c.iter().map(|&x| x as f64).collect())
-                .collect()
-        };
+        let actions = collect_actions(&mut learner, &mut state, cfg, &spec, &flat, n);
         let results = envs.step(&actions);
         for (i, r) in results.into_iter().enumerate() {
             let s = r?;
@@ -391,22 +331,18 @@ pub fn train_sac<B: AutodiffBackend>(
             evals.push(rec);
         }
         if state.step % cfg.checkpoint_every < n || state.step >= cfg.total_steps {
-            let chunk = dir
-                .join("episodes")
-                .join(format!("chunk_{:08}.hdf5", state.step));
-            // The episodes still running end here (see the module's docs); a copy whose
-            // episode has just begun keeps it, so no seed is drawn twice.
-            for i in 0..n {
-                if running[i].rewards.is_empty() {
-                    continue;
-                }
-                let mut done = std::mem::take(&mut running[i]);
-                let last = done.rewards.len() - 1;
-                done.truncations[last] = true;
-                finished.push_episode(done, "training episode cut at a checkpoint")?;
-                obs[i] = next_episode(i, cfg, &mut state, &mut envs, &mut running[i])?;
-            }
+            cut_episodes(
+                cfg,
+                &mut state,
+                &mut envs,
+                &mut running,
+                &mut obs,
+                &mut finished,
+            )?;
             if finished.num_episodes() > 0 {
+                let chunk = dir
+                    .join("episodes")
+                    .join(format!("chunk_{:08}.hdf5", state.step));
                 write_d4rl(&finished, &chunk)?;
             }
             finished = Dataset::new(d, a, episode_meta(task));
@@ -422,12 +358,146 @@ pub fn train_sac<B: AutodiffBackend>(
     })
 }
 
+/// Writes the run's settings to `dir/config.json`, after checking that a run already there is
+/// the same one (its task, and settings it may continue with).
+fn record_run_config(
+    task: &str,
+    cfg: &SacConfig,
+    dir: &Path,
+    on_event: &mut dyn FnMut(TrainEvent),
+) -> Result<(), SacRunError> {
+    let run_cfg = RunConfig {
+        task: task.to_string(),
+        sac: cfg.clone(),
+        library_version: env!("CARGO_PKG_VERSION").into(),
+    };
+    let cfg_path = dir.join("config.json");
+    let mut old_sac = None;
+    if cfg_path.exists() {
+        let old: RunConfig = serde_json::from_str(
+            &std::fs::read_to_string(&cfg_path).map_err(|e| io_err(&cfg_path, e))?,
+        )
+        .map_err(|e| io_err(&cfg_path, e))?;
+        if old.task != run_cfg.task || !run_cfg.sac.continues(&old.sac) {
+            return Err(SacRunError::Config(format!(
+                "{} holds a run of task {} with other settings; use another folder or the same settings",
+                dir.display(),
+                old.task
+            )));
+        }
+        old_sac = Some(old.sac);
+        if !dir.join("checkpoint").join("state.json").exists() {
+            // Killed before its first checkpoint: a fresh start, the same seeded run.
+            on_event(TrainEvent::Resumed(0));
+        }
+    }
+    if old_sac.as_ref() != Some(&run_cfg.sac) {
+        // A new run, or one going on with other threads or step budget: record its settings.
+        let text = serde_json::to_string_pretty(&run_cfg).map_err(|e| io_err(&cfg_path, e))?;
+        crate::algo::checkpoint::write_atomic(&cfg_path, text.as_bytes())
+            .map_err(|e| SacRunError::Config(e.to_string()))?;
+    }
+
+    Ok(())
+}
+
+/// The state of the checkpoint in `dir/checkpoint`, loaded into `learner` and `buffer`; the
+/// episodes a checkpoint written before cuts recorded go into `finished`.
+#[allow(clippy::too_many_arguments)]
+fn resume<B: AutodiffBackend>(
+    dir: &Path,
+    cfg: &SacConfig,
+    learner: &mut SacLearner<B>,
+    buffer: &mut ReplayBuffer,
+    device: &B::Device,
+    finished: &mut Dataset,
+    on_event: &mut dyn FnMut(TrainEvent),
+) -> Result<State, SacRunError> {
+    let ckpt = dir.join("checkpoint");
+    let (mut state, with_replay) = load_checkpoint(&ckpt, learner, buffer, device)?;
+    // Checkpoints written before episodes were cut there: the episodes that were running
+    // enter the record cut.
+    let partial = dir
+        .join("episodes")
+        .join(format!("partial_{:08}.hdf5", state.step));
+    if partial.exists() {
+        finished.extend(&read_d4rl(&partial, ReadOptions::default())?)?;
+    }
+    if with_replay {
+        on_event(TrainEvent::Resumed(state.step));
+    } else {
+        if state.portable_resumes.last() != Some(&state.step) {
+            state.portable_resumes.push(state.step);
+            state.refill_until = state.step + cfg.learning_starts.max(cfg.batch_size);
+        }
+        on_event(TrainEvent::ResumedWithoutReplay(
+            state.step,
+            state.refill_until,
+        ));
+    }
+    Ok(state)
+}
+
+/// The actions of the `n` environments: uniform random before `learning_starts`, then
+/// sampled from the actor.
+fn collect_actions<B: AutodiffBackend>(
+    learner: &mut SacLearner<B>,
+    state: &mut State,
+    cfg: &SacConfig,
+    spec: &crate::task::TaskSpec,
+    flat: &[f32],
+    n: usize,
+) -> Vec<Vec<f64>> {
+    let a = spec.act_dim;
+    if state.step < cfg.learning_starts {
+        (0..n)
+            .map(|_| {
+                (0..a)
+                    .map(|j| {
+                        state
+                            .rng
+                            .random_range(spec.action_low[j]..=spec.action_high[j])
+                    })
+                    .collect()
+            })
+            .collect()
+    } else {
+        let act = learner.act_sample(flat, n);
+        act.chunks(a)
+            .map(|c| c.iter().map(|&x| x as f64).collect())
+            .collect()
+    }
+}
+
 fn episode_meta(task: &str) -> DatasetMeta {
     DatasetMeta {
         task: Some(task.to_string()),
         policy: Some("sac replay buffer".into()),
         ..Default::default()
     }
+}
+
+/// Ends the episodes still running at a checkpoint (see the module's docs) into `finished`;
+/// a copy whose episode has just begun keeps it, so no seed is drawn twice.
+fn cut_episodes(
+    cfg: &SacConfig,
+    state: &mut State,
+    envs: &mut VecTask,
+    running: &mut [EpisodeData],
+    obs: &mut [Vec<f64>],
+    finished: &mut Dataset,
+) -> Result<(), SacRunError> {
+    for i in 0..running.len() {
+        if running[i].rewards.is_empty() {
+            continue;
+        }
+        let mut done = std::mem::take(&mut running[i]);
+        let last = done.rewards.len() - 1;
+        done.truncations[last] = true;
+        finished.push_episode(done, "training episode cut at a checkpoint")?;
+        obs[i] = next_episode(i, cfg, state, envs, &mut running[i])?;
+    }
+    Ok(())
 }
 
 /// Starts copy `i`'s next episode from the next seed (recorded for a checkpoint) into the

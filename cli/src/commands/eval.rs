@@ -7,11 +7,13 @@ use anyhow::Result;
 use clap::Args;
 use lmbope::algo::agent::LoadedRun;
 use lmbope::eval::EpisodeResult;
+use lmbope::eval::sweep::PlanningOverrides;
 use lmbope::eval::trained::{EvalConfig, EvalObserver, evaluate_into};
+use lmbope::planner::ReturnScale;
 
 /// Prints a line per finished episode.
-struct PrintEpisodes {
-    quiet: bool,
+pub(crate) struct PrintEpisodes {
+    pub(crate) quiet: bool,
 }
 
 impl EvalObserver for PrintEpisodes {
@@ -94,39 +96,23 @@ pub struct EvalArgs {
 /// Runs `eval`.
 pub fn run(a: EvalArgs) -> Result<()> {
     let manifest = lmbope::algo::checkpoint::RunManifest::read(&a.run)?;
-    let mut arms = manifest.config.arms.clone();
-    if let Some(k) = a.k_q {
-        arms.k_q = k;
-    }
-    if let Some(s) = a.sigma_m {
-        arms.sigma_m = s;
-    }
+    let overrides = PlanningOverrides {
+        rollouts: a.rollouts,
+        horizon: a.horizon,
+        kappa: a.kappa,
+        return_scale: a.return_scale.as_deref().map(|s| match s {
+            "raw" => ReturnScale::Raw,
+            _ => ReturnScale::Spread,
+        }),
+        beta: a.beta,
+        extrinsic_beta: a.extrinsic_beta,
+        bandit_min_rollouts: a.bandit_min_rollouts,
+        k_q: a.k_q,
+        sigma_m: a.sigma_m,
+    };
+    let (planner, arms) = overrides.apply(&manifest.config.planner, &manifest.config.arms);
     let run = LoadedRun::load_with_arms(&a.run, Some(&arms))?;
     let out = a.out.clone().unwrap_or_else(|| a.run.join("eval"));
-    let mut planner = run.manifest.config.planner.clone();
-    if let Some(k) = a.kappa {
-        planner.kappa = k;
-    }
-    match a.return_scale.as_deref() {
-        Some("raw") => planner.return_scale = lmbope::planner::ReturnScale::Raw,
-        Some(_) => planner.return_scale = lmbope::planner::ReturnScale::Spread,
-        None => {}
-    }
-    if let Some(b) = a.beta {
-        planner.beta = b;
-    }
-    if let Some(b) = a.extrinsic_beta {
-        planner.extrinsic_beta = Some(b);
-    }
-    if let Some(m) = a.bandit_min_rollouts {
-        planner.bandit_min_rollouts = m;
-    }
-    if let Some(n) = a.rollouts {
-        planner.rollouts = n;
-    }
-    if let Some(h) = a.horizon {
-        planner.horizon = h;
-    }
     let cfg = EvalConfig {
         episodes: a.episodes,
         threads: a.threads,

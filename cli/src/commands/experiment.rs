@@ -48,6 +48,51 @@ pub enum ExperimentCommand {
     /// between two experiments), leaving out the ones stale against FILE; then writes the
     /// table over the destination (report.md, report.csv).
     Keep(KeepArgs),
+    /// Gives kept cells without a recording the recordings of a re-run of the same file into
+    /// another folder (with the stage cache, training nothing): a re-run cell whose episodes'
+    /// returns equal the kept ones to the last digit takes the kept cell's place (the kept
+    /// one moved to DST.kept/); one that differs is left alone and named.
+    Adopt(AdoptArgs),
+}
+
+/// Arguments of `experiment adopt`.
+#[derive(Args)]
+pub struct AdoptArgs {
+    /// The re-run's output folder (cells with result.json and recording.rrd).
+    src: PathBuf,
+    /// The folder of kept cells lacking recording.rrd.
+    dst: PathBuf,
+    /// Compare only; move nothing.
+    #[arg(long)]
+    dry_run: bool,
+}
+
+fn adopt(a: AdoptArgs) -> Result<()> {
+    // The destination's cells change folders: no report or keep writes it meanwhile.
+    let _lock = lmbope::output_lock::OutputLock::exclusive(&a.dst, ".lmbope-report.lock")?;
+    let done = lmbope::experiment::adopt::adopt_recordings(&a.src, &a.dst, a.dry_run)?;
+    for (id, old, new) in &done.differ {
+        eprintln!("{id}: returns differ, left alone\n  kept {old:?}\n  new  {new:?}");
+    }
+    let verb = if a.dry_run { "equal" } else { "adopted" };
+    for id in &done.adopted {
+        outln!("{verb} {id}");
+    }
+    outln!(
+        "{} cell(s) {verb}{}, {} differ, {} still without a finished re-run",
+        done.adopted.len(),
+        if a.dry_run || done.adopted.is_empty() {
+            String::new()
+        } else {
+            format!(" (the kept ones moved to {})", done.moved_to.display())
+        },
+        done.differ.len(),
+        done.waiting
+    );
+    if !done.differ.is_empty() {
+        anyhow::bail!("{} cell(s) re-ran to other returns", done.differ.len());
+    }
+    Ok(())
 }
 
 /// Arguments of `experiment compare`.
@@ -113,6 +158,16 @@ pub struct RunArgs {
     /// experiment.toml names another experiment); without it such a folder is refused.
     #[arg(long)]
     reuse_folder: bool,
+    /// After this shard's cells, run the other shards' cells that no process holds: with
+    /// `--shard I/N`, N processes (lanes) on one folder share out its cells, each starting
+    /// with its own share and then helping the others.
+    #[arg(long, requires = "shard")]
+    then_others: bool,
+    /// Keep each cell's result in this folder as the cell ends (compact, as `experiment keep`
+    /// writes it), and when the run ends keep every finished cell there and write the table
+    /// over them (report.md, report.csv): e.g. `--keep-to experiments/results/NAME`.
+    #[arg(long)]
+    keep_to: Option<PathBuf>,
 }
 
 /// Arguments of `experiment cells`.
@@ -197,18 +252,36 @@ pub struct KeepArgs {
 
 fn keep(a: KeepArgs) -> Result<()> {
     let exp = ExperimentFile::read(&a.file).map_err(anyhow::Error::msg)?;
-    let data = data_check(&exp, &a.file, a.no_data_check);
-    std::fs::create_dir_all(&a.to).with_context(|| format!("creating {}", a.to.display()))?;
+    keep_into(&exp, &a.file, &a.from, &a.to, a.no_data_check, false)
+}
+
+/// Keeps the finished cells of `exp` from `from` in `to` and writes the table there; with
+/// `wait`, waits for another keep or report that writes `to` instead of refusing.
+fn keep_into(
+    exp: &ExperimentFile,
+    file: &Path,
+    from: &Path,
+    to: &Path,
+    no_data_check: bool,
+    wait: bool,
+) -> Result<()> {
+    use lmbope::output_lock::OutputLock;
+    let data = data_check(exp, file, no_data_check);
+    std::fs::create_dir_all(to).with_context(|| format!("creating {}", to.display()))?;
     // One keep or report at a time writes into the destination.
-    let _lock = lmbope::output_lock::OutputLock::exclusive(&a.to, ".lmbope-report.lock")?;
-    let k = lmbope::experiment::keep::keep_cells(&exp, &a.from, &a.to, data.as_ref())?;
-    let (rep, _) = report(&exp, &a.to, data.as_ref()).map_err(anyhow::Error::msg)?;
-    write_tables(&a.to, &rep)?;
+    let _lock = if wait {
+        OutputLock::exclusive_waiting(to, ".lmbope-report.lock", &mut |_| {})?
+    } else {
+        OutputLock::exclusive(to, ".lmbope-report.lock")?
+    };
+    let k = lmbope::experiment::keep::keep_cells(exp, from, to, data.as_ref())?;
+    let (rep, _) = report(exp, to, data.as_ref()).map_err(anyhow::Error::msg)?;
+    write_tables(to, &rep)?;
     outln!(
         "{} -> {}: {} result(s) copied, {} already there, {} stale left behind{}; {} of {} \
          cells finished there (report.md, report.csv)",
-        a.from.display(),
-        a.to.display(),
+        from.display(),
+        to.display(),
         k.copied.len(),
         k.unchanged,
         k.stale.len(),
@@ -223,7 +296,7 @@ fn keep(a: KeepArgs) -> Result<()> {
     for id in &k.stale {
         eprintln!(
             "lmbope: {id}: stale against {} (left behind)",
-            a.file.display()
+            file.display()
         );
     }
     Ok(())
@@ -311,6 +384,7 @@ pub fn run(cmd: ExperimentCommand) -> Result<()> {
         ExperimentCommand::Compare(a) => compare(a),
         ExperimentCommand::Migrate(a) => migrate(a),
         ExperimentCommand::Keep(a) => keep(a),
+        ExperimentCommand::Adopt(a) => adopt(a),
         ExperimentCommand::Slurm(a) => {
             let exp = ExperimentFile::read(&a.file).map_err(anyhow::Error::msg)?;
             let out = a.out.unwrap_or_else(|| default_out(&exp));
@@ -802,7 +876,9 @@ fn run_cells_into(a: RunArgs, exp: ExperimentFile, shard: Shard, out: &Path) -> 
             },
             command_line: std::env::args().collect(),
         },
+        then_other_shards: a.then_others,
     };
+    let mut keep_error: Option<anyhow::Error> = None;
     let sink = RerunSink {
         app: format!("lmbope-{}", exp.name),
         open: Mutex::new(HashMap::new()),
@@ -852,6 +928,12 @@ fn run_cells_into(a: RunArgs, exp: ExperimentFile, shard: Shard, out: &Path) -> 
             bar.inc(1);
             crate::output::progress_line(&bar, format!("{}: finished before, kept", cell.id));
         }
+        ExperimentEvent::PutOff { cell, holder } => {
+            crate::output::progress_line(
+                &bar,
+                format!("{}: being run by {holder}; on with the others", cell.id),
+            );
+        }
         ExperimentEvent::WaitingFor { cell, holder } => {
             crate::output::progress_line(
                 &bar,
@@ -868,6 +950,12 @@ fn run_cells_into(a: RunArgs, exp: ExperimentFile, shard: Shard, out: &Path) -> 
         ExperimentEvent::Finished(r) => {
             bar.inc(1);
             ran += 1;
+            if let Some(to) = &a.keep_to
+                && keep_error.is_none()
+                && let Err(e) = lmbope::experiment::keep::keep_result(r, to)
+            {
+                keep_error = Some(anyhow::anyhow!("keeping {}: {e}", r.cell.id));
+            }
             // Elapsed time and an estimate from the cells run so far, for logs read later.
             let elapsed = started.elapsed().as_secs_f64();
             let left = bar.length().unwrap_or(0).saturating_sub(bar.position());
@@ -888,8 +976,19 @@ fn run_cells_into(a: RunArgs, exp: ExperimentFile, shard: Shard, out: &Path) -> 
                 ),
             );
         }
-    })?;
+    });
     bar.finish_and_clear();
+    // What finished is kept even when a later cell failed.
+    if let Some(to) = &a.keep_to {
+        let kept = keep_into(&exp, &a.file, &out, to, false, true);
+        if let Err(e) = kept.and(keep_error.map_or(Ok(()), Err)) {
+            eprintln!("lmbope: keeping into {}: {e:#}", to.display());
+            if results.is_ok() {
+                return Err(e);
+            }
+        }
+    }
+    let results = results?;
     if let Some(e) = copy_error {
         return Err(e);
     }

@@ -8,6 +8,8 @@ pub mod experiment;
 pub mod model_contest;
 pub mod model_report;
 pub mod results;
+pub mod swap;
+pub mod sweep;
 pub mod task;
 pub mod train;
 pub mod view;

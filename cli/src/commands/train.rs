@@ -88,7 +88,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
     config.resolve();
     let mut extrinsic = Vec::new();
     for p in &a.extrinsic {
-        let policy = ExtrinsicPolicy::load(p).map_err(anyhow::Error::msg)?;
+        let policy = ExtrinsicPolicy::load(p)?;
         extrinsic.push((p.display().to_string(), policy));
     }
     let ds = super::data::load(&a.dataset, a.drop_nonfinite)?;

@@ -33,7 +33,7 @@ impl SacArm {
         actor: &crate::policy::SacActor,
         critic: Option<DenseMlp>,
         value_samples: usize,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, crate::nn::LayoutError> {
         let named = actor.to_named();
         // Both heads as one layer: in the (out, in) layout stacking them is appending the
         // log-std rows after the mean rows.
