@@ -463,7 +463,7 @@ fn experiment_generate_configs_parse() {
             let text = std::fs::read_to_string(&p).expect("read");
             let f: lmbope::generate::GenerateFile =
                 toml::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
-            f.sac.validate().expect("valid sac settings");
+            lmbope::validation::Validate::validate(&f.sac).expect("valid sac settings");
             n += 1;
         }
     }

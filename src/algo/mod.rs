@@ -427,28 +427,38 @@ impl TrainConfig {
     /// The preset of `algo` with the keys of a TOML document laid over it (tables merge key
     /// by key), validated ([`Validate`]). Unknown keys are rejected with the list of valid
     /// ones; a value of the wrong type with its line and key.
-    pub fn from_toml(algo: Algo, text: &str, what: &str) -> Result<Self, String> {
+    pub fn from_toml(algo: Algo, text: &str, what: &str) -> Result<Self, ConfigError> {
+        let parse = |detail: String| ConfigError::Parse {
+            what: what.to_string(),
+            detail,
+        };
         // Read the document alone first: its errors then carry the line, the column and the
         // key, which the merged table no longer knows.
-        toml::from_str::<Self>(text)
-            .map_err(|e| format!("{what}: {}", e.to_string().trim_end()))?;
+        toml::from_str::<Self>(text).map_err(|e| parse(e.to_string().trim_end().to_string()))?;
         let over: toml::Table = text
             .parse()
-            .map_err(|e| format!("{what}: not valid TOML: {e}"))?;
+            .map_err(|e| parse(format!("not valid TOML: {e}")))?;
         Self::from_table(algo, over, what)
     }
 
     /// [`Self::from_toml`] from keys already parsed (an experiment's layers merged): laid over
     /// `algo`'s preset, resolved and checked, with no text in between.
-    pub fn from_table(algo: Algo, over: toml::Table, what: &str) -> Result<Self, String> {
+    pub fn from_table(algo: Algo, over: toml::Table, what: &str) -> Result<Self, ConfigError> {
+        let parse = |detail: String| ConfigError::Parse {
+            what: what.to_string(),
+            detail,
+        };
         let mut base = toml::Table::try_from(Self::preset(algo))
-            .map_err(|e| format!("preset of {algo}: {e}"))?;
+            .map_err(|e| parse(format!("preset of {algo}: {e}")))?;
         merge(&mut base, over);
         let mut cfg: Self = toml::Value::Table(base)
             .try_into()
-            .map_err(|e: toml::de::Error| format!("{what}: {}", e.message()))?;
+            .map_err(|e: toml::de::Error| parse(e.message().to_string()))?;
         cfg.resolve();
-        cfg.validate().map_err(|e| format!("{what}: {e}"))?;
+        cfg.validate().map_err(|settings| ConfigError::Settings {
+            what: Some(what.to_string()),
+            settings,
+        })?;
         Ok(cfg)
     }
 
@@ -533,6 +543,31 @@ impl TrainConfig {
     }
 }
 
+/// A training configuration, or a run's inputs, that cannot be used.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ConfigError {
+    /// The keys cannot be read as a configuration (an unknown key, a value of the wrong type).
+    #[error("{what}: {detail}")]
+    Parse {
+        /// Where the keys came from (a file, an experiment's cell).
+        what: String,
+        /// What is wrong.
+        detail: String,
+    },
+    /// Settings outside their valid ranges.
+    #[error("{}{settings}", .what.as_ref().map(|w| format!("{w}: ")).unwrap_or_default())]
+    Settings {
+        /// Where the settings came from, when known.
+        what: Option<String>,
+        /// Every setting outside its range.
+        settings: crate::validation::InvalidSettings,
+    },
+    /// Inputs that do not go together (an algorithm and its extrinsic policies, their sizes
+    /// and the dataset's, the planner's buffers and the memory limit).
+    #[error("{0}")]
+    Inputs(String),
+}
+
 /// `layers` laid over each other in order (see [`merge`]).
 pub fn merged(layers: &[&toml::Table]) -> toml::Table {
     let mut out = toml::Table::new();
@@ -613,7 +648,8 @@ mod preset_tests {
             TrainConfig::from_toml(Algo::Bc, "[bc]\nfixed_std = 0.5\n", "x.toml").expect("valid");
         assert_eq!(c.bc.fixed_std, Some(0.5));
         let e = TrainConfig::from_toml(Algo::Bc, "[bc]\nfixed_std = 0.001\n", "x.toml")
-            .expect_err("below the range");
+            .expect_err("below the range")
+            .to_string();
         assert!(e.contains("fixed_std"), "{e}");
     }
 
@@ -632,12 +668,15 @@ mod preset_tests {
         );
         assert_eq!(c.planner.prune_keep_fraction, Some(0.9));
         let e = TrainConfig::from_toml(Algo::Bc, "[planner]\nhorizn = 5\n", "x.toml")
-            .expect_err("unknown key");
+            .expect_err("unknown key")
+            .to_string();
         assert!(
             e.contains("x.toml") && e.contains("horizn") && e.contains("horizon"),
             "{e}"
         );
-        let e = TrainConfig::from_toml(Algo::Bc, "sede = 1\n", "y.toml").expect_err("unknown");
+        let e = TrainConfig::from_toml(Algo::Bc, "sede = 1\n", "y.toml")
+            .expect_err("unknown")
+            .to_string();
         assert!(e.contains("sede") && e.contains("seed"), "{e}");
     }
 }

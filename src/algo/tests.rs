@@ -446,9 +446,11 @@ fn bc_heads_trains_k_policies_whose_first_is_the_one_head_bc() {
     // The BC alone acts with one policy.
     let mut bc = input(&ds, Algo::Bc);
     bc.config.bc_heads = Some(2);
-    let e = validate(&bc).expect_err("bc with heads");
+    let e = validate(&bc).expect_err("bc with heads").to_string();
     assert!(e.contains("bc_heads"), "{e}");
-    let e = TrainConfig::from_toml(Algo::Mbop, "bc_heads = 0\n", "h.toml").expect_err("0 heads");
+    let e = TrainConfig::from_toml(Algo::Mbop, "bc_heads = 0\n", "h.toml")
+        .expect_err("0 heads")
+        .to_string();
     assert!(e.contains("bc_heads") && e.contains("1 to 16"), "{e}");
 }
 
@@ -484,16 +486,26 @@ fn inputs_that_do_not_fit_are_refused_before_training() {
     )];
     let mut bc = input(&ds, Algo::Bc);
     bc.config.bc_critic = Some(BcCritic::Fqe);
-    assert!(validate(&bc).expect_err("no critic").contains("bc_critic"));
+    assert!(
+        validate(&bc)
+            .expect_err("no critic")
+            .to_string()
+            .contains("bc_critic")
+    );
     // A latent variant's BC reads z: raw observations would be silently ignored.
     let mut latent = input(&ds, Algo::LMbop);
     latent.config.bc.raw_inputs = true;
-    let e = validate(&latent).expect_err("reads z");
+    let e = validate(&latent).expect_err("reads z").to_string();
     assert!(e.contains("bc.raw_inputs") && e.contains("l-mbop"), "{e}");
-    let e = validate(&inp).expect_err("dims");
+    let e = validate(&inp).expect_err("dims").to_string();
     assert!(e.contains("walker.safetensors") && e.contains("17"), "{e}");
     inp.extrinsic.clear();
-    assert!(validate(&inp).expect_err("needs one").contains("extrinsic"));
+    assert!(
+        validate(&inp)
+            .expect_err("needs one")
+            .to_string()
+            .contains("extrinsic")
+    );
     let mut bc = input(&ds, Algo::Bc);
     bc.extrinsic = vec![("a".into(), ExtrinsicPolicy::Sac(random_actor(11, 3)))];
     assert!(validate(&bc).is_err());
@@ -702,7 +714,8 @@ fn every_setting_outside_its_range_is_refused_by_key() {
     ];
     for (text, key, range) in table {
         let e = TrainConfig::from_toml(Algo::LMbopE, text, "probe.toml")
-            .expect_err(&format!("{text} is refused"));
+            .expect_err(&format!("{text} is refused"))
+            .to_string();
         assert!(
             e.contains("probe.toml") && e.contains(&format!("{key} = ")) && e.contains(range),
             "{text}: {e}"
@@ -710,14 +723,16 @@ fn every_setting_outside_its_range_is_refused_by_key() {
     }
     // Every problem is named at once, not the first only.
     let e = TrainConfig::from_toml(Algo::Mbop, "[planner]\nrollouts = 0\nhorizon = 0", "x")
-        .expect_err("two");
+        .expect_err("two")
+        .to_string();
     assert!(
         e.contains("2 settings") && e.contains("planner.horizon"),
         "{e}"
     );
     // A value of the wrong type names its line and key.
     let e = TrainConfig::from_toml(Algo::Mbop, "[planner]\nrollouts = \"8\"", "t.toml")
-        .expect_err("type");
+        .expect_err("type")
+        .to_string();
     assert!(
         e.contains("t.toml") && e.contains("line 2") && e.contains("rollouts"),
         "{e}"
@@ -741,7 +756,7 @@ fn train_run_refuses_invalid_settings_before_writing_anything() {
     let mut big = input(&ds, Algo::LMbop);
     big.config.planner.rollouts = 1_000_000;
     big.config.latent.hidden = vec![256, 256];
-    let e = validate(&big).expect_err("too big");
+    let e = validate(&big).expect_err("too big").to_string();
     assert!(
         e.contains("planner.rollouts") && e.contains("MiB") && e.contains("4096"),
         "{e}"

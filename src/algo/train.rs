@@ -10,7 +10,7 @@ use super::checkpoint::{
     Component, RunError, RunManifest, component_path, ensemble_component, ensemble_from,
     latent_component, latent_from, read_curve, write_curve,
 };
-use super::{Algo, SplitStage, TrainConfig};
+use super::{Algo, ConfigError, SplitStage, TrainConfig};
 use crate::dataset::{ColumnStats, Dataset, Transitions};
 use crate::model::early_stop::{StageStop, StopRule};
 use crate::model::ensemble::train_ensemble;
@@ -96,72 +96,78 @@ pub enum TrainEvent<'a> {
 /// Checks the inputs against each other before any training: every setting within its range
 /// ([`Validate`]), the planner within the memory limit, extrinsic policies given exactly
 /// when the algorithm uses them, and their sizes fit the dataset.
-pub fn validate(input: &TrainInput<'_>) -> Result<(), String> {
+pub fn validate(input: &TrainInput<'_>) -> Result<(), ConfigError> {
     let (d, a) = (input.dataset.obs_dim(), input.dataset.act_dim());
-    input.config.validate().map_err(|e| e.to_string())?;
+    input
+        .config
+        .validate()
+        .map_err(|settings| ConfigError::Settings {
+            what: None,
+            settings,
+        })?;
     if input.algo != Algo::Bc {
         let sizes = input.config.plan_sizes(input.algo, d, a);
         input
             .config
             .planner
             .check_memory(&sizes, 1, input.memory_limit_mb)
-            .map_err(|e| e.to_string())?;
+            .map_err(|e| ConfigError::Inputs(e.to_string()))?;
     }
     if input.algo.extrinsic() && input.extrinsic.is_empty() {
-        return Err(format!(
+        return Err(ConfigError::Inputs(format!(
             "{} needs at least one extrinsic policy (--extrinsic FILE)",
             input.algo
-        ));
+        )));
     }
     if !input.algo.extrinsic() && !input.extrinsic.is_empty() {
-        return Err(format!(
+        return Err(ConfigError::Inputs(format!(
             "{} uses no extrinsic policy; drop --extrinsic or choose mbop-e / l-mbop-e",
             input.algo
-        ));
+        )));
     }
     for (path, actor) in &input.extrinsic {
         if actor.obs_dim() != d || actor.act_dim() != a {
-            return Err(format!(
+            return Err(ConfigError::Inputs(format!(
                 "{path}: the actor maps {} observations to {} actions, but the dataset {} has \
                  obs_dim {d} and act_dim {a}",
                 actor.obs_dim(),
                 actor.act_dim(),
                 input.dataset_path
-            ));
+            )));
         }
     }
     if input.algo == Algo::Bc && input.config.bc_previous_action == Some(true) {
-        return Err(
+        return Err(ConfigError::Inputs(
             "bc_previous_action = true needs a planner to carry the previous action; the bc \
              variant acts with the BC alone"
                 .into(),
-        );
+        ));
     }
     if input.algo == Algo::Bc && input.config.bc_heads.is_some() {
-        return Err(
+        return Err(ConfigError::Inputs(
             "bc_heads needs a planner to propose from the heads; the bc variant acts with one \
              policy"
                 .into(),
-        );
-    }
-    if input.algo.latent() && input.config.bc.raw_inputs {
-        return Err(format!(
-            "bc.raw_inputs = true: the {} variant's BC reads latent states, not observations",
-            input.algo
         ));
     }
+    if input.algo.latent() && input.config.bc.raw_inputs {
+        return Err(ConfigError::Inputs(format!(
+            "bc.raw_inputs = true: the {} variant's BC reads latent states, not observations",
+            input.algo
+        )));
+    }
     if input.algo == Algo::Bc && input.config.bc_critic.is_some() {
-        return Err(
+        return Err(ConfigError::Inputs(
             "bc_critic needs a planner to use the critic; the bc variant acts with the BC alone"
                 .into(),
-        );
+        ));
     }
     if input.dataset.num_transitions() < 2 {
-        return Err(format!(
+        return Err(ConfigError::Inputs(format!(
             "{}: {} transitions; training needs at least 2",
             input.dataset_path,
             input.dataset.num_transitions()
-        ));
+        )));
     }
     Ok(())
 }
@@ -462,7 +468,7 @@ pub fn train_run(
     // Nothing invalid may reach run.json: a NaN would be written as null and make the run
     // unreadable.
     let manifest = manifest_of(input);
-    validate(input).map_err(RunError::Named)?;
+    validate(input).map_err(|e| RunError::Named(e.to_string()))?;
     let mut manifest = open_run_dir(manifest, dir)?;
     copy_extrinsic(input, dir)?;
     let t = input.dataset.transitions();

@@ -199,13 +199,13 @@ pub struct PlanningStats {
 }
 
 /// The task name a run is evaluated in: its own, or the task of a reward override.
-pub fn eval_task(run_task: &str, reward: Option<RewardOverride>) -> Result<String, String> {
+pub fn eval_task(run_task: &str, reward: Option<RewardOverride>) -> Result<String, TaskError> {
     match reward {
         None => Ok(run_task.to_string()),
         Some(RewardOverride::HopperJump) if run_task == "hopper" => Ok("hopper-jump".into()),
-        Some(r) => Err(format!(
+        Some(r) => Err(TaskError::Model(format!(
             "reward {r:?} is defined for hopper runs; this run is of '{run_task}'"
-        )),
+        ))),
     }
 }
 
@@ -254,7 +254,7 @@ pub fn evaluate_run(
     cfg: &EvalConfig,
     observer: &dyn EvalObserver,
 ) -> Result<EvalSummary, EvalError> {
-    let task_name = eval_task(&run.manifest.task, cfg.reward).map_err(TaskError::Model)?;
+    let task_name = eval_task(&run.manifest.task, cfg.reward)?;
     let spec = crate::task::spec(&task_name)?;
     let planner_cfg = cfg
         .planner

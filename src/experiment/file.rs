@@ -242,19 +242,46 @@ impl Default for EvalSection {
     }
 }
 
+/// An experiment file that cannot be used, or a cell's config it cannot make.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FileError {
+    /// The file cannot be read or parsed, or its parts do not fit together.
+    #[error("{file}: {detail}")]
+    Invalid {
+        /// The file (or, for a file given as text, what it was called; for a cell, the
+        /// experiment's name).
+        file: String,
+        /// What is wrong and what was expected.
+        detail: String,
+    },
+    /// A cell's training config cannot be made from the file's layers.
+    #[error(transparent)]
+    Config(#[from] crate::algo::ConfigError),
+}
+
+fn invalid(file: &str, detail: String) -> FileError {
+    FileError::Invalid {
+        file: file.to_string(),
+        detail,
+    }
+}
+
 /// Refuses the first `[[section]]` entry whose name an earlier entry has.
 fn unique_names<'a>(
     what: &str,
     section: &str,
     names: impl Iterator<Item = &'a str>,
-) -> Result<(), String> {
+) -> Result<(), FileError> {
     let mut seen = std::collections::HashSet::new();
     for (i, n) in names.enumerate() {
         if !seen.insert(n) {
-            return Err(format!(
-                "{what}: [[{section}]] #{}: name '{n}' is taken by an earlier entry; expected a \
+            return Err(invalid(
+                what,
+                format!(
+                    "[[{section}]] #{}: name '{n}' is taken by an earlier entry; expected a \
                  name of its own",
-                i + 1
+                    i + 1
+                ),
             ));
         }
     }
@@ -337,18 +364,19 @@ pub fn path_safe(s: &str) -> String {
 
 impl ExperimentFile {
     /// Parses and checks a file's text (`what` names it in errors).
-    pub fn parse(text: &str, what: &str) -> Result<Self, String> {
-        let exp: Self = toml::from_str(text).map_err(|e| format!("{what}: {e}"))?;
+    pub fn parse(text: &str, what: &str) -> Result<Self, FileError> {
+        let exp: Self = toml::from_str(text).map_err(|e| invalid(what, e.to_string()))?;
         if exp.datasets.is_empty() {
-            return Err(format!("{what}: no [[datasets]]"));
+            return Err(invalid(what, "no [[datasets]]".to_string()));
         }
         if exp.variants().is_empty() {
-            return Err(format!(
-                "{what}: no variants (give `algos = [...]` or [[variants]])"
+            return Err(invalid(
+                what,
+                "no variants (give `algos = [...]` or [[variants]])".to_string(),
             ));
         }
         if exp.seeds.is_empty() {
-            return Err(format!("{what}: `seeds` is empty"));
+            return Err(invalid(what, "`seeds` is empty".to_string()));
         }
         // Cells are named by their dataset's name (and arms by their extrinsic's): two entries
         // of one name would share one cell folder, and half of them never be found.
@@ -364,38 +392,43 @@ impl ExperimentFile {
         )?;
         let mut c = Checker::new();
         c.section("eval", &exp.eval);
-        c.finish().map_err(|e| format!("{what}: {e}"))?;
+        c.finish().map_err(|e| invalid(what, e.to_string()))?;
         exp.check_variants(what)?;
         exp.check_datasets(what)?;
         for c in exp.cells() {
             if c.algo.extrinsic() && exp.extrinsic_of(&c).is_empty() {
-                return Err(format!(
-                    "{what}: cell {} ({}) needs an extrinsic policy and gets none: no \
+                return Err(invalid(
+                    what,
+                    format!(
+                        "cell {} ({}) needs an extrinsic policy and gets none: no \
                      [[extrinsic]] is in both dataset '{}'s `extrinsic` list and variant '{}'s",
-                    c.id,
-                    c.algo.name(),
-                    c.dataset,
-                    c.variant
+                        c.id,
+                        c.algo.name(),
+                        c.dataset,
+                        c.variant
+                    ),
                 ));
             }
         }
         let mut ordered = std::collections::BTreeSet::new();
         for n in exp.run_order.iter().flatten() {
             if !exp.datasets.iter().any(|d| &d.name == n) {
-                return Err(format!(
-                    "{what}: run_order names '{n}', which no [[datasets]] defines"
+                return Err(invalid(
+                    what,
+                    format!("run_order names '{n}', which no [[datasets]] defines"),
                 ));
             }
             if !ordered.insert(n.as_str()) {
-                return Err(format!("{what}: run_order names '{n}' twice"));
+                return Err(invalid(what, format!("run_order names '{n}' twice")));
             }
         }
         if let Some(s) = exp.sweep.as_ref().filter(|s| s.key == "extrinsic") {
             for v in &s.values {
                 let n = value_text(v);
                 if !exp.extrinsic.iter().any(|e| e.name == n) {
-                    return Err(format!(
-                        "{what}: sweep value '{n}' is no [[extrinsic]] name"
+                    return Err(invalid(
+                        what,
+                        format!("sweep value '{n}' is no [[extrinsic]] name"),
                     ));
                 }
             }
@@ -405,16 +438,19 @@ impl ExperimentFile {
 
     /// Every variant's datasets and extrinsic policies exist, and a name given twice covers
     /// disjoint datasets.
-    fn check_variants(&self, what: &str) -> Result<(), String> {
+    fn check_variants(&self, what: &str) -> Result<(), FileError> {
         let exp = self;
         let variants = exp.variants();
         for (i, v) in variants.iter().enumerate() {
             for n in v.datasets.iter().flatten() {
                 if !exp.datasets.iter().any(|d| &d.name == n) {
-                    return Err(format!(
-                        "{what}: variant '{}': datasets names '{n}', which no [[datasets]] \
+                    return Err(invalid(
+                        what,
+                        format!(
+                            "variant '{}': datasets names '{n}', which no [[datasets]] \
                          defines",
-                        v.name
+                            v.name
+                        ),
                     ));
                 }
             }
@@ -424,17 +460,23 @@ impl ExperimentFile {
                         .iter()
                         .any(|w| w.name == v.name && w.covers(&d.name))
             }) {
-                return Err(format!(
-                    "{what}: variant '{}' is given twice for dataset '{}': variants that share \
+                return Err(invalid(
+                    what,
+                    format!(
+                        "variant '{}' is given twice for dataset '{}': variants that share \
                      a name need disjoint `datasets` lists",
-                    v.name, d.name
+                        v.name, d.name
+                    ),
                 ));
             }
             for n in v.extrinsic.iter().flatten() {
                 if !exp.extrinsic.iter().any(|e| &e.name == n) {
-                    return Err(format!(
-                        "{what}: variant '{}' names extrinsic '{n}', which no [[extrinsic]] defines",
-                        v.name
+                    return Err(invalid(
+                        what,
+                        format!(
+                            "variant '{}' names extrinsic '{n}', which no [[extrinsic]] defines",
+                            v.name
+                        ),
                     ));
                 }
             }
@@ -443,14 +485,17 @@ impl ExperimentFile {
     }
 
     /// Every dataset's extrinsic policies exist, and its extrinsic pick has what it needs.
-    fn check_datasets(&self, what: &str) -> Result<(), String> {
+    fn check_datasets(&self, what: &str) -> Result<(), FileError> {
         let exp = self;
         for d in &exp.datasets {
             for n in d.extrinsic.iter().flatten() {
                 if !exp.extrinsic.iter().any(|e| &e.name == n) {
-                    return Err(format!(
-                        "{what}: dataset '{}' names extrinsic '{n}', which no [[extrinsic]] defines",
-                        d.name
+                    return Err(invalid(
+                        what,
+                        format!(
+                            "dataset '{}' names extrinsic '{n}', which no [[extrinsic]] defines",
+                            d.name
+                        ),
                     ));
                 }
             }
@@ -458,10 +503,13 @@ impl ExperimentFile {
         for d in exp.datasets.iter().filter(|d| d.extrinsic_pick.is_some()) {
             let listed = d.extrinsic.as_deref().unwrap_or_default();
             if listed.is_empty() {
-                return Err(format!(
-                    "{what}: dataset '{}': extrinsic_pick needs its `extrinsic` list, the \
+                return Err(invalid(
+                    what,
+                    format!(
+                        "dataset '{}': extrinsic_pick needs its `extrinsic` list, the \
                      policies to pick from",
-                    d.name
+                        d.name
+                    ),
                 ));
             }
             if !exp
@@ -469,10 +517,13 @@ impl ExperimentFile {
                 .iter()
                 .any(|v| v.algo == Algo::Bc && v.covers(&d.name))
             {
-                return Err(format!(
-                    "{what}: dataset '{}' picks its extrinsic policy by closest-to-bc, which \
+                return Err(invalid(
+                    what,
+                    format!(
+                        "dataset '{}' picks its extrinsic policy by closest-to-bc, which \
                      needs a `bc` variant (its cells' scores decide)",
-                    d.name
+                        d.name
+                    ),
                 ));
             }
             if let Some(s) = exp
@@ -480,10 +531,13 @@ impl ExperimentFile {
                 .as_ref()
                 .filter(|s| s.key == "extrinsic" || s.key == "dataset.size")
             {
-                return Err(format!(
-                    "{what}: dataset '{}': extrinsic_pick and a sweep over `{}` exclude each \
+                return Err(invalid(
+                    what,
+                    format!(
+                        "dataset '{}': extrinsic_pick and a sweep over `{}` exclude each \
                      other",
-                    d.name, s.key
+                        d.name, s.key
+                    ),
                 ));
             }
         }
@@ -491,8 +545,9 @@ impl ExperimentFile {
     }
 
     /// Reads and checks a file.
-    pub fn read(path: &Path) -> Result<Self, String> {
-        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    pub fn read(path: &Path) -> Result<Self, FileError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| invalid(&path.display().to_string(), e.to_string()))?;
         Self::parse(&text, &path.display().to_string())
     }
 
@@ -668,11 +723,14 @@ impl ExperimentFile {
     /// The training config of a cell: preset, defaults, variant overrides, swept value, seed.
     /// A key or value no config takes is named by its layer and key path
     /// (`t: [defaults] arms.kapa: unknown field ...`).
-    pub fn config_of(&self, cell: &Cell) -> Result<TrainConfig, String> {
+    pub fn config_of(&self, cell: &Cell) -> Result<TrainConfig, FileError> {
         let v = self.variant_of(cell).ok_or_else(|| {
-            format!(
-                "{}: no variant '{}' for dataset '{}'",
-                self.name, cell.variant, cell.dataset
+            invalid(
+                &self.name,
+                format!(
+                    "no variant '{}' for dataset '{}'",
+                    cell.variant, cell.dataset
+                ),
             )
         })?;
         let mut sweep = toml::Table::new();
@@ -720,6 +778,7 @@ impl ExperimentFile {
             &[&self.defaults, &v.config, &sweep, &seed],
             &format!("{} (cell {})", self.name, cell.id),
         )
+        .map_err(FileError::from)
     }
 
     /// Whether a dataset picks its extrinsic policy from the BC cells' scores.
@@ -846,11 +905,16 @@ impl ExperimentFile {
     }
 
     /// The task of a dataset entry.
-    pub fn task_of(&self, d: &DatasetEntry, ds: &Dataset) -> Result<String, String> {
+    pub fn task_of(&self, d: &DatasetEntry, ds: &Dataset) -> Result<String, FileError> {
         d.task
             .clone()
             .or_else(|| ds.meta.task.clone())
-            .ok_or_else(|| format!("dataset '{}': its files name no task; set `task`", d.name))
+            .ok_or_else(|| {
+                invalid(
+                    &self.name,
+                    format!("dataset '{}': its files name no task; set `task`", d.name),
+                )
+            })
     }
 }
 
@@ -868,17 +932,16 @@ pub(super) fn first_seen<T: PartialEq>(items: impl IntoIterator<Item = T>) -> Ve
 
 /// One layer of a cell's config (`[defaults]`, a variant's `config`, the swept key) read
 /// alone as a training config: Err naming the layer and the key path that fails.
-fn check_layer(experiment: &str, layer: &str, table: &toml::Table) -> Result<(), String> {
+fn check_layer(experiment: &str, layer: &str, table: &toml::Table) -> Result<(), FileError> {
     if table.is_empty() {
         return Ok(());
     }
     serde_path_to_error::deserialize::<_, TrainConfig>(toml::Value::Table(table.clone()))
         .map(|_| ())
         .map_err(|e| {
-            format!(
-                "{experiment}: {layer} {}: {}",
-                e.path(),
-                e.inner().message()
+            invalid(
+                experiment,
+                format!("{layer} {}: {}", e.path(), e.inner().message()),
             )
         })
 }

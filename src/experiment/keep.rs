@@ -74,7 +74,7 @@ pub fn keep_cells(
             "no cells/ folder (expected an experiment's output or kept folder)",
         ));
     }
-    let (_, states) = cell_states(exp, from, data).map_err(ExperimentError::File)?;
+    let (_, states) = cell_states(exp, from, data)?;
     let mut kept = Kept::default();
     let mut copies: Vec<(String, PathBuf, String)> = Vec::new();
     for (cell, state) in states {

@@ -25,7 +25,7 @@ pub mod step_stats;
 pub use data_check::DataCheck;
 pub use file::{
     DatasetEntry, EvalSection, ExperimentFile, ExtrinsicEntry, ExtrinsicPick, FigureKind,
-    PickedExtrinsic, ResolvedPicks, Sweep, Variant, path_safe,
+    FileError, PickedExtrinsic, ResolvedPicks, Sweep, Variant, path_safe,
 };
 pub use report::{Group, Report, mean_sample_std, report};
 pub use status::{CellLine, CellState, cell_states};
@@ -209,6 +209,9 @@ pub enum ExperimentError {
     /// The experiment file is wrong.
     #[error("{0}")]
     File(String),
+    /// The experiment file cannot be used, or a cell's config cannot be made from it.
+    #[error(transparent)]
+    Invalid(#[from] FileError),
     /// Training or loading a cell's run failed.
     #[error(transparent)]
     Run(#[from] crate::algo::checkpoint::RunError),
@@ -325,6 +328,16 @@ impl PtCollector<'_> {
     }
 }
 
+/// A `--shard` that is not `I/N` with 0 <= I < N.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("--shard '{given}': {detail}")]
+pub struct ShardError {
+    /// The text given.
+    pub given: String,
+    /// What is wrong.
+    pub detail: String,
+}
+
 /// `I/N`: this process runs cells `index % N == I`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Shard {
@@ -336,20 +349,20 @@ pub struct Shard {
 
 impl Shard {
     /// Parses `I/N` (0 <= I < N).
-    pub fn parse(s: &str) -> Result<Self, String> {
+    pub fn parse(s: &str) -> Result<Self, ShardError> {
+        let bad = |detail: String| ShardError {
+            given: s.to_string(),
+            detail,
+        };
         let (i, n) = s
             .split_once('/')
-            .ok_or_else(|| format!("--shard '{s}': expected I/N, e.g. 0/4"))?;
+            .ok_or_else(|| bad("expected I/N, e.g. 0/4".into()))?;
         let (index, count) = (
-            i.trim()
-                .parse::<usize>()
-                .map_err(|e| format!("--shard '{s}': {e}"))?,
-            n.trim()
-                .parse::<usize>()
-                .map_err(|e| format!("--shard '{s}': {e}"))?,
+            i.trim().parse::<usize>().map_err(|e| bad(e.to_string()))?,
+            n.trim().parse::<usize>().map_err(|e| bad(e.to_string()))?,
         );
         if count == 0 || index >= count {
-            return Err(format!("--shard '{s}': expected 0 <= I < N"));
+            return Err(bad("expected 0 <= I < N".into()));
         }
         Ok(Self { index, count })
     }
@@ -774,7 +787,7 @@ fn measure_unscored(
     let ds = reads.get(exp, d, base)?;
     let task = match &d.task {
         Some(t) => t.clone(),
-        None => exp.task_of(d, &ds).map_err(ExperimentError::File)?,
+        None => exp.task_of(d, &ds)?,
     };
     let spec = crate::task::spec(&task).map_err(|e| ExperimentError::File(e.to_string()))?;
     let reference = spec.score_reference(ds.meta.reference_scores.as_ref());
@@ -901,7 +914,7 @@ fn prepare_cells(
     let data = CellData::new(exp, cells, datasets)?;
     let mut all_inputs: Vec<CellInputs> = Vec::new();
     for c in cells {
-        let cfg = exp.config_of(c).map_err(ExperimentError::File)?;
+        let cfg = exp.config_of(c)?;
         let size = size_of(exp, c)?;
         let ds = data.get(&c.dataset, size)?;
         if c.algo != Algo::Bc {
@@ -1098,7 +1111,7 @@ impl CellRun<'_> {
         let input = TrainInput {
             dataset: ds,
             dataset_path: format!("{}:{}", entry.name, entry.paths.join("+")),
-            task: exp.task_of(entry, ds).map_err(ExperimentError::File)?,
+            task: exp.task_of(entry, ds)?,
             algo: cell.algo,
             config: inputs.config.clone(),
             extrinsic: ext_names
@@ -1203,7 +1216,11 @@ pub fn slurm_script(file: &Path, out: &Path, shards: usize, exp: &ExperimentFile
 
 /// The configuration of a variant's training before the sweep and seed: its algorithm's
 /// preset with the experiment's defaults and the variant's overrides laid over it.
-pub fn base_config(algo: Algo, layers: &[&toml::Table], what: &str) -> Result<TrainConfig, String> {
+pub fn base_config(
+    algo: Algo,
+    layers: &[&toml::Table],
+    what: &str,
+) -> Result<TrainConfig, crate::algo::ConfigError> {
     TrainConfig::from_table(algo, crate::algo::merged(layers), what)
 }
 

@@ -555,7 +555,7 @@ pub fn run_contest(
         seed.insert("seed".into(), toml::Value::Integer(c.seed as i64));
         let mut all: Vec<&toml::Table> = layers.to_vec();
         all.push(&seed);
-        super::base_config(algo, &all, what).map_err(ContestError::Input)
+        super::base_config(algo, &all, what).map_err(|e| ContestError::Input(e.to_string()))
     };
     let ref_algo = algo_of(&c.reference.algo)?;
     let (mut win_config, mut win_scale) = (toml::Table::new(), c.latent_scale);

@@ -152,7 +152,7 @@ pub fn report(
     exp: &ExperimentFile,
     out: &Path,
     data: Option<&DataCheck>,
-) -> Result<(Report, Vec<CellResult>), String> {
+) -> Result<(Report, Vec<CellResult>), super::ExperimentError> {
     // The extrinsic picks as the table's own BC cells decide them (a stale BC cell decides
     // nothing).
     let (resolved, states) = super::status::cell_states(exp, out, data)?;

@@ -318,7 +318,7 @@ fn read_source(
         file: file.clone(),
         detail,
     };
-    let exp = ExperimentFile::read(&file).map_err(err)?;
+    let exp = ExperimentFile::read(&file).map_err(|e| err(e.to_string()))?;
     let kept = root.join(&s.kept);
     if !kept.join("cells").is_dir() {
         return Err(err(format!(
@@ -326,7 +326,7 @@ fn read_source(
             kept.display()
         )));
     }
-    let (rep, results) = report(&exp, &kept, None).map_err(err)?;
+    let (rep, results) = report(&exp, &kept, None).map_err(|e| err(e.to_string()))?;
     // One file may hold several tasks (hopper and walker2d): count this task's cells.
     let datasets: Vec<String> = paper
         .rows

@@ -82,7 +82,7 @@ pub fn cell_states(
     exp: &ExperimentFile,
     out: &Path,
     data: Option<&DataCheck>,
-) -> Result<(ResolvedPicks, Vec<(Cell, CellState)>), String> {
+) -> Result<(ResolvedPicks, Vec<(Cell, CellState)>), super::ExperimentError> {
     // A file no cell's config can be made from is refused here as the runner refuses it, not
     // listed (a wrong key in `[defaults]` or a sweep, named by its layer and path).
     for c in exp.cells() {
@@ -94,7 +94,7 @@ pub fn cell_states(
     for c in exp.cells() {
         let p = result_path(out, &c);
         if p.exists() {
-            results.insert(c.id.clone(), read_result(&p).map_err(|e| e.to_string())?);
+            results.insert(c.id.clone(), read_result(&p)?);
         }
     }
     // A BC cell made on other data decides no pick, as one made with other settings.

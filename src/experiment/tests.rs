@@ -42,19 +42,25 @@ fn two_entries_of_one_name_are_refused() {
         "[[extrinsic]]\nname = \"low\"",
         "[[datasets]]\nname = \"d\"\npaths = [\"y.hdf5\"]\n[[extrinsic]]\nname = \"low\"",
     );
-    let e = ExperimentFile::parse(&twice, "t.toml").expect_err("two datasets named d");
+    let e = ExperimentFile::parse(&twice, "t.toml")
+        .expect_err("two datasets named d")
+        .to_string();
     assert!(
         e.contains("t.toml") && e.contains("[[datasets]] #2: name 'd'"),
         "{e}"
     );
     let twice = FILE.replace("name = \"high\"", "name = \"low\"");
-    let e = ExperimentFile::parse(&twice, "t.toml").expect_err("two extrinsic named low");
+    let e = ExperimentFile::parse(&twice, "t.toml")
+        .expect_err("two extrinsic named low")
+        .to_string();
     assert!(e.contains("[[extrinsic]] #2: name 'low'"), "{e}");
 }
 
 #[test]
 fn bad_files_name_the_problem() {
-    let e = ExperimentFile::parse(&FILE.replace("algos", "algoz"), "t.toml").expect_err("key");
+    let e = ExperimentFile::parse(&FILE.replace("algos", "algoz"), "t.toml")
+        .expect_err("key")
+        .to_string();
     assert!(e.contains("t.toml") && e.contains("algoz"), "{e}");
     let bad = FILE.replace(
         "values = [0.5, 2.0]",
@@ -63,11 +69,15 @@ fn bad_files_name_the_problem() {
     assert!(
         ExperimentFile::parse(&bad, "t.toml")
             .expect_err("eval key")
+            .to_string()
             .contains("episodez")
     );
     let bad = FILE.replace("key = \"arms.sigma_m\"", "key = \"arms.sigma_mm\"");
     let e = ExperimentFile::parse(&bad, "t.toml").expect("parses");
-    let err = e.config_of(&e.cells()[0]).expect_err("unknown swept key");
+    let err = e
+        .config_of(&e.cells()[0])
+        .expect_err("unknown swept key")
+        .to_string();
     assert!(err.contains("sigma_mm"), "{err}");
     // Evaluation settings outside their ranges (a 0-episode cell used to count as done).
     for (line, key) in [
@@ -79,14 +89,19 @@ fn bad_files_name_the_problem() {
             "values = [0.5, 2.0]",
             &format!("values = [0.5, 2.0]\n[eval]\n{line}"),
         );
-        let e = ExperimentFile::parse(&bad, "t.toml").expect_err(line);
+        let e = ExperimentFile::parse(&bad, "t.toml")
+            .expect_err(line)
+            .to_string();
         assert!(e.contains("t.toml") && e.contains(key), "{e}");
     }
     // A cell whose config is out of range is refused when its config is made (before any
     // cell runs: `run_experiment` makes every cell's config first).
     let bad = FILE.replace("planner = { horizon = 4 }", "planner = { horizon = 0 }");
     let e = ExperimentFile::parse(&bad, "t.toml").expect("parses");
-    let err = e.config_of(&e.cells()[0]).expect_err("horizon 0");
+    let err = e
+        .config_of(&e.cells()[0])
+        .expect_err("horizon 0")
+        .to_string();
     assert!(err.contains("planner.horizon = 0"), "{err}");
     assert!(Shard::parse("2/2").is_err() && Shard::parse("a").is_err());
     assert_eq!(Shard::parse("1/3"), Ok(Shard { index: 1, count: 3 }));
@@ -113,13 +128,17 @@ fn datasets_of_several_tasks_each_get_their_own_extrinsic_policies() {
     );
     // A name no [[extrinsic]] defines, and a variant whose policies the dataset excludes.
     let bad = f.replace("extrinsic = [\"low\"]\n", "extrinsic = [\"lo\"]\n");
-    let err = ExperimentFile::parse(&bad, "t.toml").expect_err("unknown name");
+    let err = ExperimentFile::parse(&bad, "t.toml")
+        .expect_err("unknown name")
+        .to_string();
     assert!(err.contains("dataset 'w'") && err.contains("'lo'"), "{err}");
     let bad = f.replace(
         "algos = [\"mbop\", \"l-mbop-e\"]",
         "algos = [\"mbop\"]\n[[variants]]\nname = \"v\"\nalgo = \"l-mbop-e\"\nextrinsic = [\"high\"]",
     );
-    let err = ExperimentFile::parse(&bad, "t.toml").expect_err("no policy left for w");
+    let err = ExperimentFile::parse(&bad, "t.toml")
+        .expect_err("no policy left for w")
+        .to_string();
     assert!(
         err.contains("w__v__") && err.contains("needs an extrinsic"),
         "{err}"
@@ -185,7 +204,11 @@ fn variants_sharing_a_name_on_disjoint_datasets_set_a_config_per_dataset() {
         (9, 24)
     );
     // Overlapping lists (or one list and none), and a name no [[datasets]] defines.
-    let err = |text: String| ExperimentFile::parse(&text, "t.toml").expect_err("refused");
+    let err = |text: String| {
+        ExperimentFile::parse(&text, "t.toml")
+            .expect_err("refused")
+            .to_string()
+    };
     let e = err(PER_DATASET_FILE.replace("datasets = [\"w\"]", "datasets = [\"w\", \"d\"]"));
     assert!(
         e.contains("'l-mbop'") && e.contains("'d'") && e.contains("disjoint"),
@@ -214,6 +237,7 @@ fn extrinsic_sweeps_give_each_cell_one_policy() {
     assert!(
         ExperimentFile::parse(&bad, "t.toml")
             .expect_err("unknown")
+            .to_string()
             .contains("nope")
     );
 }
@@ -458,7 +482,11 @@ fn extrinsic_pick_takes_the_policy_closest_to_the_bc_cells_mean() {
 
 #[test]
 fn extrinsic_pick_needs_candidates_a_bc_variant_and_no_extrinsic_sweep() {
-    let err = |text: String| ExperimentFile::parse(&text, "p.toml").expect_err("refused");
+    let err = |text: String| {
+        ExperimentFile::parse(&text, "p.toml")
+            .expect_err("refused")
+            .to_string()
+    };
     let e = err(PICK_FILE.replace("algos = [\"bc\", \"mbop-e\"]", "algos = [\"mbop-e\"]"));
     assert!(e.contains("'d'") && e.contains("bc"), "{e}");
     let e = err(PICK_FILE.replace("extrinsic = [\"low\", \"mid\", \"high\"]\n", ""));
@@ -555,7 +583,8 @@ fn a_run_reads_each_dataset_once() {
     cut.size = Some(3);
     let e = reads
         .get(&exp, &cut, dir.path())
-        .expect_err("the file is gone");
+        .expect_err("the file is gone")
+        .to_string();
     assert!(
         e.to_string().starts_with("t: dataset 'd': ") && e.to_string().contains("x.hdf5"),
         "{e}"
@@ -860,7 +889,7 @@ fn a_wrong_key_is_named_by_its_layer_and_path() {
     let defaults = FILE.replace("planner = { horizon = 4 }", "arms = { kapa = 2.0 }");
     let exp = ExperimentFile::parse(&defaults, "t.toml").expect("parses");
     let cell = exp.cells().remove(0);
-    let e = exp.config_of(&cell).expect_err("refused");
+    let e = exp.config_of(&cell).expect_err("refused").to_string();
     assert!(
         e.starts_with("t: [defaults] arms.kapa: unknown field `kapa`"),
         "{e}"
@@ -870,11 +899,17 @@ fn a_wrong_key_is_named_by_its_layer_and_path() {
     let Err(listed) = cell_states(&exp, dir.path(), None) else {
         panic!("cells refuses the file");
     };
-    assert!(listed.contains("[defaults] arms.kapa"), "{listed}");
+    assert!(
+        listed.to_string().contains("[defaults] arms.kapa"),
+        "{listed}"
+    );
 
     let sweep = FILE.replace("key = \"arms.sigma_m\"", "key = \"arms.sigma\"");
     let exp = ExperimentFile::parse(&sweep, "t.toml").expect("parses");
-    let e = exp.config_of(&exp.cells()[0]).expect_err("refused");
+    let e = exp
+        .config_of(&exp.cells()[0])
+        .expect_err("refused")
+        .to_string();
     assert!(
         e.starts_with("t: [sweep] key = \"arms.sigma\" arms.sigma: unknown field `sigma`"),
         "{e}"
@@ -884,7 +919,10 @@ fn a_wrong_key_is_named_by_its_layer_and_path() {
         "planner = { horizon = \"four\" }",
     );
     let exp = ExperimentFile::parse(&typed, "t.toml").expect("parses");
-    let e = exp.config_of(&exp.cells()[0]).expect_err("refused");
+    let e = exp
+        .config_of(&exp.cells()[0])
+        .expect_err("refused")
+        .to_string();
     assert!(
         e.starts_with("t: [defaults] planner.horizon: invalid type"),
         "{e}"
@@ -1155,7 +1193,9 @@ paths = ["c.hdf5"]
         (r#"[["a"], ["a"]]"#, "run_order names 'a' twice"),
     ] {
         let bad = text.replace(r#"[["c", "a"]]"#, order);
-        let err = ExperimentFile::parse(&bad, "o.toml").expect_err(order);
+        let err = ExperimentFile::parse(&bad, "o.toml")
+            .expect_err(order)
+            .to_string();
         assert!(err.contains("o.toml") && err.contains(says), "{err}");
     }
 }

@@ -86,42 +86,30 @@ impl Default for SacConfig {
     }
 }
 
-impl SacConfig {
-    /// Checks ranges; the message names the field.
-    pub fn validate(&self) -> Result<(), String> {
-        let bad = |f: &str, why: &str| Err(format!("sac.{f}: {why}"));
-        if self.hidden.is_empty() || self.hidden.contains(&0) {
-            return bad("hidden", "expected one or more positive layer sizes");
+impl crate::validation::Validate for SacConfig {
+    fn check(&self, c: &mut crate::validation::Checker) {
+        use crate::validation::Real;
+        if self.hidden.is_empty() {
+            c.other("hidden", "[]".into(), "one or more positive layer sizes");
         }
-        if self.learning_rate.is_nan() || self.learning_rate <= 0.0 {
-            return bad("learning_rate", "expected > 0");
-        }
-        if self.batch_size == 0 || self.buffer_size < self.batch_size {
-            return bad("batch_size", "expected 0 < batch_size <= buffer_size");
-        }
-        if !(0.0..=1.0).contains(&self.gamma) || !(0.0..=1.0).contains(&self.tau) {
-            return bad("gamma / tau", "expected values in [0, 1]");
-        }
-        if self.num_envs == 0
-            || self.eval_every == 0
-            || self.checkpoint_every == 0
-            || self.eval_episodes == 0
-        {
-            return bad(
-                "num_envs / eval_every / checkpoint_every / eval_episodes",
-                "expected > 0",
+        c.layers("hidden", &self.hidden);
+        c.real("learning_rate", self.learning_rate, Real::Above(0.0));
+        c.count("batch_size", self.batch_size, 1);
+        if self.buffer_size < self.batch_size {
+            c.other(
+                "buffer_size",
+                self.buffer_size.to_string(),
+                &format!("at least batch_size ({})", self.batch_size),
             );
         }
-        if self.learner_threads == 0 {
-            return bad(
-                "learner_threads",
-                "expected at least 1 (two are used at most)",
-            );
-        }
-        if self.initial_alpha.is_nan() || self.initial_alpha <= 0.0 {
-            return bad("initial_alpha", "expected > 0");
-        }
-        Ok(())
+        c.real("gamma", self.gamma, Real::Closed(0.0, 1.0));
+        c.real("tau", self.tau, Real::Closed(0.0, 1.0));
+        c.count("num_envs", self.num_envs, 1);
+        c.count("eval_every", self.eval_every, 1);
+        c.count("checkpoint_every", self.checkpoint_every, 1);
+        c.count("eval_episodes", self.eval_episodes, 1);
+        c.count("learner_threads", self.learner_threads, 1);
+        c.real("initial_alpha", self.initial_alpha, Real::Above(0.0));
     }
 }
 

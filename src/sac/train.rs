@@ -78,7 +78,10 @@ pub struct SacRun {
 /// Errors of a SAC run.
 #[derive(Debug, thiserror::Error)]
 pub enum SacRunError {
-    /// Bad settings.
+    /// Settings outside their ranges.
+    #[error("SAC config: {0}")]
+    Settings(crate::validation::InvalidSettings),
+    /// A folder that holds another run.
     #[error("SAC config: {0}")]
     Config(String),
     /// The task failed.
@@ -234,7 +237,11 @@ pub fn train_sac<B: AutodiffBackend>(
     device: &B::Device,
     on_event: &mut dyn FnMut(TrainEvent),
 ) -> Result<SacRun, SacRunError> {
-    cfg.validate().map_err(SacRunError::Config)?;
+    {
+        let mut c = crate::validation::Checker::new();
+        c.section("sac", cfg);
+        c.finish().map_err(SacRunError::Settings)?;
+    }
     crate::nn::flush_denormals_on_this_thread();
     for sub in ["actors", "episodes"] {
         std::fs::create_dir_all(dir.join(sub)).map_err(|e| io_err(dir, e))?;

@@ -350,7 +350,9 @@ fn generate(a: GenerateArgs) -> Result<()> {
         file.sac.seed = s;
         file.generate.seed = s;
     }
-    file.sac.validate().map_err(anyhow::Error::msg)?;
+    let mut check = lmbope::validation::Checker::new();
+    check.section("sac", &file.sac);
+    check.finish().map_err(|e| anyhow::anyhow!("{e}"))?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let resolved = toml::to_string_pretty(&file)?;
     let resolved_path = a.out.join("generate.toml");

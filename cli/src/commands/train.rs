@@ -74,8 +74,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
         Some(p) => {
             let text =
                 std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            TrainConfig::from_toml(algo, &text, &p.display().to_string())
-                .map_err(anyhow::Error::msg)?
+            TrainConfig::from_toml(algo, &text, &p.display().to_string())?
         }
         None => TrainConfig::preset(algo),
     };
