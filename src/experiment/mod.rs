@@ -8,6 +8,7 @@
 //! passes the Rerun recorder of `viz/`).
 
 pub mod adopt;
+pub mod compare;
 mod data_check;
 pub mod diff;
 pub mod extrinsic_score;

@@ -56,7 +56,7 @@ pub struct Group {
 }
 
 /// What `experiment report` produces.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Report {
     /// The groups, in grid order.
     pub groups: Vec<Group>,

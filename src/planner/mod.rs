@@ -12,6 +12,7 @@
 pub mod bandit;
 pub mod models;
 pub mod mppi;
+pub mod throughput;
 
 use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;

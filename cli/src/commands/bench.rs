@@ -411,257 +411,42 @@ fn sac(args: SacArgs) -> Result<()> {
     Ok(())
 }
 
-/// One cell of `bench plan`.
-#[derive(Serialize)]
-struct PlanFigure {
-    model: String,
-    /// Dynamics heads.
-    heads: usize,
-    state_dim: usize,
-    rollouts: usize,
-    horizon: usize,
-    k_q: usize,
-    threads: usize,
-    ms_per_step: f64,
-    hz: f64,
-    mflop_per_step: f64,
-    gflop_per_sec: f64,
-    fraction_of_gemm_peak: f64,
-    /// The planner's buffer estimate ([`lmbope::planner::PlannerConfig::buffer_bytes`]), MiB.
-    estimated_buffer_mb: f64,
-    /// The process's resident memory when the cell started, MiB (None without /proc).
-    rss_before_mb: Option<f64>,
-    /// The process's peak resident memory during the cell, MiB: the peak is reset at the
-    /// cell's start through /proc/self/clear_refs (None where Linux does not offer it).
-    peak_rss_mb: Option<f64>,
-}
-
-/// A `/proc/self/status` field in MiB (`VmRSS`, `VmHWM`).
-fn proc_status_mb(key: &str) -> Option<f64> {
-    let s = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = s.lines().find(|l| l.starts_with(key))?;
-    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb / 1024.0)
-}
-
-/// Resets the process's peak resident memory to its current value (Linux >= 4.0).
-fn reset_peak_rss() -> bool {
-    std::fs::write("/proc/self/clear_refs", "5").is_ok()
-}
-
 fn plan(args: PlanArgs) -> Result<()> {
-    use std::sync::Arc;
-    use std::sync::atomic::{AtomicU64, Ordering};
-
-    use lmbope::dataset::ColumnStats;
-    use lmbope::nn::DenseMlp;
-    use lmbope::planner::models::{GaussianArm, LatentModel, ObservationModel, SacArm};
-    use lmbope::planner::{ArmPolicy, DynamicsModel, Planner, PlannerConfig};
-    use lmbope::task::TerminationRule;
-
-    // Hopper's sizes; random weights (speed does not depend on them).
-    let (obs, act, latent, k_q) = (11usize, 3usize, 9usize, 10usize);
-    let counter = Arc::new(AtomicU64::new(0));
-    let net = |dims: &[usize], seed: u64| {
-        let mut m = DenseMlp::random(dims, seed);
-        m.counter = Some(counter.clone());
-        m
+    use lmbope::planner::throughput::{PlanBench, measure_planning};
+    let bench = PlanBench {
+        rollouts: args.rollouts,
+        horizons: args.horizons,
+        threads: args.threads,
+        heads: args.heads,
+        steps: args.steps,
     };
-    let stats = |d: usize| ColumnStats {
-        mean: vec![0.0; d],
-        std: vec![1.0; d],
-    };
-    let h = 256;
-    // K heads with each rollout's reward the mean over them (the planner's default), so the
-    // cost of an ensemble is measured as the planners pay it.
-    let latent_model = |k: usize| LatentModel {
-        obs_stats: stats(obs),
-        reward_stats: stats(1),
-        encoder: net(&[obs, h, h, latent], 1),
-        decoder: net(&[latent, h, h, obs], 2),
-        heads: (0..k)
-            .map(|i| net(&[latent + act, h, h, latent + 1], 3 + 10 * i as u64))
-            .collect(),
-        residual: false,
-        with_disagreement: false,
-        mean_reward_over_heads: k > 1,
-        parallel: true,
-    };
-    let obs_model = |k: usize| ObservationModel {
-        obs_stats: stats(obs),
-        delta_stats: stats(obs),
-        reward_stats: stats(1),
-        heads: (0..k)
-            .map(|i| net(&[obs + act, h, h, obs + 1], 4 + 10 * i as u64))
-            .collect(),
-        with_disagreement: false,
-        mean_reward_over_heads: k > 1,
-        parallel: true,
-    };
-    let bc = |input: usize, uses_prev: bool, reads_obs: bool, seed: u64| GaussianArm {
-        policies: vec![net(
-            &[input + if uses_prev { act } else { 0 }, h, h, 2 * act],
-            seed,
-        )],
-        critic: Some(net(&[input + act, h, h, 1], seed + 100)),
-        k_q,
-        sigma_m: 1.0,
-        value_samples: k_q,
-        uses_prev_action: uses_prev,
-        reads_observations: reads_obs,
-        low: vec![-1.0; act],
-        high: vec![1.0; act],
-        parallel: true,
-    };
-    let sac_arm = |critic_in: usize, seed: u64| {
-        let mut arm = SacArm {
-            trunk: net(&[obs, h, h], seed),
-            heads: net(&[h, 2 * act], seed + 1),
-            log_std_range: (-20.0, 2.0),
-            critic: Some(net(&[critic_in + act, h, h, 1], seed + 2)),
-            value_samples: k_q,
-            parallel: true,
-        };
-        arm.trunk.layers.truncate(2);
-        arm
-    };
-    let (bc_latent, bc_obs) = (bc(latent, false, false, 10), bc(obs, true, true, 20));
-    let (ext_latent, ext_obs) = (sac_arm(latent, 30), sac_arm(obs, 40));
-
-    // The practical peak: a 256x256 layer on 256 rows per thread (inputs, weights and outputs
-    // stay in cache), the best of five rounds. The machine's clock is not visible from inside
-    // its VM, so no theoretical peak is claimed.
-    let peak = |threads: usize| -> Result<f64> {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()?;
-        let layer = DenseMlp::random(&[h, h], 99);
-        let rows = 256 * threads;
-        let x = vec![0.5f32; rows * h];
-        let reps = 400 / threads;
-        let mut best = 0.0f64;
-        for _ in 0..5 {
-            let t = Instant::now();
-            for _ in 0..reps {
-                std::hint::black_box(pool.install(|| layer.forward_par(&x, rows, true)))?;
-            }
-            best = best.max(2.0 * (rows * h * h * reps) as f64 / t.elapsed().as_secs_f64() / 1e9);
+    let json = args.json;
+    let mut printed: Result<()> = Ok(());
+    let (peaks, figures) = measure_planning(&bench, &mut |fig, peak_gflops| {
+        if json || printed.is_err() {
+            return;
         }
-        Ok(best)
-    };
-    let peaks: Vec<(usize, f64)> = args
-        .threads
-        .iter()
-        .map(|&t| Ok((t, peak(t)?)))
-        .collect::<Result<_>>()?;
-
-    let mut figures = Vec::new();
-    /// A timed planner: its name, model and arms.
-    type Timed<'a> = (String, Box<dyn DynamicsModel>, [&'a dyn ArmPolicy; 2]);
-    let models: Vec<Timed<'_>> = args
-        .heads
-        .iter()
-        .flat_map(|&k| {
-            [
-                (
-                    format!("latent (L-MBOP-E) K={k}"),
-                    Box::new(latent_model(k)) as Box<dyn DynamicsModel>,
-                    [&bc_latent as &dyn ArmPolicy, &ext_latent],
-                ),
-                (
-                    format!("observation (MBOP-E) K={k}"),
-                    Box::new(obs_model(k)),
-                    [&bc_obs, &ext_obs],
-                ),
-            ]
-        })
-        .collect();
-    for (name, model, arms) in &models {
-        let model = model.as_ref();
-        for &n in &args.rollouts {
-            for &hz in &args.horizons {
-                for &(threads, peak_gflops) in &peaks {
-                    let pool = rayon::ThreadPoolBuilder::new()
-                        .num_threads(threads)
-                        .build()?;
-                    let planner = Planner {
-                        cfg: PlannerConfig {
-                            rollouts: n,
-                            horizon: hz,
-                            ..Default::default()
-                        },
-                        model,
-                        arms: arms.to_vec(),
-                        termination: TerminationRule::Hopper,
-                        reward_override: None,
-                    };
-                    let mut state = planner.start_episode(0);
-                    let o = vec![0.1f32; obs];
-                    let rss_before_mb = proc_status_mb("VmRSS:");
-                    let can_reset = reset_peak_rss();
-                    pool.install(|| planner.plan(&o, &mut state))?;
-                    counter.store(0, Ordering::Relaxed);
-                    let t = Instant::now();
-                    for _ in 0..args.steps {
-                        std::hint::black_box(pool.install(|| planner.plan(&o, &mut state)))?;
-                    }
-                    let secs = t.elapsed().as_secs_f64() / args.steps as f64;
-                    let peak_rss_mb = can_reset.then(|| proc_status_mb("VmHWM:")).flatten();
-                    let sizes = lmbope::planner::PlanSizes {
-                        state_dim: model.state_dim(),
-                        obs_dim: obs,
-                        act_dim: act,
-                        widest_layer: h,
-                        rows_per_rollout: k_q,
-                    };
-                    let estimated_buffer_mb =
-                        planner.cfg.buffer_bytes(&sizes) as f64 * threads as f64 / (1 << 20) as f64;
-                    let flop = 2.0 * counter.load(Ordering::Relaxed) as f64 / args.steps as f64;
-                    let gflops = flop / secs / 1e9;
-                    let fig = PlanFigure {
-                        model: name.clone(),
-                        heads: model.heads(),
-                        state_dim: model.state_dim(),
-                        rollouts: n,
-                        horizon: hz,
-                        k_q,
-                        threads,
-                        ms_per_step: secs * 1e3,
-                        hz: 1.0 / secs,
-                        mflop_per_step: flop / 1e6,
-                        gflop_per_sec: gflops,
-                        fraction_of_gemm_peak: gflops / peak_gflops,
-                        estimated_buffer_mb,
-                        rss_before_mb,
-                        peak_rss_mb,
-                    };
-                    if !args.json {
-                        outln!(
-                            "{:<28} N {:>5} H {:>3} thr {}: {:>8.2} ms/step {:>7.1} Hz {:>8.1} MFLOP {:>6.1} GFLOP/s ({:.0}% of GEMM peak {:.1}), peak RSS {} MiB (buffers est. {:.1} MiB)",
-                            fig.model,
-                            n,
-                            hz,
-                            threads,
-                            fig.ms_per_step,
-                            fig.hz,
-                            fig.mflop_per_step,
-                            gflops,
-                            100.0 * fig.fraction_of_gemm_peak,
-                            peak_gflops,
-                            fig.peak_rss_mb.map_or("?".into(), |m| format!("{m:.1}")),
-                            fig.estimated_buffer_mb
-                        );
-                    }
-                    figures.push(fig);
-                }
-            }
-        }
-    }
-    if args.json {
-        let peaks: Vec<serde_json::Value> = peaks
-            .iter()
-            .map(|(t, g)| serde_json::json!({"threads": t, "gemm_gflop_per_sec": g}))
-            .collect();
+        printed = (|| -> Result<()> {
+            outln!(
+                "{:<28} N {:>5} H {:>3} thr {}: {:>8.2} ms/step {:>7.1} Hz {:>8.1} MFLOP {:>6.1} GFLOP/s ({:.0}% of GEMM peak {:.1}), peak RSS {} MiB (buffers est. {:.1} MiB)",
+                fig.model,
+                fig.rollouts,
+                fig.horizon,
+                fig.threads,
+                fig.ms_per_step,
+                fig.hz,
+                fig.mflop_per_step,
+                fig.gflop_per_sec,
+                100.0 * fig.fraction_of_gemm_peak,
+                peak_gflops,
+                fig.peak_rss_mb.map_or("?".into(), |m| format!("{m:.1}")),
+                fig.estimated_buffer_mb
+            );
+            Ok(())
+        })();
+    })?;
+    printed?;
+    if json {
         outln!(
             "{}",
             serde_json::to_string_pretty(

@@ -12,6 +12,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use lmbope::algo::train::TrainEvent;
 use lmbope::eval::trained::EvalObserver;
 use lmbope::eval::{EpisodeResult, StepInfo};
+use lmbope::experiment::compare::group_key;
 use lmbope::experiment::{
     Cell, CellLine, CellResult, CellSink, CellState, DataCheck, ExperimentEvent, ExperimentFile,
     FigureKind, Invocation, RunOptions, Shard, SinkError, cell_states, report, run_experiment,
@@ -476,8 +477,6 @@ fn diff(a: DiffArgs) -> Result<()> {
 }
 
 /// A group's key across folders: (dataset, variant, swept value).
-type GroupKey = (String, String, Option<String>);
-
 fn compare(a: CompareArgs) -> Result<()> {
     // Each folder with its label (its name, or its path where two names clash).
     let names: Vec<String> = a
@@ -509,77 +508,10 @@ fn compare(a: CompareArgs) -> Result<()> {
         };
         folders.push((label, rep, results));
     }
-    let key = |g: &lmbope::experiment::Group| -> GroupKey {
-        (g.dataset.clone(), g.variant.clone(), g.sweep_value.clone())
-    };
-    let mut keys: Vec<GroupKey> = Vec::new();
-    for (_, rep, _) in &folders {
-        for g in &rep.groups {
-            if !keys.contains(&key(g)) {
-                keys.push(key(g));
-            }
-        }
-    }
-    let shared: Vec<&GroupKey> = keys
-        .iter()
-        .filter(|k| {
-            folders
-                .iter()
-                .filter(|(_, r, _)| r.groups.iter().any(|g| &key(g) == *k))
-                .count()
-                > 1
-        })
-        .collect();
-    if shared.is_empty() {
-        anyhow::bail!(
-            "cannot align {}: no (dataset, variant, swept value) has finished cells in two of \
-             them; compare versions of one experiment, or experiments over the same datasets \
-             and variants",
-            a.outs
-                .iter()
-                .map(|o| o.display().to_string())
-                .collect::<Vec<_>>()
-                .join(", ")
-        );
-    }
-    let mut md = format!(
-        "# Comparison\n\nNormalised score, mean ± spread over seeds (episodes); group index \
-         in brackets (the x of `summary/score`).\n\n| group | {} |\n|---{}|\n",
-        folders
-            .iter()
-            .map(|f| f.0.as_str())
-            .collect::<Vec<_>>()
-            .join(" | "),
-        "|---".repeat(folders.len())
-    );
-    let mut lonely = Vec::new();
-    for (i, k) in keys.iter().enumerate() {
-        let value = k.2.as_ref().map_or(String::new(), |v| format!(" = {v}"));
-        md.push_str(&format!("| [{i}] {} / {}{value} |", k.0, k.1));
-        let mut found = 0;
-        for (_, rep, _) in &folders {
-            match rep.groups.iter().find(|g| &key(g) == k) {
-                Some(g) => {
-                    found += 1;
-                    md.push_str(&format!(
-                        " {:.1} ± {:.1} ({}) |",
-                        g.score_mean, g.score_spread, g.episodes
-                    ));
-                }
-                None => md.push_str(" - |"),
-            }
-        }
-        md.push('\n');
-        if found < 2 {
-            lonely.push(format!("[{i}] {} / {}{value}", k.0, k.1));
-        }
-    }
-    if !lonely.is_empty() {
-        md.push_str(&format!(
-            "\nNo counterpart in another folder: {}.\n",
-            lonely.join("; ")
-        ));
-    }
+    let labelled: Vec<(&str, &lmbope::experiment::Report)> =
+        folders.iter().map(|(l, r, _)| (l.as_str(), r)).collect();
+    let comparison = lmbope::experiment::compare::compare_reports(&labelled)?;
+    let (keys, md) = (&comparison.keys, &comparison.markdown);
     let mut views = vec![(
         "score by group (timeline group)".to_string(),
         "summary/score".to_string(),
@@ -592,7 +524,7 @@ fn compare(a: CompareArgs) -> Result<()> {
         summaries: views,
     };
     let rec = Recorder::create(&a.out, "lmbope-compare", &layout)?;
-    rec.log_table("comparison", &md);
+    rec.log_table("comparison", md);
     for (fi, (label, rep, results)) in folders.iter().enumerate() {
         let color = PALETTE[fi % PALETTE.len()];
         let safe = lmbope::experiment::path_safe(label);
@@ -600,7 +532,7 @@ fn compare(a: CompareArgs) -> Result<()> {
             .groups
             .iter()
             .filter_map(|g| {
-                let i = keys.iter().position(|k| *k == key(g))?;
+                let i = keys.iter().position(|k| *k == group_key(g))?;
                 Some((i as i64, g.score_mean, g.score_spread))
             })
             .collect();
