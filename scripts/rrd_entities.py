@@ -3,7 +3,9 @@
 {"entities": {"/path": rows, ...}, "blueprint": true|false}. Reads the file with the `rerun`
 command of rerun-sdk 0.36.3 (the version of the rerun crate we write with): `rerun rrd print`
 lists every chunk with its entity path and row count. Blueprint entities (/viewport,
-/container/..., /view/...) are reported apart."""
+/container/..., /view/...) are reported apart, and the timeline the blueprint's time panel
+opens on as "time_panel" (null when the blueprint sets none), read from the table contents that
+`rerun rrd print -vvv` prints."""
 import json
 import os
 import re
@@ -23,4 +25,17 @@ for line in out.stdout.splitlines():
         blueprint = True
         continue
     entities[path] = entities.get(path, 0) + rows
-print(json.dumps({"entities": entities, "blueprint": blueprint}))
+time_panel = None
+if blueprint:
+    full = subprocess.run([rerun, "rrd", "print", "-vvv", sys.argv[1]], capture_output=True,
+                          text=True, check=True, env={**os.environ, "COLUMNS": "1000"})
+    lines = full.stdout.splitlines()
+    for i, line in enumerate(lines):
+        if "entity_path: /time_panel" in line:
+            for row in lines[i:]:
+                if row.lstrip("│ ").startswith("row_"):
+                    cell = row.rstrip(" │").split("┆")[-1].strip()
+                    time_panel = cell.strip("[]").strip() or None
+                    break
+            break
+print(json.dumps({"entities": entities, "blueprint": blueprint, "time_panel": time_panel}))

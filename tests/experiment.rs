@@ -402,6 +402,13 @@ fn experiment_runs_resumes_shards_and_records() {
     }
     if let Some(e) = entities(&full.join("report.rrd")) {
         assert_eq!(e["blueprint"], true);
+        // It opens on the figure's own timeline, the swept value's.
+        assert!(
+            e["time_panel"]
+                .as_str()
+                .is_some_and(|t| t.starts_with("arms.sigma_m")),
+            "{e}"
+        );
         let e = &e["entities"];
         assert!(e["/tables/results"].as_u64().is_some_and(|n| n > 0), "{e}");
         assert!(
@@ -1010,6 +1017,8 @@ fn versions_of_an_experiment_compare_in_one_recording() {
             assert!(names.contains_key(k), "{k}: {e}");
         }
         assert_eq!(e["blueprint"], true);
+        // It opens on the timeline of the scores side by side.
+        assert_eq!(e["time_panel"], "group", "{e}");
     }
     // The same bands in one folder's report, beside the cells' per-episode lines.
     if let Some(e) = entities(&a.join("report.rrd")) {

@@ -361,6 +361,7 @@ fn the_browser_check_sees_an_empty_viewer_as_empty() {
         tables: Vec::new(),
         cells: Vec::new(),
         summaries: Vec::new(),
+        timeline: None,
     };
     let rec = lmbope_viz::Recorder::create(&path, "empty", &layout).expect("recorder");
     rec.log_properties("provenance", &[("host", "test".to_string())]);

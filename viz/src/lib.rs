@@ -93,6 +93,9 @@ pub struct Layout {
     /// Summary views, (title, entity origin), in one tab: the per-step mean and spread of
     /// planner signals over episodes and seeds, overlaid across groups or experiments.
     pub summaries: Vec<(String, String)>,
+    /// The timeline the viewer opens on (the time panel is one per recording): None for the
+    /// first plotted figure's, else the viewer's own choice.
+    pub timeline: Option<String>,
 }
 
 /// A cell's tab: what its entities under `cells/<id>` hold decides its views.
@@ -237,10 +240,11 @@ fn blueprint(layout: &Layout) -> rerun::blueprint::Blueprint {
         tabs.push(Grid::new(views).with_name(c.as_str()).into());
     }
     let bp = Blueprint::new(Tabs::new(tabs)).with_auto_views(false);
-    match layout.figures.iter().find_map(|(_, v)| match v {
+    let figure_timeline = layout.figures.iter().find_map(|(_, v)| match v {
         FigureView::Plot { timeline } => Some(timeline),
         FigureView::Map => None,
-    }) {
+    });
+    match layout.timeline.as_ref().or(figure_timeline) {
         Some(t) => bp.with_time_panel(rerun::blueprint::TimePanel::new().with_timeline(t)),
         None => bp,
     }
@@ -743,6 +747,7 @@ mod tests {
             tables: Vec::new(),
             cells: Vec::new(),
             summaries: Vec::new(),
+            timeline: None,
         }
     }
 

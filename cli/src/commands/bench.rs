@@ -481,6 +481,7 @@ fn record(a: RecordArgs) -> Result<()> {
             tables: vec![],
             cells: vec![lmbope_viz::CellTab::Recorded("bench".into())],
             summaries: vec![],
+            timeline: None,
         };
         let rec = lmbope_viz::Recorder::create(
             &dir.join(format!("bench_{r}.rrd")),

@@ -522,6 +522,8 @@ fn compare(a: CompareArgs) -> Result<()> {
         tables: vec!["comparison".into()],
         cells: vec![],
         summaries: views,
+        // The scores side by side, the comparison's first view, are on the group timeline.
+        timeline: Some("group".into()),
     };
     let rec = Recorder::create(&a.out, "lmbope-compare", &layout)?;
     rec.log_table("comparison", md);
@@ -598,6 +600,7 @@ impl RerunSink {
             tables: vec![],
             cells: vec![CellTab::Recorded(cell.id.clone())],
             summaries: vec![],
+            timeline: None,
         };
         match Recorder::create(&dir.join("recording.rrd"), &self.app, &layout) {
             Ok(r) => {
@@ -1157,6 +1160,7 @@ fn make_report(a: ReportArgs) -> Result<()> {
         tables: vec!["results".into()],
         cells: tabs.iter().map(|(t, _)| t.clone()).collect(),
         summaries: summary_views(),
+        timeline: None,
     };
     let rec = Recorder::create(
         &a.out.join("report.rrd"),
