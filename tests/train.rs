@@ -350,10 +350,11 @@ fn reference_onnx_actor_acts_as_its_safetensors_twin() {
             .map(|j| ((i * 11 + j) as f32 * 0.37).sin())
             .collect();
         let (a, b) = (
-            onnx.actions(&obs, 1).expect("shape"),
+            onnx.actions(&lmbope::nn::Rows::one(obs.clone()))
+                .expect("shape"),
             sac.deterministic(&obs),
         );
-        for (u, v) in a.iter().zip(&b) {
+        for (u, v) in a.as_slice().iter().zip(&b) {
             assert!((u - v).abs() < 1e-5, "{u} vs {v}");
         }
     }

@@ -9,8 +9,8 @@ use super::checkpoint::{
 };
 use super::{Algo, ArmConfig};
 use crate::nn::DenseMlp;
-use crate::nn::ShapeError;
-use crate::planner::models::{DeterministicArm, GaussianArm, SacArm};
+use crate::nn::{Rows, ShapeError};
+use crate::planner::arms::{DeterministicArm, GaussianArm, SacArm};
 use crate::planner::{ArmPolicy, DynamicsModel, Planner, PlannerConfig, PlannerState, StepReport};
 use crate::policy::{ExtrinsicPolicy, Policy};
 use crate::task::{RewardOverride, TerminationRule};
@@ -180,13 +180,13 @@ impl LoadedRun {
         Ok(out)
     }
 
-    /// What the critics read for `n` observations: latent states for latent variants, the
+    /// What the critics read for observations: latent states for latent variants, the
     /// observations themselves otherwise (their standardisation is folded into the weights).
-    pub fn critic_inputs(&self, obs: &[f32], n: usize) -> Result<Vec<f32>, ShapeError> {
-        ShapeError::check("observations", obs, n, self.manifest.obs_dim)?;
+    pub fn critic_inputs(&self, obs: &Rows) -> Result<Rows, ShapeError> {
+        obs.expect_cols("observations", self.manifest.obs_dim)?;
         match (&self.model, self.manifest.algo.latent()) {
-            (Some(model), true) => model.encode_rows(obs, n),
-            _ => Ok(obs.to_vec()),
+            (Some(model), true) => model.encode_rows(obs),
+            _ => Ok(obs.clone()),
         }
     }
 
@@ -231,8 +231,9 @@ pub struct BcPolicy {
 impl Policy for BcPolicy {
     fn act(&mut self, obs: &[f64]) -> Result<Vec<f64>, ShapeError> {
         let o: Vec<f32> = obs.iter().map(|&v| v as f32).collect();
-        let out = self.net.forward(&o, 1)?;
-        ShapeError::check("BC output (mu, log sigma)", &out, 1, 2 * self.low.len())?;
+        let out = self.net.forward(&Rows::one(o))?;
+        out.expect_cols("BC output (mu, log sigma)", 2 * self.low.len())?;
+        let out = out.as_slice();
         Ok((0..self.low.len())
             .map(|j| (out[j] as f64).clamp(self.low[j], self.high[j]))
             .collect())

@@ -434,7 +434,7 @@ pub fn read_curve(
     Ok(Some(curve))
 }
 
-use crate::planner::models::{LatentModel, ObservationModel};
+use crate::model::inference::{LatentModel, ObservationModel};
 
 /// The latent model's tensors: `e.*`, `d.*`, `f<k>.*`, `obs_stats.*`, `reward_stats.*`, and
 /// the scalar `residual` (1) for a residual transition (absent, as in files made before it

@@ -240,11 +240,16 @@ fn a_raw_input_bc_sees_the_shift_that_standardisation_removes() {
     }
     let gap = |raw: bool| {
         let a = bc_of(&ds, raw, &format!("plain-{raw}"))
-            .forward(&x, 3)
-            .expect("forward");
+            .forward(&crate::nn::Rows::of_cols("x", x.clone(), x.len() / 3).expect("rows"))
+            .expect("forward")
+            .into_vec();
         let b = bc_of(&shifted, raw, &format!("shifted-{raw}"))
-            .forward(&x_shifted, 3)
-            .expect("forward");
+            .forward(
+                &crate::nn::Rows::of_cols("x", x_shifted.clone(), x_shifted.len() / 3)
+                    .expect("rows"),
+            )
+            .expect("forward")
+            .into_vec();
         a.iter()
             .zip(&b)
             .map(|(u, v)| (u - v).abs())
@@ -278,7 +283,10 @@ fn a_fixed_std_bc_fits_its_mean_by_mse_and_outputs_the_set_log_sigma() {
     let x: Vec<f32> = (0..3 * (obs + act))
         .map(|i| (i as f32 * 0.37).sin() * 3.0)
         .collect();
-    let out = net.forward(&x, 3).expect("forward");
+    let out = net
+        .forward(&crate::nn::Rows::of_cols("x", x.clone(), x.len() / 3).expect("rows"))
+        .expect("forward")
+        .into_vec();
     for row in out.chunks(2 * act) {
         for &ls in &row[act..] {
             assert!((ls - 0.2f32.ln()).abs() < 1e-6, "log sigma {ls}");
@@ -294,7 +302,10 @@ fn a_fixed_std_bc_fits_its_mean_by_mse_and_outputs_the_set_log_sigma() {
     let net = trained_bc(&inp, root.path());
     assert_eq!(net.tanh_outputs, act);
     let big: Vec<f32> = x.iter().map(|v| v * 1e3).collect();
-    let out = net.forward(&big, 3).expect("forward");
+    let out = net
+        .forward(&crate::nn::Rows::of_cols("x", big.clone(), big.len() / 3).expect("rows"))
+        .expect("forward")
+        .into_vec();
     assert!(
         out.chunks(2 * act)
             .all(|r| r[..act].iter().all(|m| m.abs() <= 1.0)),

@@ -12,13 +12,15 @@ use super::checkpoint::{
 };
 use super::{Algo, ConfigError, SplitStage, TrainConfig};
 use crate::dataset::{ColumnStats, Dataset, Transitions};
+use crate::model::DynamicsModel;
 use crate::model::early_stop::{StageStop, StopRule};
 use crate::model::ensemble::train_ensemble;
 use crate::model::fit::{EpochLoss, FitData, FitLoss, fit_mlp};
 use crate::model::fqe::{FqeData, fit_fqe};
+use crate::model::inference::LatentModel;
 use crate::model::latent::train_latent;
 use crate::nn::{DenseMlp, TrainBackend};
-use crate::planner::models::{LatentModel, SacArm};
+use crate::planner::arms::SacArm;
 use crate::policy::ExtrinsicPolicy;
 use crate::validation::Validate;
 
@@ -778,10 +780,15 @@ impl<'a> StageInputs<'a> {
         Ok(match latent {
             Some(m) => {
                 let err = mismatch(dir, "latent");
+                let encode = |obs: &[f32]| -> Result<Vec<f32>, crate::nn::ShapeError> {
+                    let rows =
+                        crate::nn::Rows::new("observations", obs.to_vec(), t.len(), t.obs_dim)?;
+                    Ok(m.encode_rows(&rows)?.into_vec())
+                };
                 Self {
-                    x: m.encode_batch(&t.obs, t.len()).map_err(&err)?,
-                    next_x: m.encode_batch(&t.next_obs, t.len()).map_err(&err)?,
-                    x_dim: crate::planner::DynamicsModel::state_dim(m),
+                    x: encode(&t.obs).map_err(&err)?,
+                    next_x: encode(&t.next_obs).map_err(&err)?,
+                    x_dim: m.state_dim(),
                     fold: None,
                 }
             }
@@ -987,10 +994,17 @@ fn train_critics(
                 &all_rows,
                 cfg.seed ^ (0x9c + k as u64),
                 &mut |idx, rng| {
-                    let s2 = crate::model::fit::gather(&t.next_obs, d, idx);
+                    let s2 = crate::nn::Rows::new(
+                        "next observations",
+                        crate::model::fit::gather(&t.next_obs, d, idx),
+                        idx.len(),
+                        d,
+                    )?;
                     match (&sac, actor) {
-                        (Some(arm), _) => arm.sample(&s2, idx.len(), 1, rng),
-                        (None, ExtrinsicPolicy::Mlp(m)) => m.actions(&s2, idx.len()),
+                        (Some(arm), _) => arm.sample(&s2, 1, rng).map(crate::nn::Rows::into_vec),
+                        (None, ExtrinsicPolicy::Mlp(m)) => {
+                            m.actions(&s2).map(crate::nn::Rows::into_vec)
+                        }
                         (None, ExtrinsicPolicy::Sac(_)) => Err(crate::nn::ShapeError {
                             what: "SAC actor without its arm".into(),
                             got: 0,

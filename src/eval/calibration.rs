@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 use crate::algo::agent::{LoadedRun, RunCritic};
 use crate::algo::checkpoint::RunError;
 use crate::dataset::Dataset;
-use crate::nn::ShapeError;
+use crate::nn::{Rows, ShapeError};
 use crate::policy::{ExtrinsicPolicy, Policy, SacPolicy};
 use crate::task::{RewardOverride, Task, TaskError};
 
@@ -196,20 +196,13 @@ impl Pairs {
 
     fn estimates(&self, run: &LoadedRun, critic: &RunCritic) -> Result<Vec<f64>, ShapeError> {
         let n = self.returns.len();
-        let a = run.manifest.act_dim;
-        let x = run.critic_inputs(&self.obs, n)?;
-        let xd = x.len().checked_div(n).unwrap_or(0);
-        let mut input = Vec::with_capacity(n * (xd + a));
-        for i in 0..n {
-            input.extend_from_slice(&x[i * xd..(i + 1) * xd]);
-            input.extend_from_slice(&self.actions[i * a..(i + 1) * a]);
-        }
-        Ok(critic
-            .net
-            .forward(&input, n)?
-            .into_iter()
-            .map(f64::from)
-            .collect())
+        let (o, a) = (run.manifest.obs_dim, run.manifest.act_dim);
+        let obs = Rows::new("calibration observations", self.obs.clone(), n, o)?;
+        let actions = Rows::new("calibration actions", self.actions.clone(), n, a)?;
+        let input = Rows::beside(&run.critic_inputs(&obs)?, &actions)?;
+        let q = critic.net.forward(&input)?;
+        q.expect_cols("critic output", 1)?;
+        Ok(q.into_vec().into_iter().map(f64::from).collect())
     }
 }
 

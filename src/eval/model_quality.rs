@@ -6,7 +6,8 @@
 use serde::{Deserialize, Serialize};
 
 use crate::dataset::Dataset;
-use crate::planner::DynamicsModel;
+use crate::model::DynamicsModel;
+use crate::nn::Rows;
 
 /// Errors per step of the open-loop prediction.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -34,22 +35,22 @@ pub struct CompoundingError {
     pub disagreement_obs: Vec<f64>,
 }
 
-/// The largest pairwise Euclidean distance between the `k` rows of `d` values of each of `n`
-/// groups laid out as `n * k` consecutive rows.
-fn largest_pairwise(rows: &[f32], n: usize, k: usize, d: usize) -> Vec<f64> {
-    (0..n)
-        .map(|r| {
-            let group = &rows[r * k * d..(r + 1) * k * d];
+/// The largest pairwise Euclidean distance between the `k` consecutive rows of each group
+/// (`rows.rows() / k` groups).
+fn largest_pairwise(rows: &Rows, k: usize) -> Vec<f64> {
+    let k = k.max(1);
+    (0..rows.rows() / k)
+        .map(|g| {
+            let group: Vec<&[f32]> = (g * k..(g + 1) * k).filter_map(|r| rows.row(r)).collect();
             let mut worst = 0.0f64;
-            for i in 0..k {
-                for j in i + 1..k {
-                    let dist = group[i * d..(i + 1) * d]
+            for (i, a) in group.iter().enumerate() {
+                for b in &group[i + 1..] {
+                    let dist = a
                         .iter()
-                        .zip(&group[j * d..(j + 1) * d])
-                        .map(|(a, b)| ((a - b) as f64).powi(2))
-                        .sum::<f64>()
-                        .sqrt();
-                    worst = worst.max(dist);
+                        .zip(*b)
+                        .map(|(x, y)| ((x - y) as f64).powi(2))
+                        .sum::<f64>();
+                    worst = worst.max(dist.sqrt());
                 }
             }
             worst
@@ -57,27 +58,19 @@ fn largest_pairwise(rows: &[f32], n: usize, k: usize, d: usize) -> Vec<f64> {
         .collect()
 }
 
-/// Each head's next state for each of `n` rows: `n * K` rows, row `r`'s prediction by head `h`
-/// at `r * K + h`. It relies on the ensembles' rule that row `i` of a step follows head
-/// `i mod K` ([`DynamicsModel::step`]), so repeating each row K times asks every head.
+/// Each head's next state for each row: `n * K` rows, row `r`'s prediction by head `h` at
+/// `r * K + h`. It relies on the ensembles' rule that row `i` of a step follows head `i mod K`
+/// ([`DynamicsModel::step`]), so repeating each row K times asks every head.
 fn every_head_next(
     model: &dyn DynamicsModel,
-    z: &[f32],
-    actions: &[f32],
-    n: usize,
-) -> Result<Vec<f32>, crate::nn::ShapeError> {
+    z: &Rows,
+    actions: &Rows,
+) -> Result<Rows, crate::nn::ShapeError> {
     let k = model.heads().max(1);
-    let (zd, ad) = (model.state_dim(), model.act_dim());
-    crate::nn::ShapeError::check("model states", z, n, zd)?;
-    crate::nn::ShapeError::check("actions", actions, n, ad)?;
-    let rep = |x: &[f32], d: usize| -> Vec<f32> {
-        x.chunks(d.max(1))
-            .flat_map(|row| std::iter::repeat_n(row, k).flatten().copied())
-            .collect()
-    };
+    let rep: Vec<usize> = (0..z.rows() * k).map(|r| r / k).collect();
     Ok(model
-        .step(&rep(z, zd), &rep(actions, ad), n * k)?
-        .next_states)
+        .step(&z.gather(&rep)?, &actions.gather(&rep)?)?
+        .into_next_states())
 }
 
 /// Predicts `horizon` steps open-loop from every `stride`-th step of each episode (where the
@@ -99,42 +92,41 @@ pub fn compounding_error(
         }
     }
     let n = starts.len();
-    let start_obs: Vec<f32> = starts
-        .iter()
-        .flat_map(|&(i, t)| ds.episode(i).observations[t * d..(t + 1) * d].to_vec())
-        .collect();
-    let mut z = model.encode_rows(&start_obs, n)?;
+    let start_obs = Rows::from_fn("start observations", n, d, |r| {
+        let (i, t) = starts[r];
+        ds.episode(i).observations[t * d..(t + 1) * d].to_vec()
+    })?;
+    let mut z = model.encode_rows(&start_obs)?;
     let (mut mse, mut mae, mut dis) = (vec![0.0; horizon], vec![0.0; horizon], vec![0.0; horizon]);
     let (mut dis_state, mut dis_obs) = (vec![0.0; horizon], vec![0.0; horizon]);
     let k = model.heads().max(1);
     for h in 0..horizon {
-        let actions: Vec<f32> = starts
-            .iter()
-            .flat_map(|&(i, t)| ds.episode(i).actions[(t + h) * a..(t + h + 1) * a].to_vec())
-            .collect();
-        let out = model.step(&z, &actions, n)?;
-        let pred = model.decode(&out.next_states, n)?;
+        let actions = Rows::from_fn("dataset actions", n, a, |r| {
+            let (i, t) = starts[r];
+            ds.episode(i).actions[(t + h) * a..(t + h + 1) * a].to_vec()
+        })?;
+        let out = model.step(&z, &actions)?;
+        let pred = model.decode(out.next_states())?;
+        pred.expect_shape("decoded states", n, d)?;
         if k > 1 {
-            let every = every_head_next(model, &z, &actions, n)?;
-            let decoded = model.decode(&every, n * k)?;
-            dis_state[h] = largest_pairwise(&every, n, k, model.state_dim())
-                .iter()
-                .sum();
-            dis_obs[h] = largest_pairwise(&decoded, n, k, d).iter().sum();
+            let every = every_head_next(model, &z, &actions)?;
+            let decoded = model.decode(&every)?;
+            dis_state[h] = largest_pairwise(&every, k).iter().sum();
+            dis_obs[h] = largest_pairwise(&decoded, k).iter().sum();
         }
-        for (k, &(i, t)) in starts.iter().enumerate() {
+        for (r, (&(i, t), p)) in starts.iter().zip(pred.iter()).enumerate() {
             let e = ds.episode(i);
             let real = &e.observations[(t + h + 1) * d..(t + h + 2) * d];
-            mse[h] += pred[k * d..(k + 1) * d]
+            mse[h] += p
                 .iter()
                 .zip(real)
                 .map(|(p, r)| ((p - r) as f64).powi(2))
                 .sum::<f64>()
                 / d as f64;
-            mae[h] += (out.rewards[k] - e.rewards[t + h]).abs() as f64;
-            dis[h] += out.disagreement.get(k).copied().unwrap_or(0.0) as f64;
+            mae[h] += (out.rewards()[r] - e.rewards[t + h]).abs() as f64;
+            dis[h] += out.disagreement()[r] as f64;
         }
-        z = out.next_states;
+        z = out.into_next_states();
     }
     let m = n.max(1) as f64;
     Ok(CompoundingError {
@@ -151,7 +143,7 @@ pub fn compounding_error(
 mod tests {
     use super::*;
     use crate::dataset::tests::synthetic;
-    use crate::planner::ModelStep;
+    use crate::model::ModelStep;
 
     /// A toy model of the synthetic dataset, whose observations count up by one per step:
     /// row `i` follows head `i mod heads`, which adds `add` (head 0) or `add + gap` (the others)
@@ -188,35 +180,28 @@ mod tests {
         fn heads(&self) -> usize {
             self.heads
         }
-        fn encode(&self, obs: &[f32]) -> Result<Vec<f32>, crate::nn::ShapeError> {
-            Ok(obs.iter().map(|v| v / self.scale).collect())
+        fn encode_rows(&self, obs: &Rows) -> Result<Rows, crate::nn::ShapeError> {
+            let mut z = obs.clone();
+            z.as_mut_slice().iter_mut().for_each(|v| *v /= self.scale);
+            Ok(z)
         }
-        fn decode(&self, s: &[f32], _n: usize) -> Result<Vec<f32>, crate::nn::ShapeError> {
-            Ok(s.iter().map(|v| v * self.scale).collect())
+        fn decode(&self, s: &Rows) -> Result<Rows, crate::nn::ShapeError> {
+            let mut o = s.clone();
+            o.as_mut_slice().iter_mut().for_each(|v| *v *= self.scale);
+            Ok(o)
         }
-        fn step(
-            &self,
-            s: &[f32],
-            _a: &[f32],
-            n: usize,
-        ) -> Result<ModelStep, crate::nn::ShapeError> {
-            let next = s
-                .chunks(2)
-                .enumerate()
-                .flat_map(|(i, r)| {
-                    let add = if i % self.heads == 0 {
-                        self.add
-                    } else {
-                        self.add + self.gap
-                    };
-                    [r[0] + add, r[1] - add]
-                })
-                .collect();
-            Ok(ModelStep {
-                next_states: next,
-                rewards: vec![1.0; n],
-                disagreement: vec![0.0; n],
-            })
+        fn step(&self, s: &Rows, _a: &Rows) -> Result<ModelStep, crate::nn::ShapeError> {
+            let next = Rows::from_fn("toy", s.rows(), 2, |i| {
+                let r = s.row(i).unwrap_or(&[0.0, 0.0]);
+                let add = if i % self.heads == 0 {
+                    self.add
+                } else {
+                    self.add + self.gap
+                };
+                vec![r[0] + add, r[1] - add]
+            })?;
+            let n = s.rows();
+            ModelStep::new(next, vec![1.0; n], vec![0.0; n])
         }
     }
 

@@ -8,8 +8,8 @@ use serde::{Deserialize, Serialize};
 
 use super::fit::{EpochLoss, FitConfig, FitData, FitLoss, fit_mlp};
 use crate::dataset::{ColumnStats, Transitions};
+use crate::model::inference::ObservationModel;
 use crate::nn::DenseMlp;
-use crate::planner::models::ObservationModel;
 use crate::validation::{Checker, Validate};
 
 /// Settings of the observation-space ensemble.

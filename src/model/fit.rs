@@ -15,8 +15,11 @@ use serde::{Deserialize, Serialize};
 
 use crate::model::early_stop::EarlyStopping;
 use crate::nn::{Mlp, MlpConfig, tensor2, to_vec};
-use crate::planner::models::BC_LOG_STD_RANGE;
 use crate::validation::{Checker, Real, Validate};
+
+/// The range of the BC's log sigma, in training (the likelihood) and in the planner's
+/// sampling alike: one constant, so the planner samples the distribution that was fitted.
+pub const BC_LOG_STD_RANGE: (f32, f32) = (-5.0, 2.0);
 
 /// Settings shared by every supervised fit.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -451,7 +454,10 @@ mod tests {
         assert_ne!(a, b, "two resamples train two different heads");
         assert_ne!(a, fit(None, FitLoss::Mse, 3));
         let m = fit(None, FitLoss::GaussianNll { beta: 1.0 }, 60);
-        let out = m.forward(&[0.5], 1).expect("shape");
+        let out = m
+            .forward(&crate::nn::Rows::one(vec![0.5]))
+            .expect("shape")
+            .into_vec();
         assert!((out[0] - 1.0).abs() < 0.2, "mu(0.5) = {}", out[0]);
         assert!(
             (out[1].exp() - 0.5).abs() < 0.15,
@@ -464,7 +470,10 @@ mod tests {
     fn gaussian_fit_learns_mean_and_spread() {
         // y = 2x + noise of std 0.5: the fitted mu follows 2x and sigma comes out near 0.5.
         let (m, curve) = fit_noisy_line(None, FitLoss::GaussianNll { beta: 0.0 }, 30);
-        let out = m.forward(&[0.5], 1).expect("shape");
+        let out = m
+            .forward(&crate::nn::Rows::one(vec![0.5]))
+            .expect("shape")
+            .into_vec();
         assert!((out[0] - 1.0).abs() < 0.15, "mu(0.5) = {}", out[0]);
         assert!((out[1].exp() - 0.5).abs() < 0.1, "sigma = {}", out[1].exp());
         assert!(curve.last().expect("epochs").validation < curve[0].validation);

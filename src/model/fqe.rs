@@ -447,7 +447,9 @@ mod tests {
     }
 
     fn q_at(q: &DenseMlp, x: f32) -> f64 {
-        q.forward(&[x, 0.0], 1).expect("shape")[0] as f64
+        q.forward(&crate::nn::Rows::one(vec![x, 0.0]))
+            .expect("shape")
+            .as_slice()[0] as f64
     }
 
     #[test]

@@ -25,8 +25,8 @@ use serde::{Deserialize, Serialize};
 use crate::dataset::{ColumnStats, Dataset, Transitions};
 use crate::model::early_stop::EarlyStopping;
 use crate::model::fit::bootstrap;
+use crate::model::inference::LatentModel;
 use crate::nn::{DenseMlp, Mlp, MlpConfig, tensor2, to_vec};
-use crate::planner::models::LatentModel;
 use crate::validation::{Checker, Real, Validate};
 
 /// Settings of the latent model and its training.
@@ -449,8 +449,8 @@ impl<B: Backend> TrainedLatent<B> {
 mod tests {
     use super::*;
     use crate::dataset::tests::synthetic;
+    use crate::model::DynamicsModel;
     use crate::nn::TrainBackend;
-    use crate::planner::DynamicsModel;
 
     /// A small latent model with two heads, for the synthetic dataset.
     fn tiny() -> LatentConfig {
@@ -489,9 +489,13 @@ mod tests {
         let z = m.encode(&[1.0, -1.0]).expect("encode");
         assert!((z.iter().map(|v| v * v).sum::<f32>() - 1.0).abs() < 1e-4);
         assert_eq!(m.heads(), 2);
-        let out = m.step(&z, &[0.5], 1).expect("step");
-        assert_eq!((out.next_states.len(), out.rewards.len()), (3, 1));
-        assert!(out.rewards[0].is_finite());
+        let one = |v: &[f32]| crate::nn::Rows::one(v.to_vec());
+        let out = m.step(&one(&z), &one(&[0.5])).expect("step");
+        assert_eq!(
+            (out.next_states().as_slice().len(), out.rewards().len()),
+            (3, 1)
+        );
+        assert!(out.rewards()[0].is_finite());
     }
 
     #[test]
@@ -572,16 +576,21 @@ mod tests {
         assert!(m.residual);
         // The step is normalise(z + head output): check it against the head by hand.
         let z = m.encode(&[1.0, -1.0]).expect("encode");
-        let out = m.step(&z, &[0.5], 1).expect("step");
+        let one = |v: &[f32]| crate::nn::Rows::one(v.to_vec());
+        let out = m.step(&one(&z), &one(&[0.5])).expect("step");
         let x: Vec<f32> = z.iter().copied().chain([0.5]).collect();
-        let raw = m.heads[0].forward(&x, 1).expect("head");
-        let mut want: Vec<f32> = z.iter().zip(&raw).map(|(z, d)| z + d).collect();
-        crate::planner::models::l2_normalize_rows(&mut want, 3);
-        for (a, b) in out.next_states.iter().zip(&want) {
+        let raw = m.heads[0].forward(&one(&x)).expect("head");
+        let mut want = one(&z
+            .iter()
+            .zip(raw.as_slice())
+            .map(|(z, d)| z + d)
+            .collect::<Vec<_>>());
+        crate::model::inference::l2_normalize_rows(&mut want);
+        for (a, b) in out.next_states().as_slice().iter().zip(want.as_slice()) {
             assert!(
                 (a - b).abs() < 1e-5,
                 "{:?} against {want:?}",
-                out.next_states
+                out.next_states()
             );
         }
         // The flag survives the run's file.

@@ -8,7 +8,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use rayon::prelude::*;
 
-use super::{LayoutError, NamedTensor};
+use super::{LayoutError, NamedTensor, Rows};
 
 /// A batch whose buffer does not hold `rows x cols` values for the network it was given to:
 /// returned instead of reading past the end of a buffer.
@@ -261,10 +261,17 @@ impl DenseMlp {
         self.layers.iter().map(|l| l.inp * l.out).sum()
     }
 
-    /// Forward pass of `n` rows on the calling thread. `x` must hold `n x input()` values and
+    /// Forward pass of a batch on the calling thread. Its rows must have `input()` values and
     /// every layer must read what the one before it writes; anything else is a [`ShapeError`],
     /// checked before the (unsafe) GEMM runs.
-    pub fn forward(&self, x: &[f32], n: usize) -> Result<Vec<f32>, ShapeError> {
+    pub fn forward(&self, x: &Rows) -> Result<Rows, ShapeError> {
+        x.expect_cols("MLP input", self.input())?;
+        let out = self.forward_slice(x.as_slice(), x.rows())?;
+        Rows::new("MLP output", out, x.rows(), self.output())
+    }
+
+    /// [`Self::forward`] on `n` rows of a bare buffer, its length checked here too.
+    fn forward_slice(&self, x: &[f32], n: usize) -> Result<Vec<f32>, ShapeError> {
         let Some(first) = self.layers.first() else {
             return Err(ShapeError {
                 what: "MLP without layers".into(),
@@ -353,19 +360,20 @@ impl DenseMlp {
 
     /// Forward pass with the rows split over the current rayon pool when `parallel` and there
     /// are enough rows.
-    pub fn forward_par(&self, x: &[f32], n: usize, parallel: bool) -> Result<Vec<f32>, ShapeError> {
-        let threads = rayon::current_num_threads();
+    pub fn forward_par(&self, x: &Rows, parallel: bool) -> Result<Rows, ShapeError> {
+        let (threads, n) = (rayon::current_num_threads(), x.rows());
         if !parallel || threads < 2 || n < 2 * MIN_ROWS_PER_THREAD {
-            return self.forward(x, n);
+            return self.forward(x);
         }
         let inp = self.input();
-        ShapeError::check("MLP input", x, n, inp)?;
+        x.expect_cols("MLP input", inp)?;
         let rows = n.div_ceil(threads);
         let parts: Vec<Vec<f32>> = x
-            .par_chunks(rows * inp)
-            .map(|c| self.forward(c, c.len() / inp))
+            .as_slice()
+            .par_chunks(rows * inp.max(1))
+            .map(|c| self.forward_slice(c, c.len() / inp.max(1)))
             .collect::<Result<_, _>>()?;
-        Ok(parts.concat())
+        Rows::new("MLP output", parts.concat(), n, self.output())
     }
 }
 
@@ -373,13 +381,18 @@ impl DenseMlp {
 mod tests {
     use super::*;
 
+    /// `n` rows of `x` (its length a multiple of n).
+    fn b(x: &[f32], n: usize) -> Rows {
+        Rows::new("test input", x.to_vec(), n, x.len() / n.max(1)).expect("test rows")
+    }
+
     #[test]
     fn squashed_outputs_pass_through_tanh_and_round_trip() {
         let mut m = DenseMlp::random(&[2, 8, 3], 5);
         let x = [4.0f32, -3.0, 0.1, 0.2];
-        let raw = m.forward(&x, 2).expect("forward");
+        let raw = m.forward(&b(&x, 2)).expect("forward").into_vec();
         m.tanh_outputs = 2;
-        let sq = m.forward(&x, 2).expect("forward");
+        let sq = m.forward(&b(&x, 2)).expect("forward").into_vec();
         for r in 0..2 {
             for j in 0..3 {
                 let want = if j < 2 {
@@ -397,17 +410,17 @@ mod tests {
         named.last_mut().expect("tensor").data = vec![4.0];
         assert!(DenseMlp::from_named("p", &named).is_err());
         m.tanh_outputs = 4;
-        assert!(m.forward(&x, 2).is_err());
+        assert!(m.forward(&b(&x, 2)).is_err());
     }
 
     #[test]
     fn constant_outputs_ignore_the_input_and_keep_the_rest() {
         let mut m = DenseMlp::random(&[3, 5, 2], 4);
         let x = [0.3f32, -1.2, 2.0, 1.0, 0.5, -0.7];
-        let before = m.forward(&x, 2).expect("forward");
+        let before = m.forward(&b(&x, 2)).expect("forward").into_vec();
         m.append_constant_outputs(&[-1.5, 0.25]);
         assert_eq!((m.output(), m.layers[1].weight.len()), (4, 5 * 4));
-        let after = m.forward(&x, 2).expect("forward");
+        let after = m.forward(&b(&x, 2)).expect("forward").into_vec();
         for r in 0..2 {
             assert_eq!(after[r * 4..r * 4 + 2], before[r * 2..r * 2 + 2]);
             assert_eq!(after[r * 4 + 2..r * 4 + 4], [-1.5, 0.25]);
@@ -433,8 +446,8 @@ mod tests {
             ((-1.0 + 2.0) / 0.25) as f32,
         ];
         let (a, b) = (
-            folded.forward(&raw, 1).expect("shape"),
-            m.forward(&standardized, 1).expect("shape"),
+            folded.forward(&b(&raw, 1)).expect("shape").into_vec(),
+            m.forward(&b(&standardized, 1)).expect("shape").into_vec(),
         );
         for (u, v) in a.iter().zip(&b) {
             assert!((u - 3.0 * v).abs() < 1e-4, "{u} vs 3 x {v}");
@@ -460,7 +473,7 @@ mod tests {
             .map(|i| ((i * 7919) % 113) as f32 / 50.0 - 1.0)
             .collect();
         let want = to_vec(mlp.forward(tensor2::<CpuBackend>(x.clone(), n, 11, &dev)));
-        let got = infer.forward(&x, n).expect("shape");
+        let got = infer.forward(&b(&x, n)).expect("shape").into_vec();
         assert_eq!(got.len(), want.len());
         for (a, b) in got.iter().zip(&want) {
             assert!((a - b).abs() < 1e-4 * (1.0 + b.abs()), "{a} vs {b}");
@@ -470,34 +483,37 @@ mod tests {
             .build()
             .expect("pool");
         let x2: Vec<f32> = x.iter().cycle().take(300 * 11).copied().collect();
-        let par = pool.install(|| infer.forward_par(&x2, 300, true));
-        assert_eq!(par, infer.forward(&x2, 300));
+        let par = pool.install(|| infer.forward_par(&b(&x2, 300), true));
+        assert_eq!(par, infer.forward(&b(&x2, 300)));
     }
 
     /// Regression: a buffer shorter than n x input (MBOP with `stop_at_termination = false`
-    /// handed the BC an empty observation block) went straight into an unchecked GEMM.
+    /// handed the BC an empty observation block) went straight into an unchecked GEMM. Such a
+    /// batch cannot be built now; rows of the wrong width are refused.
     #[test]
-    fn forward_refuses_buffers_of_the_wrong_length() {
+    fn forward_refuses_rows_of_the_wrong_width() {
         let m = DenseMlp::random(&[4, 8, 2], 1);
-        for (len, n) in [(0, 3), (11, 3), (13, 3), (4, 0)] {
-            let x = vec![0.5f32; len];
-            let e = m.forward(&x, n).expect_err("wrong length");
-            assert_eq!((e.got, e.rows, e.cols), (len, n, 4), "{e}");
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(2)
-                .build()
-                .expect("pool");
-            assert!(pool.install(|| m.forward_par(&x, n, true)).is_err());
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .expect("pool");
+        for (cols, n) in [(0, 3), (3, 3), (5, 300)] {
+            let x = Rows::zeros(n, cols);
+            let e = m.forward(&x).expect_err("wrong width");
+            assert_eq!((e.rows, e.cols), (n, 4), "{e}");
+            assert!(pool.install(|| m.forward_par(&x, true)).is_err());
         }
-        let big = vec![0.5f32; 4 * 300 + 1];
-        assert!(m.forward_par(&big, 300, true).is_err());
-        assert_eq!(m.forward(&[0.0; 8], 2).expect("ok").len(), 4);
+        assert!(Rows::new("x", vec![0.5; 4 * 300 + 1], 300, 4).is_err());
+        let out = m.forward(&Rows::zeros(2, 4)).expect("ok");
+        assert_eq!((out.rows(), out.cols()), (2, 2));
+        let empty = m.forward(&Rows::zeros(0, 4)).expect("no rows");
+        assert!(empty.is_empty());
         let mut broken = m.clone();
         broken.layers[1].inp = 7;
         assert!(
-            broken.forward(&[0.0; 4], 1).is_err(),
+            broken.forward(&Rows::zeros(1, 4)).is_err(),
             "layers that do not chain"
         );
-        assert!(DenseMlp::default().forward(&[], 0).is_err());
+        assert!(DenseMlp::default().forward(&Rows::zeros(0, 0)).is_err());
     }
 }

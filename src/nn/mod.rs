@@ -4,10 +4,12 @@
 
 pub mod infer;
 pub(crate) mod mlp;
+mod rows;
 mod tensors;
 
 pub use infer::{DenseLayer, DenseMlp, ShapeError};
 pub use mlp::{Mlp, MlpConfig};
+pub use rows::Rows;
 pub use tensors::{LayoutError, NamedTensor, TensorFile, TensorFileError};
 
 /// The inference backend of the default CPU build.

@@ -9,8 +9,8 @@
 //! [`PlannerState`], held by the caller and reset at each episode start. What a step computed
 //! comes back as a [`StepReport`] for recorders and logs.
 
+pub mod arms;
 pub mod bandit;
-pub mod models;
 pub mod mppi;
 pub mod throughput;
 
@@ -20,193 +20,13 @@ use serde::{Deserialize, Serialize};
 
 use crate::validation::{Checker, Real, Validate};
 
+pub use crate::model::{DynamicsModel, ModelStep};
+use crate::nn::Rows;
 pub use crate::nn::ShapeError;
 use crate::task::{RewardOverride, TerminationRule};
+pub use arms::{ArmPolicy, ArmRows};
 pub use bandit::{ArmStats, Bandit, normal_cdf};
 pub use mppi::{ReturnScale, effective_sample_size, mppi_weights, scaled_returns, weighted_plan};
-
-/// A batched dynamics model over model states (latent vectors, or observations for an
-/// observation-space model). Row `i` of a batch is stepped by ensemble head `i % heads()`.
-/// Buffers are row-major; one whose length is not `n x` the row size is a [`ShapeError`].
-pub trait DynamicsModel: Sync {
-    /// Size of a model state.
-    fn state_dim(&self) -> usize;
-    /// Size of an action.
-    fn act_dim(&self) -> usize;
-    /// Size of a decoded observation.
-    fn obs_dim(&self) -> usize;
-    /// Ensemble heads (1 for a single model).
-    fn heads(&self) -> usize;
-    /// The model state of one observation.
-    fn encode(&self, obs: &[f32]) -> Result<Vec<f32>, ShapeError>;
-    /// The model states of `n` observations (rows); by default one [`Self::encode`] a row,
-    /// which a model with a batched encoder overrides.
-    fn encode_rows(&self, obs: &[f32], n: usize) -> Result<Vec<f32>, ShapeError> {
-        ShapeError::check("observations to encode", obs, n, self.obs_dim())?;
-        let mut z = Vec::with_capacity(n * self.state_dim());
-        for row in obs.chunks(self.obs_dim().max(1)).take(n) {
-            z.extend(self.encode(row)?);
-        }
-        Ok(z)
-    }
-    /// Observations of `n` model states (identity for an observation-space model).
-    fn decode(&self, states: &[f32], n: usize) -> Result<Vec<f32>, ShapeError>;
-    /// One step of `n` rows: next states, rewards, and the ensemble disagreement of each row's
-    /// prediction (0 when there is one head). With K heads, row `i`'s next state is head
-    /// `i mod K`'s (rollout `i` follows one head, as MBOP's do).
-    fn step(&self, states: &[f32], actions: &[f32], n: usize) -> Result<ModelStep, ShapeError>;
-}
-
-/// What [`DynamicsModel::step`] returns.
-#[derive(Debug, Clone, Default)]
-pub struct ModelStep {
-    /// n x state_dim.
-    pub next_states: Vec<f32>,
-    /// n rewards.
-    pub rewards: Vec<f32>,
-    /// n disagreement values (for MOPP's pruning).
-    pub disagreement: Vec<f32>,
-}
-
-/// The rows an arm acts on: `n` model states, their observations (the real one at h = 0,
-/// decoded ones inside rollouts; absent when no arm reads them) and each row's previous action.
-/// Built once with its shape checked, so an arm cannot read past a buffer.
-#[derive(Debug, Clone, Copy)]
-pub struct ArmRows<'a> {
-    n: usize,
-    states: &'a [f32],
-    state_dim: usize,
-    obs: Option<&'a [f32]>,
-    obs_dim: usize,
-    prev_actions: &'a [f32],
-    act_dim: usize,
-}
-
-impl<'a> ArmRows<'a> {
-    /// Checks that every buffer holds `n` rows of its size.
-    pub fn new(
-        n: usize,
-        (states, state_dim): (&'a [f32], usize),
-        obs: Option<(&'a [f32], usize)>,
-        (prev_actions, act_dim): (&'a [f32], usize),
-    ) -> Result<Self, ShapeError> {
-        ShapeError::check("arm input: model states", states, n, state_dim)?;
-        if let Some((o, d)) = obs {
-            ShapeError::check("arm input: observations", o, n, d)?;
-        }
-        ShapeError::check("arm input: previous actions", prev_actions, n, act_dim)?;
-        Ok(Self {
-            n,
-            states,
-            state_dim,
-            obs: obs.map(|(o, _)| o),
-            obs_dim: obs.map_or(0, |(_, d)| d),
-            prev_actions,
-            act_dim,
-        })
-    }
-
-    /// Rows.
-    pub fn n(&self) -> usize {
-        self.n
-    }
-
-    /// n x state_dim model states.
-    pub fn states(&self) -> &'a [f32] {
-        self.states
-    }
-
-    /// Size of a model state.
-    pub fn state_dim(&self) -> usize {
-        self.state_dim
-    }
-
-    /// n x obs_dim observations; an error when the planner was not asked to provide them
-    /// (an arm that reads them must say so in [`ArmPolicy::reads_observations`]).
-    pub fn obs(&self) -> Result<&'a [f32], ShapeError> {
-        self.obs.ok_or_else(|| ShapeError {
-            what: "arm input: observations (not provided)".into(),
-            got: 0,
-            rows: self.n,
-            cols: self.obs_dim,
-        })
-    }
-
-    /// Size of an observation (0 when none were provided).
-    pub fn obs_dim(&self) -> usize {
-        self.obs_dim
-    }
-
-    /// n x act_dim previous actions.
-    pub fn prev_actions(&self) -> &'a [f32] {
-        self.prev_actions
-    }
-
-    /// Size of an action.
-    pub fn act_dim(&self) -> usize {
-        self.act_dim
-    }
-}
-
-/// A policy that proposes actions inside rollouts, with the terminal value of its arm.
-pub trait ArmPolicy: Sync {
-    /// Whether the arm reads observations (then the planner decodes every rollout step).
-    fn reads_observations(&self) -> bool {
-        true
-    }
-    /// Actions for the rows (n x act_dim).
-    fn propose(&self, rows: ArmRows<'_>, rng: &mut Pcg64Mcg) -> Result<Vec<f32>, ShapeError>;
-    /// Terminal values `V(x_H)` of the rows (0 where the arm has no value function); the
-    /// previous action is the rollout's last one.
-    fn value(&self, rows: ArmRows<'_>, rng: &mut Pcg64Mcg) -> Result<Vec<f32>, ShapeError>;
-}
-
-/// Rows `idx` of a row-major buffer with rows of `d` values.
-fn gather_rows(src: &[f32], d: usize, idx: &[usize]) -> Vec<f32> {
-    idx.iter()
-        .flat_map(|&i| src[i * d..(i + 1) * d].iter().copied())
-        .collect()
-}
-
-/// The rollouts' buffers at one step, with their row sizes: model states, observations (when
-/// the planner provides them) and previous actions.
-struct RolloutRows<'a> {
-    states: (&'a [f32], usize),
-    obs: Option<(&'a [f32], usize)>,
-    prev_actions: (&'a [f32], usize),
-}
-
-/// Rows `idx` of [`RolloutRows`], owned, for an arm's [`ArmRows`].
-struct Gathered {
-    n: usize,
-    states: (Vec<f32>, usize),
-    obs: Option<(Vec<f32>, usize)>,
-    prev_actions: (Vec<f32>, usize),
-}
-
-impl Gathered {
-    fn of(src: &RolloutRows<'_>, idx: &[usize]) -> Self {
-        let take = |(b, d): (&[f32], usize)| (gather_rows(b, d, idx), d);
-        Self {
-            n: idx.len(),
-            states: take(src.states),
-            obs: src.obs.map(take),
-            prev_actions: take(src.prev_actions),
-        }
-    }
-
-    fn rows(&self) -> Result<ArmRows<'_>, ShapeError> {
-        fn view((b, d): &(Vec<f32>, usize)) -> (&[f32], usize) {
-            (b, *d)
-        }
-        ArmRows::new(
-            self.n,
-            view(&self.states),
-            self.obs.as_ref().map(view),
-            view(&self.prev_actions),
-        )
-    }
-}
 
 /// Default of [`PlannerConfig::prune_min_kept`].
 pub const PRUNE_MIN_KEPT_DEFAULT: usize = 10;
@@ -582,12 +402,11 @@ impl Planner<'_> {
             self.cfg.horizon.max(1),
             self.model.act_dim(),
         );
-        let (s_dim, o_dim) = (self.model.state_dim(), self.model.obs_dim());
-        ShapeError::check("observation", obs, 1, o_dim)?;
+        ShapeError::check("observation", obs, 1, self.model.obs_dim())?;
         ShapeError::check("previous plan", &state.prev_plan, h_len, a_dim)?;
         ShapeError::check("previous action", &state.prev_action, 1, a_dim)?;
         let z0 = self.model.encode(obs)?;
-        ShapeError::check("encoded observation", &z0, 1, s_dim)?;
+        ShapeError::check("encoded observation", &z0, 1, self.model.state_dim())?;
         // The bandit floor's probes, the first rollouts: they feed the bandit, not the plan.
         let probes = state.bandit.reserved(n, self.cfg.bandit_min_rollouts);
         let arms_of = state.bandit.assign(n, probes, &mut state.rng);
@@ -659,28 +478,16 @@ impl Planner<'_> {
             self.model.act_dim(),
         );
         let (s_dim, o_dim) = (self.model.state_dim(), self.model.obs_dim());
-        let needs_obs = self.needs_observations();
         let mut r = Rollouts {
             actions: vec![0.0f32; n * h_len * a_dim],
             returns: vec![0.0f64; n],
             done: vec![false; n],
             max_disagreement: vec![0.0f32; n],
-            states: z0.iter().copied().cycle().take(n * s_dim).collect(),
+            states: Rows::repeated(z0, n),
             // At h = 0 the arms act on the real s_t (Eq. 1), not on d(e(s_t)): the
             // autoencoder's error must not reach the executed action.
-            obs: if needs_obs {
-                obs.iter().copied().cycle().take(n * o_dim).collect()
-            } else {
-                Vec::new()
-            },
-            prev_actions: state
-                .prev_action
-                .iter()
-                .copied()
-                .cycle()
-                .take(n * a_dim)
-                .collect(),
-            needs_obs,
+            obs: self.needs_observations().then(|| Rows::repeated(obs, n)),
+            prev_actions: Rows::repeated(&state.prev_action, n),
         };
         // Each rollout's mixing with the previous plan, by its arm (arm 0 is the BC arm).
         let beta_of: Vec<f32> = arms_of
@@ -695,45 +502,42 @@ impl Planner<'_> {
             // A[n,h] = (1 - beta) a_h + beta T_prev[min(h + 1, H - 1)]
             let shifted = &state.prev_plan
                 [(h + 1).min(h_len - 1) * a_dim..((h + 1).min(h_len - 1) + 1) * a_dim];
-            for (i, &beta) in beta_of.iter().enumerate() {
-                for j in 0..a_dim {
-                    let v = (1.0 - beta) * step_actions[i * a_dim + j] + beta * shifted[j];
-                    step_actions[i * a_dim + j] = v;
-                    r.actions[(i * h_len + h) * a_dim + j] = v;
+            for (i, (row, &beta)) in step_actions.iter_mut().zip(&beta_of).enumerate() {
+                for (j, v) in row.iter_mut().enumerate() {
+                    *v = (1.0 - beta) * *v + beta * shifted[j];
+                    r.actions[(i * h_len + h) * a_dim + j] = *v;
                 }
             }
-            let out = self.model.step(&r.states, &step_actions, n)?;
-            ShapeError::check("model next states", &out.next_states, n, s_dim)?;
-            ShapeError::check("model rewards", &out.rewards, n, 1)?;
-            let next_obs = if needs_obs {
-                let o = self.model.decode(&out.next_states, n)?;
-                ShapeError::check("decoded states", &o, n, o_dim)?;
-                o
-            } else {
-                Vec::new()
+            let out = self.model.step(&r.states, &step_actions)?;
+            out.next_states()
+                .expect_shape("model next states", n, s_dim)?;
+            let next_obs = match r.obs {
+                Some(_) => {
+                    let o = self.model.decode(out.next_states())?;
+                    o.expect_shape("decoded states", n, o_dim)?;
+                    Some(o)
+                }
+                None => None,
             };
             for i in 0..n {
                 if r.done[i] {
                     continue;
                 }
                 let row = || -> Vec<f64> {
-                    next_obs[i * o_dim..(i + 1) * o_dim]
-                        .iter()
-                        .map(|&x| x as f64)
-                        .collect()
+                    let o = next_obs.as_ref().and_then(|o| o.row(i)).unwrap_or_default();
+                    o.iter().map(|&x| x as f64).collect()
                 };
-                let mut reward = out.rewards[i] as f64;
+                let mut reward = out.rewards()[i] as f64;
                 if let Some(o) = self.reward_override {
                     reward = o.apply(reward, &row());
                 }
                 r.returns[i] += reward;
-                let d = out.disagreement.get(i).copied().unwrap_or(0.0);
-                r.max_disagreement[i] = r.max_disagreement[i].max(d);
-                if self.cfg.stop_at_termination && needs_obs {
+                r.max_disagreement[i] = r.max_disagreement[i].max(out.disagreement()[i]);
+                if self.cfg.stop_at_termination && next_obs.is_some() {
                     r.done[i] = self.termination.is_terminal(&row());
                 }
             }
-            r.states = out.next_states;
+            r.states = out.into_next_states();
             r.obs = next_obs;
             r.prev_actions = step_actions;
         }
@@ -747,24 +551,16 @@ impl Planner<'_> {
         r: &Rollouts,
         rows_of: &[Vec<usize>],
         rng: &mut Pcg64Mcg,
-    ) -> Result<Vec<f32>, ShapeError> {
-        let a_dim = self.model.act_dim();
-        let mut step_actions = vec![0.0f32; r.returns.len() * a_dim];
+    ) -> Result<Rows, ShapeError> {
+        let mut step_actions = Rows::zeros(r.returns.len(), self.model.act_dim());
         for (k, arm) in self.arms.iter().enumerate() {
             let rows = &rows_of[k];
             if rows.is_empty() {
                 continue;
             }
-            let input = Gathered::of(
-                &r.rows(self.model.state_dim(), self.model.obs_dim(), a_dim),
-                rows,
-            );
+            let input = Gathered::of(r, rows)?;
             let proposed = arm.propose(input.rows()?, rng)?;
-            ShapeError::check("proposed actions", &proposed, rows.len(), a_dim)?;
-            for (j, &i) in rows.iter().enumerate() {
-                step_actions[i * a_dim..(i + 1) * a_dim]
-                    .copy_from_slice(&proposed[j * a_dim..(j + 1) * a_dim]);
-            }
+            step_actions.scatter(rows, &proposed)?;
         }
         Ok(step_actions)
     }
@@ -777,18 +573,12 @@ impl Planner<'_> {
         rows_of: &[Vec<usize>],
         rng: &mut Pcg64Mcg,
     ) -> Result<(), ShapeError> {
-        let (s_dim, o_dim, a_dim) = (
-            self.model.state_dim(),
-            self.model.obs_dim(),
-            self.model.act_dim(),
-        );
         for (k, arm) in self.arms.iter().enumerate() {
             let rows: Vec<usize> = rows_of[k].iter().copied().filter(|&i| !r.done[i]).collect();
             if rows.is_empty() {
                 continue;
             }
-            let input = Gathered::of(&r.rows(s_dim, o_dim, a_dim), &rows);
-            let v = arm.value(input.rows()?, rng)?;
+            let v = arm.value(Gathered::of(r, &rows)?.rows()?, rng)?;
             ShapeError::check("terminal values", &v, rows.len(), 1)?;
             for (j, &i) in rows.iter().enumerate() {
                 r.returns[i] += v[j] as f64;
@@ -808,24 +598,32 @@ struct Rollouts {
     done: Vec<bool>,
     /// Each rollout's largest disagreement between heads so far.
     max_disagreement: Vec<f32>,
-    /// Current model states, N x state size.
-    states: Vec<f32>,
-    /// Current (decoded) observations, N x observation size; empty when nothing reads them.
-    obs: Vec<f32>,
-    /// Each rollout's last action, N x action size.
-    prev_actions: Vec<f32>,
-    /// Whether observations are decoded.
-    needs_obs: bool,
+    /// Current model states, one row a rollout.
+    states: Rows,
+    /// Current (decoded) observations; None when nothing reads them.
+    obs: Option<Rows>,
+    /// Each rollout's last action.
+    prev_actions: Rows,
 }
 
-impl Rollouts {
-    /// The rollouts' current rows, as arms read them.
-    fn rows(&self, s_dim: usize, o_dim: usize, a_dim: usize) -> RolloutRows<'_> {
-        RolloutRows {
-            states: (&self.states, s_dim),
-            obs: self.needs_obs.then_some((&self.obs[..], o_dim)),
-            prev_actions: (&self.prev_actions, a_dim),
-        }
+/// Rows `idx` of [`Rollouts`], owned, for an arm's [`ArmRows`].
+struct Gathered {
+    states: Rows,
+    obs: Option<Rows>,
+    prev_actions: Rows,
+}
+
+impl Gathered {
+    fn of(r: &Rollouts, idx: &[usize]) -> Result<Self, ShapeError> {
+        Ok(Self {
+            states: r.states.gather(idx)?,
+            obs: r.obs.as_ref().map(|o| o.gather(idx)).transpose()?,
+            prev_actions: r.prev_actions.gather(idx)?,
+        })
+    }
+
+    fn rows(&self) -> Result<ArmRows<'_>, ShapeError> {
+        ArmRows::new(&self.states, self.obs.as_ref(), &self.prev_actions)
     }
 }
 

@@ -21,24 +21,23 @@ impl DynamicsModel for Line {
     fn heads(&self) -> usize {
         1
     }
-    fn encode(&self, obs: &[f32]) -> Result<Vec<f32>, ShapeError> {
-        Ok(obs.to_vec())
+    fn encode_rows(&self, obs: &Rows) -> Result<Rows, ShapeError> {
+        obs.expect_cols("observations", 1)?;
+        Ok(obs.clone())
     }
-    fn decode(&self, states: &[f32], _n: usize) -> Result<Vec<f32>, ShapeError> {
-        Ok(states.to_vec())
+    fn decode(&self, states: &Rows) -> Result<Rows, ShapeError> {
+        Ok(states.clone())
     }
-    fn step(&self, states: &[f32], actions: &[f32], n: usize) -> Result<ModelStep, ShapeError> {
+    fn step(&self, states: &Rows, actions: &Rows) -> Result<ModelStep, ShapeError> {
         let next: Vec<f32> = states
+            .as_slice()
             .iter()
-            .zip(actions)
+            .zip(actions.as_slice())
             .map(|(z, a)| z + a.clamp(-1.0, 1.0))
             .collect();
         let rewards = next.iter().map(|z| -(z - 1.0).abs()).collect();
-        Ok(ModelStep {
-            next_states: next,
-            rewards,
-            disagreement: vec![0.0; n],
-        })
+        let n = states.rows();
+        ModelStep::new(Rows::new("next", next, n, 1)?, rewards, vec![0.0; n])
     }
 }
 
@@ -48,9 +47,14 @@ impl ArmPolicy for Noise {
     fn reads_observations(&self) -> bool {
         false
     }
-    fn propose(&self, rows: ArmRows<'_>, rng: &mut Pcg64Mcg) -> Result<Vec<f32>, ShapeError> {
+    fn propose(&self, rows: ArmRows<'_>, rng: &mut Pcg64Mcg) -> Result<Rows, ShapeError> {
         let d = Normal::new(self.0, 0.3).expect("normal");
-        Ok((0..rows.n()).map(|_| d.sample(rng)).collect())
+        Rows::new(
+            "noise",
+            (0..rows.n()).map(|_| d.sample(rng)).collect(),
+            rows.n(),
+            1,
+        )
     }
     fn value(&self, rows: ArmRows<'_>, _rng: &mut Pcg64Mcg) -> Result<Vec<f32>, ShapeError> {
         Ok(vec![0.0; rows.n()])
@@ -181,18 +185,17 @@ impl DynamicsModel for OffDecoder {
     fn heads(&self) -> usize {
         1
     }
-    fn encode(&self, obs: &[f32]) -> Result<Vec<f32>, ShapeError> {
-        Ok(obs.to_vec())
+    fn encode_rows(&self, obs: &Rows) -> Result<Rows, ShapeError> {
+        Ok(obs.clone())
     }
-    fn decode(&self, states: &[f32], _n: usize) -> Result<Vec<f32>, ShapeError> {
-        Ok(states.iter().map(|z| z + 10.0).collect())
+    fn decode(&self, states: &Rows) -> Result<Rows, ShapeError> {
+        let mut o = states.clone();
+        o.as_mut_slice().iter_mut().for_each(|z| *z += 10.0);
+        Ok(o)
     }
-    fn step(&self, states: &[f32], _a: &[f32], n: usize) -> Result<ModelStep, ShapeError> {
-        Ok(ModelStep {
-            next_states: states.to_vec(),
-            rewards: vec![0.0; n],
-            disagreement: vec![0.0; n],
-        })
+    fn step(&self, states: &Rows, _a: &Rows) -> Result<ModelStep, ShapeError> {
+        let n = states.rows();
+        ModelStep::new(states.clone(), vec![0.0; n], vec![0.0; n])
     }
 }
 
@@ -201,8 +204,8 @@ impl DynamicsModel for OffDecoder {
 struct EchoObservation;
 
 impl ArmPolicy for EchoObservation {
-    fn propose(&self, rows: ArmRows<'_>, _rng: &mut Pcg64Mcg) -> Result<Vec<f32>, ShapeError> {
-        Ok(rows.obs()?.to_vec())
+    fn propose(&self, rows: ArmRows<'_>, _rng: &mut Pcg64Mcg) -> Result<Rows, ShapeError> {
+        Ok(rows.obs()?.clone())
     }
     fn value(&self, rows: ArmRows<'_>, _rng: &mut Pcg64Mcg) -> Result<Vec<f32>, ShapeError> {
         rows.obs()?;
@@ -279,8 +282,8 @@ impl ArmPolicy for Constant {
     fn reads_observations(&self) -> bool {
         false
     }
-    fn propose(&self, rows: ArmRows<'_>, _rng: &mut Pcg64Mcg) -> Result<Vec<f32>, ShapeError> {
-        Ok(vec![self.0; rows.n()])
+    fn propose(&self, rows: ArmRows<'_>, _rng: &mut Pcg64Mcg) -> Result<Rows, ShapeError> {
+        Ok(Rows::repeated(&[self.0], rows.n()))
     }
     fn value(&self, rows: ArmRows<'_>, _rng: &mut Pcg64Mcg) -> Result<Vec<f32>, ShapeError> {
         Ok(vec![0.0; rows.n()])

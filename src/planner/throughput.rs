@@ -9,9 +9,10 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use super::models::{GaussianArm, LatentModel, ObservationModel, SacArm};
+use super::arms::{GaussianArm, SacArm};
 use super::{ArmPolicy, DynamicsModel, PlanSizes, Planner, PlannerConfig};
 use crate::dataset::ColumnStats;
+use crate::model::inference::{LatentModel, ObservationModel};
 use crate::nn::{DenseMlp, ShapeError};
 use crate::task::TerminationRule;
 
@@ -120,13 +121,13 @@ pub fn gemm_peak(threads: usize) -> Result<GemmPeak, PlanBenchError> {
     let pool = pool(threads)?;
     let layer = DenseMlp::random(&[HIDDEN, HIDDEN], 99);
     let rows = 256 * threads;
-    let x = vec![0.5f32; rows * HIDDEN];
+    let x = crate::nn::Rows::repeated(&[0.5f32; HIDDEN], rows);
     let reps = 400 / threads.max(1);
     let mut best = 0.0f64;
     for _ in 0..5 {
         let t = Instant::now();
         for _ in 0..reps {
-            std::hint::black_box(pool.install(|| layer.forward_par(&x, rows, true)))?;
+            std::hint::black_box(pool.install(|| layer.forward_par(&x, true)))?;
         }
         let flop = 2.0 * (rows * HIDDEN * HIDDEN * reps) as f64;
         best = best.max(flop / t.elapsed().as_secs_f64() / 1e9);

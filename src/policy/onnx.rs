@@ -120,11 +120,11 @@ impl MlpPolicy {
         self.net.output()
     }
 
-    /// Actions of `n` observations (rows).
-    pub fn actions(&self, obs: &[f32], n: usize) -> Result<Vec<f32>, crate::nn::ShapeError> {
-        let mut a = self.net.forward(obs, n)?;
+    /// One action a row of observations.
+    pub fn actions(&self, obs: &crate::nn::Rows) -> Result<crate::nn::Rows, crate::nn::ShapeError> {
+        let mut a = self.net.forward(obs)?;
         if self.tanh_output {
-            a.iter_mut().for_each(|v| *v = v.tanh());
+            a.as_mut_slice().iter_mut().for_each(|v| *v = v.tanh());
         }
         Ok(a)
     }
@@ -373,7 +373,8 @@ fn transpose(w: &[f32], rows: usize, cols: usize) -> Vec<f32> {
 impl Policy for MlpPolicy {
     fn act(&mut self, obs: &[f64]) -> Result<Vec<f64>, crate::nn::ShapeError> {
         let o: Vec<f32> = obs.iter().map(|&v| v as f32).collect();
-        Ok(self.actions(&o, 1)?.into_iter().map(f64::from).collect())
+        let a = self.actions(&crate::nn::Rows::one(o))?;
+        Ok(a.into_vec().into_iter().map(f64::from).collect())
     }
 }
 
@@ -447,7 +448,14 @@ mod tests {
         let x = [0.3f32, -0.2];
         let h = [0.3f32, -0.2 + 0.5, (0.3f32 + 0.2 - 0.5).max(0.0)];
         let want = (h[0].max(0.0) + 2.0 * h[1].max(0.0) + 3.0 * h[2] + 0.1).tanh();
-        assert!((m.actions(&x, 1).expect("shape")[0] - want).abs() < 1e-6);
+        assert!(
+            (m.actions(&crate::nn::Rows::one(x.to_vec()))
+                .expect("shape")
+                .as_slice()[0]
+                - want)
+                .abs()
+                < 1e-6
+        );
         let p = write(
             d.path(),
             vec![

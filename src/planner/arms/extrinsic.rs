@@ -5,9 +5,8 @@
 use rand_distr::{Distribution, StandardNormal};
 use rand_pcg::Pcg64Mcg;
 
-use super::{concat_rows, group_means, rows_with_actions};
-use crate::nn::{DenseMlp, NamedTensor, ShapeError};
-use crate::planner::{ArmPolicy, ArmRows};
+use super::{ArmPolicy, ArmRows};
+use crate::nn::{DenseMlp, NamedTensor, Rows, ShapeError};
 
 /// An extrinsic SAC actor as an arm: it samples its own stochastic policy (tanh-squashed
 /// Gaussian); its terminal value is `V_c(x) = mean_k Q_c(x, a_k)`.
@@ -60,28 +59,22 @@ impl SacArm {
         })
     }
 
-    /// Mean and (unclipped) log-std of each row, `n x 2 act_dim`.
-    pub fn distribution(&self, obs: &[f32], n: usize) -> Result<Vec<f32>, ShapeError> {
-        let mut h = self.trunk.forward_par(obs, n, self.parallel)?;
-        h.iter_mut().for_each(|v| *v = v.max(0.0));
-        self.heads.forward_par(&h, n, self.parallel)
+    /// Mean and (unclipped) log-std of each row, 2 act_dim values a row.
+    pub fn distribution(&self, obs: &Rows) -> Result<Rows, ShapeError> {
+        let mut h = self.trunk.forward_par(obs, self.parallel)?;
+        h.as_mut_slice().iter_mut().for_each(|v| *v = v.max(0.0));
+        self.heads.forward_par(&h, self.parallel)
     }
 
-    /// `k` actions per row of `n` observations from the actor's own distribution
-    /// (`n k x act_dim`, rows grouped by observation).
-    pub fn sample(
-        &self,
-        obs: &[f32],
-        n: usize,
-        k: usize,
-        rng: &mut Pcg64Mcg,
-    ) -> Result<Vec<f32>, ShapeError> {
-        let out = self.distribution(obs, n)?;
+    /// `k` actions per row of observations from the actor's own distribution (n k rows,
+    /// grouped by observation).
+    pub fn sample(&self, obs: &Rows, k: usize, rng: &mut Pcg64Mcg) -> Result<Rows, ShapeError> {
+        let out = self.distribution(obs)?;
         let a = self.heads.output() / 2;
-        let mut acts = Vec::with_capacity(n * k * a);
+        let mut acts = Vec::with_capacity(out.rows() * k * a);
         let (lo, hi) = self.log_std_range;
-        for i in 0..n {
-            let (mu, ls) = out[i * 2 * a..(i + 1) * 2 * a].split_at(a);
+        for row in out.iter() {
+            let (mu, ls) = row.split_at(a);
             for _ in 0..k {
                 for j in 0..a {
                     let eps: f32 = StandardNormal.sample(rng);
@@ -89,26 +82,23 @@ impl SacArm {
                 }
             }
         }
-        Ok(acts)
+        Rows::new("SAC actions", acts, out.rows() * k, a)
     }
 }
 
 impl ArmPolicy for SacArm {
-    fn propose(&self, rows: ArmRows<'_>, rng: &mut Pcg64Mcg) -> Result<Vec<f32>, ShapeError> {
-        self.sample(rows.obs()?, rows.n(), 1, rng)
+    fn propose(&self, rows: ArmRows<'_>, rng: &mut Pcg64Mcg) -> Result<Rows, ShapeError> {
+        self.sample(rows.obs()?, 1, rng)
     }
 
     fn value(&self, rows: ArmRows<'_>, rng: &mut Pcg64Mcg) -> Result<Vec<f32>, ShapeError> {
         let Some(critic) = &self.critic else {
             return Ok(vec![0.0; rows.n()]);
         };
-        let (n, k) = (rows.n(), self.value_samples.max(1));
-        let acts = self.sample(rows.obs()?, n, k, rng)?;
-        let input =
-            rows_with_actions(rows.states(), rows.state_dim(), &acts, rows.act_dim(), n, k)?;
-        let q = critic.forward_par(&input, n * k, self.parallel)?;
-        ShapeError::check("critic output", &q, n * k, 1)?;
-        Ok(group_means(&q, k))
+        let k = self.value_samples.max(1);
+        let acts = self.sample(rows.obs()?, k, rng)?;
+        let q = critic.forward_par(&Rows::each_beside(rows.states(), &acts, k)?, self.parallel)?;
+        q.group_means("critic output", k)
     }
 }
 
@@ -123,24 +113,18 @@ pub struct DeterministicArm {
 }
 
 impl ArmPolicy for DeterministicArm {
-    fn propose(&self, rows: ArmRows<'_>, _rng: &mut Pcg64Mcg) -> Result<Vec<f32>, ShapeError> {
-        self.policy.actions(rows.obs()?, rows.n())
+    fn propose(&self, rows: ArmRows<'_>, _rng: &mut Pcg64Mcg) -> Result<Rows, ShapeError> {
+        self.policy.actions(rows.obs()?)
     }
 
     fn value(&self, rows: ArmRows<'_>, _rng: &mut Pcg64Mcg) -> Result<Vec<f32>, ShapeError> {
         let Some(critic) = &self.critic else {
             return Ok(vec![0.0; rows.n()]);
         };
-        let n = rows.n();
-        let acts = self.policy.actions(rows.obs()?, n)?;
-        let input = concat_rows(
-            rows.states(),
-            rows.state_dim(),
-            &acts,
-            self.policy.act_dim(),
-            n,
-        )?;
-        critic.forward(&input, n)
+        let acts = self.policy.actions(rows.obs()?)?;
+        let q = critic.forward(&Rows::beside(rows.states(), &acts)?)?;
+        q.expect_cols("critic output", 1)?;
+        Ok(q.into_vec())
     }
 }
 
@@ -179,16 +163,20 @@ mod tests {
         let arm = SacArm::from_actor(&actor, None, 4).expect("arm");
         let obs = [0.2, -0.4, 1.0, 0.0, 0.7];
         let (mu, ls) = actor.distribution(&obs);
-        let both = arm.distribution(&obs, 1).expect("distribution");
-        for (a, b) in both.iter().zip(mu.iter().chain(&ls)) {
+        let both = arm
+            .distribution(&Rows::one(obs.to_vec()))
+            .expect("distribution");
+        for (a, b) in both.as_slice().iter().zip(mu.iter().chain(&ls)) {
             assert!((a - b).abs() < 1e-5, "{a} vs {b}");
         }
         let mut rng = Pcg64Mcg::seed_from_u64(0);
-        let (many, prev) = (obs.repeat(10), vec![0.0f32; 20]);
-        let rows = ArmRows::new(10, (&[], 0), Some((&many, 5)), (&prev, 2)).expect("rows");
+        let (many, prev) = (Rows::repeated(&obs, 10), Rows::zeros(10, 2));
+        let none = Rows::zeros(10, 0);
+        let rows = ArmRows::new(&none, Some(&many), &prev).expect("rows");
         let acts = arm.propose(rows, &mut rng).expect("acts");
-        assert!(acts.iter().all(|a| (-1.0..=1.0).contains(a)));
-        let wrong = ArmRows::new(10, (&[], 0), Some((&many[..40], 4)), (&prev, 2)).expect("rows");
+        assert!(acts.as_slice().iter().all(|a| (-1.0..=1.0).contains(a)));
+        let narrow = Rows::zeros(10, 4);
+        let wrong = ArmRows::new(&none, Some(&narrow), &prev).expect("rows");
         assert!(
             arm.propose(wrong, &mut rng).is_err(),
             "4 columns for a 5-input actor"

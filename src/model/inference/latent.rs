@@ -2,14 +2,14 @@
 //! `(z', r) = f_m(z, a)` with z' projected back onto the hypersphere (with `residual`,
 //! `z' = normalize(z + delta)` where `(delta, r) = f_m(z, a)`).
 
-use super::{EnsembleSwitches, concat_rows, ensemble_step, standardize, unstandardize};
+use super::{EnsembleSwitches, ensemble_step, standardize, unstandardize};
 use crate::dataset::ColumnStats;
-use crate::nn::{DenseMlp, ShapeError};
-use crate::planner::{DynamicsModel, ModelStep};
+use crate::model::{DynamicsModel, ModelStep};
+use crate::nn::{DenseMlp, Rows, ShapeError};
 
-/// Projects each row of `x` (rows of `d`) onto the unit hypersphere.
-pub fn l2_normalize_rows(x: &mut [f32], d: usize) {
-    for row in x.chunks_mut(d.max(1)) {
+/// Projects each row onto the unit hypersphere.
+pub fn l2_normalize_rows(x: &mut Rows) {
+    for row in x.iter_mut() {
         let norm = row.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-8);
         row.iter_mut().for_each(|v| *v /= norm);
     }
@@ -39,18 +39,6 @@ pub struct LatentModel {
     pub parallel: bool,
 }
 
-impl LatentModel {
-    /// The latent states of `n` observations (rows), on the hypersphere.
-    pub fn encode_batch(&self, obs: &[f32], n: usize) -> Result<Vec<f32>, ShapeError> {
-        ShapeError::check("observations to encode", obs, n, self.obs_stats.mean.len())?;
-        let mut z =
-            self.encoder
-                .forward_par(&standardize(&self.obs_stats, obs), n, self.parallel)?;
-        l2_normalize_rows(&mut z, self.state_dim());
-        Ok(z)
-    }
-}
-
 impl DynamicsModel for LatentModel {
     fn state_dim(&self) -> usize {
         self.encoder.output()
@@ -66,25 +54,24 @@ impl DynamicsModel for LatentModel {
     fn heads(&self) -> usize {
         self.heads.len()
     }
-    fn encode(&self, obs: &[f32]) -> Result<Vec<f32>, ShapeError> {
-        self.encode_batch(obs, 1)
+    /// The latent states, on the hypersphere.
+    fn encode_rows(&self, obs: &Rows) -> Result<Rows, ShapeError> {
+        let x = standardize("observations to encode", &self.obs_stats, obs)?;
+        let mut z = self.encoder.forward_par(&x, self.parallel)?;
+        l2_normalize_rows(&mut z);
+        Ok(z)
     }
-    fn encode_rows(&self, obs: &[f32], n: usize) -> Result<Vec<f32>, ShapeError> {
-        self.encode_batch(obs, n)
-    }
-    fn decode(&self, states: &[f32], n: usize) -> Result<Vec<f32>, ShapeError> {
-        let mut s = self.decoder.forward_par(states, n, self.parallel)?;
-        unstandardize(&self.obs_stats, &mut s);
+    fn decode(&self, states: &Rows) -> Result<Rows, ShapeError> {
+        let mut s = self.decoder.forward_par(states, self.parallel)?;
+        unstandardize("decoded states", &self.obs_stats, &mut s)?;
         Ok(s)
     }
-    fn step(&self, states: &[f32], actions: &[f32], n: usize) -> Result<ModelStep, ShapeError> {
-        let (zd, ad) = (self.state_dim(), self.act_dim());
-        let input = concat_rows(states, zd, actions, ad, n)?;
+    fn step(&self, states: &Rows, actions: &Rows) -> Result<ModelStep, ShapeError> {
+        let zd = self.state_dim();
+        states.expect_cols("model states", zd)?;
         let out = ensemble_step(
             &self.heads,
-            &input,
-            zd + ad,
-            n,
+            &Rows::beside(states, actions)?,
             zd,
             EnsembleSwitches {
                 mean_reward: self.mean_reward_over_heads,
@@ -92,16 +79,17 @@ impl DynamicsModel for LatentModel {
                 parallel: self.parallel,
             },
         )?;
-        let mut next = Vec::with_capacity(n * zd);
-        for (row, z) in out.own.chunks(zd + 1).zip(states.chunks(zd)) {
-            if self.residual {
-                next.extend(row[..zd].iter().zip(z).map(|(d, z)| z + d));
-            } else {
-                next.extend_from_slice(&row[..zd]);
+        let mut next = Rows::from_fn("latent next states", states.rows(), zd, |i| {
+            match (out.own.row(i), states.row(i)) {
+                (Some(row), Some(z)) if self.residual => {
+                    row[..zd].iter().zip(z).map(|(d, z)| z + d).collect()
+                }
+                (Some(row), _) => row[..zd].to_vec(),
+                _ => Vec::new(),
             }
-        }
-        l2_normalize_rows(&mut next, zd);
-        Ok(out.into_step(next, &self.reward_stats))
+        })?;
+        l2_normalize_rows(&mut next);
+        out.into_step(next, &self.reward_stats)
     }
 }
 
@@ -131,21 +119,21 @@ mod tests {
         };
         let z = m.encode(&[0.3, -1.0, 2.0, 0.1]).expect("encode");
         assert!((z.iter().map(|v| v * v).sum::<f32>() - 1.0).abs() < 1e-5);
-        let zs: Vec<f32> = z.iter().cycle().take(3 * 3).copied().collect();
-        let out = m
-            .step(&zs, &[0.1, 0.2, 0.3, -0.1, 0.0, 0.5], 3)
-            .expect("step");
-        for row in out.next_states.chunks(3) {
+        let zs = Rows::repeated(&z, 3);
+        let acts = Rows::of_cols("a", vec![0.1, 0.2, 0.3, -0.1, 0.0, 0.5], 2).expect("a");
+        let out = m.step(&zs, &acts).expect("step");
+        for row in out.next_states().iter() {
             assert!((row.iter().map(|v| v * v).sum::<f32>() - 1.0).abs() < 1e-5);
         }
         assert!(
-            out.disagreement.iter().all(|d| *d > 0.0),
+            out.disagreement().iter().all(|d| *d > 0.0),
             "two different heads disagree"
         );
-        assert!(m.step(&zs, &[0.1; 5], 3).is_err(), "actions too short");
+        let short = Rows::of_cols("a", vec![0.1; 3], 1).expect("a");
+        assert!(m.step(&zs, &short).is_err(), "actions too narrow");
         assert!(m.encode(&[0.3, -1.0]).is_err(), "observation too short");
-        let mut x = vec![3.0, 4.0, 0.0, 0.0];
-        l2_normalize_rows(&mut x, 2);
-        assert_eq!(x, vec![0.6, 0.8, 0.0, 0.0]);
+        let mut x = Rows::of_cols("x", vec![3.0, 4.0, 0.0, 0.0], 2).expect("x");
+        l2_normalize_rows(&mut x);
+        assert_eq!(x.as_slice(), &[0.6, 0.8, 0.0, 0.0]);
     }
 }

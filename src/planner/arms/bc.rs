@@ -7,13 +7,10 @@
 use rand_distr::{Distribution, StandardNormal};
 use rand_pcg::Pcg64Mcg;
 
-use super::{group_means, rows_with_actions};
-use crate::nn::{DenseMlp, ShapeError};
-use crate::planner::{ArmPolicy, ArmRows};
-
-/// The range of the BC's log sigma, in training (the likelihood) and in sampling alike: one
-/// constant, so the planner samples the distribution that was fitted.
-pub const BC_LOG_STD_RANGE: (f32, f32) = (-5.0, 2.0);
+use super::{ArmPolicy, ArmRows};
+use crate::model::fit::BC_LOG_STD_RANGE;
+use crate::model::inference::per_head;
+use crate::nn::{DenseMlp, Rows, ShapeError};
 
 /// The Gaussian BC policy as an arm.
 #[derive(Debug, Clone)]
@@ -42,17 +39,24 @@ pub struct GaussianArm {
 }
 
 impl GaussianArm {
-    /// `k` actions for each of `n` policy inputs `x` (n k x act_dim, grouped by row) from
+    /// `k` actions for each policy input row (n k rows, grouped by input row) from
     /// `N(mu, (scale sigma)^2)`, clipped to the bounds.
     fn samples(
         &self,
-        x: &[f32],
-        n: usize,
+        x: &Rows,
         k: usize,
         scale: f32,
         rng: &mut Pcg64Mcg,
-    ) -> Result<Vec<f32>, ShapeError> {
+    ) -> Result<Rows, ShapeError> {
         let a = self.low.len();
+        if self.high.len() != a {
+            return Err(ShapeError {
+                what: "BC action bounds (upper)".into(),
+                got: self.high.len(),
+                rows: 1,
+                cols: a,
+            });
+        }
         // One head (the default) runs on the whole batch; K heads on rows n mod K each.
         let head = match &self.policies[..] {
             [] => {
@@ -63,14 +67,14 @@ impl GaussianArm {
                     cols: 1,
                 });
             }
-            [one] => one.forward_par(x, n, self.parallel)?,
-            heads => super::per_head(heads, x, heads[0].input(), n, self.parallel)?,
+            [one] => one.forward_par(x, self.parallel)?,
+            heads => per_head(heads, x, self.parallel)?,
         };
-        ShapeError::check("BC output (mu, log sigma)", &head, n, 2 * a)?;
+        head.expect_cols("BC output (mu, log sigma)", 2 * a)?;
         let (lo, hi) = BC_LOG_STD_RANGE;
-        let mut out = Vec::with_capacity(n * k * a);
-        for i in 0..n {
-            let (mu, ls) = head[i * 2 * a..(i + 1) * 2 * a].split_at(a);
+        let mut out = Vec::with_capacity(head.rows() * k * a);
+        for row in head.iter() {
+            let (mu, ls) = row.split_at(a);
             for _ in 0..k {
                 for j in 0..a {
                     let eps: f32 = StandardNormal.sample(rng);
@@ -79,37 +83,63 @@ impl GaussianArm {
                 }
             }
         }
-        Ok(out)
+        Rows::new("BC samples", out, head.rows() * k, a)
     }
 
     /// The policy's input `[x, a_prev]` (or `x`) and the critic's input `x`.
-    fn inputs(&self, rows: &ArmRows<'_>) -> Result<BcInputs, ShapeError> {
-        let (base, bd) = if self.reads_observations {
-            (rows.obs()?, rows.obs_dim())
+    fn inputs<'a>(&self, rows: &ArmRows<'a>) -> Result<BcInputs<'a>, ShapeError> {
+        let base = if self.reads_observations {
+            rows.obs()?
         } else {
-            (rows.states(), rows.state_dim())
+            rows.states()
         };
         let policy = if self.uses_prev_action {
-            super::concat_rows(base, bd, rows.prev_actions(), rows.act_dim(), rows.n())?
+            Some(Rows::beside(base, rows.prev_actions())?)
         } else {
-            base.to_vec()
+            None
         };
         Ok(BcInputs {
             policy,
-            critic: base.to_vec(),
-            critic_dim: bd,
+            critic: base,
         })
+    }
+
+    /// The best of `k` candidates per row by the critic (n k candidate rows, grouped by row).
+    fn best_by_critic(
+        &self,
+        critic: &DenseMlp,
+        x: &Rows,
+        cands: &Rows,
+        k: usize,
+    ) -> Result<Rows, ShapeError> {
+        // The critic reads the model state (latent) or observation, without the previous action.
+        let q = critic.forward_par(&Rows::each_beside(x, cands, k)?, self.parallel)?;
+        q.expect_shape("critic output", cands.rows(), 1)?;
+        let q = q.as_slice();
+        let best: Vec<usize> = (0..x.rows())
+            .map(|i| {
+                i * k
+                    + (0..k)
+                        .max_by(|&p, &r| q[i * k + p].total_cmp(&q[i * k + r]))
+                        .unwrap_or(0)
+            })
+            .collect();
+        cands.gather(&best)
     }
 }
 
 /// What the BC arm's networks read for a batch of rows.
-struct BcInputs {
-    /// n rows of `[x, a_prev]` or `x`.
-    policy: Vec<f32>,
-    /// n rows of `x`.
-    critic: Vec<f32>,
-    /// Size of x.
-    critic_dim: usize,
+struct BcInputs<'a> {
+    /// `[x, a_prev]` when the policy reads the previous action (else the policy reads `x`).
+    policy: Option<Rows>,
+    /// `x`.
+    critic: &'a Rows,
+}
+
+impl BcInputs<'_> {
+    fn policy(&self) -> &Rows {
+        self.policy.as_ref().unwrap_or(self.critic)
+    }
 }
 
 impl ArmPolicy for GaussianArm {
@@ -117,56 +147,28 @@ impl ArmPolicy for GaussianArm {
         self.reads_observations
     }
 
-    fn propose(&self, rows: ArmRows<'_>, rng: &mut Pcg64Mcg) -> Result<Vec<f32>, ShapeError> {
-        let (n, a) = (rows.n(), self.low.len());
-        let BcInputs {
-            policy: x,
-            critic: qx,
-            critic_dim: qd,
-        } = self.inputs(&rows)?;
+    fn propose(&self, rows: ArmRows<'_>, rng: &mut Pcg64Mcg) -> Result<Rows, ShapeError> {
+        let inputs = self.inputs(&rows)?;
         let (k, critic) = match &self.critic {
             Some(c) if self.k_q > 1 => (self.k_q, c),
-            _ => return self.samples(&x, n, 1, self.sigma_m, rng),
+            _ => return self.samples(inputs.policy(), 1, self.sigma_m, rng),
         };
-        let cands = self.samples(&x, n, k, self.sigma_m, rng)?;
-        // The critic reads the model state (latent) or observation, without the previous action.
-        let q = critic.forward_par(
-            &rows_with_actions(&qx, qd, &cands, a, n, k)?,
-            n * k,
-            self.parallel,
-        )?;
-        ShapeError::check("critic output", &q, n * k, 1)?;
-        Ok((0..n)
-            .flat_map(|i| {
-                let best = (0..k)
-                    .max_by(|&p, &r| q[i * k + p].total_cmp(&q[i * k + r]))
-                    .unwrap_or(0);
-                cands[(i * k + best) * a..(i * k + best + 1) * a].to_vec()
-            })
-            .collect())
+        let cands = self.samples(inputs.policy(), k, self.sigma_m, rng)?;
+        self.best_by_critic(critic, inputs.critic, &cands, k)
     }
 
     fn value(&self, rows: ArmRows<'_>, rng: &mut Pcg64Mcg) -> Result<Vec<f32>, ShapeError> {
         let Some(critic) = &self.critic else {
             return Ok(vec![0.0; rows.n()]);
         };
-        let (n, a) = (rows.n(), self.low.len());
         let k = self.value_samples.max(1);
         // The policy reads each rollout's own last action (not zeros, an input the BC saw
         // only at episode starts).
-        let BcInputs {
-            policy: x,
-            critic: qx,
-            critic_dim: qd,
-        } = self.inputs(&rows)?;
-        let acts = self.samples(&x, n, k, 1.0, rng)?;
-        let q = critic.forward_par(
-            &rows_with_actions(&qx, qd, &acts, a, n, k)?,
-            n * k,
-            self.parallel,
-        )?;
-        ShapeError::check("critic output", &q, n * k, 1)?;
-        Ok(group_means(&q, k))
+        let inputs = self.inputs(&rows)?;
+        let acts = self.samples(inputs.policy(), k, 1.0, rng)?;
+        let q = critic.forward_par(&Rows::each_beside(inputs.critic, &acts, k)?, self.parallel)?;
+        q.expect_shape("critic output", rows.n() * k, 1)?;
+        q.group_means("critic output", k)
     }
 }
 
@@ -190,8 +192,20 @@ mod tests {
         }
     }
 
-    fn rows<'a>(z: &'a [f32], prev: &'a [f32], n: usize) -> ArmRows<'a> {
-        ArmRows::new(n, (z, z.len() / n), None, (prev, 2)).expect("rows")
+    /// Owned batches an [`ArmRows`] borrows: n model states and previous actions of 2.
+    struct Batch(Rows, Rows);
+
+    fn batch(z: &[f32], prev: &[f32], n: usize) -> Batch {
+        Batch(
+            Rows::new("z", z.to_vec(), n, z.len() / n).expect("z"),
+            Rows::new("prev", prev.to_vec(), n, 2).expect("prev"),
+        )
+    }
+
+    impl Batch {
+        fn rows(&self) -> ArmRows<'_> {
+            ArmRows::new(&self.0, None, &self.1).expect("rows")
+        }
     }
 
     #[test]
@@ -199,23 +213,34 @@ mod tests {
         let z = [0.1f32, 0.2, -0.3].repeat(50);
         let prev = vec![0.0f32; 100];
         let (mut r1, mut r2) = (Pcg64Mcg::seed_from_u64(1), Pcg64Mcg::seed_from_u64(1));
-        let plain = arm(1).propose(rows(&z, &prev, 50), &mut r1).expect("plain");
-        let maxq = arm(10)
-            .propose(rows(&z, &prev, 50), &mut r2)
-            .expect("max-q");
-        assert!(plain.iter().chain(&maxq).all(|a| (-1.0..=1.0).contains(a)));
+        let b = batch(&z, &prev, 50);
+        let plain = arm(1).propose(b.rows(), &mut r1).expect("plain");
+        let maxq = arm(10).propose(b.rows(), &mut r2).expect("max-q");
+        assert!(
+            plain
+                .as_slice()
+                .iter()
+                .chain(maxq.as_slice())
+                .all(|a| (-1.0..=1.0).contains(a))
+        );
         assert_ne!(plain, maxq);
         let critic = DenseMlp::random(&[5, 16, 1], 6);
-        let q = |acts: &[f32]| -> f32 {
-            let input = rows_with_actions(&z, 3, acts, 2, 50, 1).expect("input");
-            critic.forward(&input, 50).expect("q").iter().sum::<f32>() / 50.0
+        let q = |acts: &Rows| -> f32 {
+            let input = Rows::each_beside(&b.0, acts, 1).expect("input");
+            critic
+                .forward(&input)
+                .expect("q")
+                .as_slice()
+                .iter()
+                .sum::<f32>()
+                / 50.0
         };
         assert!(
             q(&maxq) > q(&plain),
             "max-Q proposals have the higher Q on average"
         );
         let v = arm(10)
-            .value(rows(&z, &prev, 50), &mut Pcg64Mcg::seed_from_u64(2))
+            .value(b.rows(), &mut Pcg64Mcg::seed_from_u64(2))
             .expect("value");
         assert_eq!(v.len(), 50);
     }
@@ -233,10 +258,10 @@ mod tests {
         let zeros = vec![0.0f32; 8];
         let moved = vec![0.9f32; 8];
         let v0 = a
-            .value(rows(&z, &zeros, 4), &mut Pcg64Mcg::seed_from_u64(3))
+            .value(batch(&z, &zeros, 4).rows(), &mut Pcg64Mcg::seed_from_u64(3))
             .expect("v0");
         let v1 = a
-            .value(rows(&z, &moved, 4), &mut Pcg64Mcg::seed_from_u64(3))
+            .value(batch(&z, &moved, 4).rows(), &mut Pcg64Mcg::seed_from_u64(3))
             .expect("v1");
         assert_ne!(v0, v1, "the previous action reaches the policy");
     }
@@ -254,8 +279,12 @@ mod tests {
         let z = [0.0f32; 3].repeat(2000);
         let prev = vec![0.0f32; 4000];
         let acts = a
-            .propose(rows(&z, &prev, 2000), &mut Pcg64Mcg::seed_from_u64(4))
-            .expect("acts");
+            .propose(
+                batch(&z, &prev, 2000).rows(),
+                &mut Pcg64Mcg::seed_from_u64(4),
+            )
+            .expect("acts")
+            .into_vec();
         let std = (acts.iter().map(|v| v * v).sum::<f32>() / acts.len() as f32).sqrt();
         let want = BC_LOG_STD_RANGE.0.exp();
         assert!((std / want - 1.0).abs() < 0.1, "std {std}, want {want}");
@@ -286,9 +315,11 @@ mod tests {
         let n = 7;
         let z = [0.1f32, 0.2, -0.3].repeat(n);
         let prev = vec![0.0f32; 2 * n];
+        let b = batch(&z, &prev, n);
         let acts = a
-            .propose(rows(&z, &prev, n), &mut Pcg64Mcg::seed_from_u64(5))
-            .expect("acts");
+            .propose(b.rows(), &mut Pcg64Mcg::seed_from_u64(5))
+            .expect("acts")
+            .into_vec();
         for i in 0..n {
             let want = [-0.5, 0.0, 0.5][i % 3];
             for j in 0..2 {
@@ -298,7 +329,7 @@ mod tests {
         }
         a.policies.clear();
         let e = a
-            .propose(rows(&z, &prev, n), &mut Pcg64Mcg::seed_from_u64(5))
+            .propose(b.rows(), &mut Pcg64Mcg::seed_from_u64(5))
             .expect_err("no head");
         assert!(e.to_string().contains("BC heads"), "{e}");
     }
@@ -310,7 +341,7 @@ mod tests {
         let z = [0.1f32, 0.2, -0.3].repeat(2);
         let prev = vec![0.0f32; 4];
         let e = a
-            .propose(rows(&z, &prev, 2), &mut Pcg64Mcg::seed_from_u64(0))
+            .propose(batch(&z, &prev, 2).rows(), &mut Pcg64Mcg::seed_from_u64(0))
             .expect_err("no observations");
         assert!(e.to_string().contains("not provided"), "{e}");
     }

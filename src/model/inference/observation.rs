@@ -1,10 +1,10 @@
 //! MBOP's observation-space ensemble: heads map standardised (s, a) to the standardised change
 //! of state and the standardised reward.
 
-use super::{EnsembleSwitches, concat_rows, ensemble_step, standardize};
+use super::{EnsembleSwitches, ensemble_step, standardize};
 use crate::dataset::ColumnStats;
-use crate::nn::{DenseMlp, ShapeError};
-use crate::planner::{DynamicsModel, ModelStep};
+use crate::model::{DynamicsModel, ModelStep};
+use crate::nn::{DenseMlp, Rows, ShapeError};
 
 /// The observation-space ensemble for planning: its model state is the observation.
 #[derive(Debug, Clone)]
@@ -41,24 +41,20 @@ impl DynamicsModel for ObservationModel {
     fn heads(&self) -> usize {
         self.heads.len()
     }
-    fn encode(&self, obs: &[f32]) -> Result<Vec<f32>, ShapeError> {
-        ShapeError::check("observation", obs, 1, self.state_dim())?;
-        Ok(obs.to_vec())
+    fn encode_rows(&self, obs: &Rows) -> Result<Rows, ShapeError> {
+        obs.expect_cols("observations to encode", self.state_dim())?;
+        Ok(obs.clone())
     }
-    fn decode(&self, states: &[f32], n: usize) -> Result<Vec<f32>, ShapeError> {
-        ShapeError::check("states to decode", states, n, self.state_dim())?;
-        Ok(states.to_vec())
+    fn decode(&self, states: &Rows) -> Result<Rows, ShapeError> {
+        states.expect_cols("states to decode", self.state_dim())?;
+        Ok(states.clone())
     }
-    fn step(&self, states: &[f32], actions: &[f32], n: usize) -> Result<ModelStep, ShapeError> {
-        let (sd, ad) = (self.state_dim(), self.act_dim());
-        ShapeError::check("model states", states, n, sd)?;
-        let s_std = standardize(&self.obs_stats, states);
-        let input = concat_rows(&s_std, sd, actions, ad, n)?;
+    fn step(&self, states: &Rows, actions: &Rows) -> Result<ModelStep, ShapeError> {
+        let sd = self.state_dim();
+        let s_std = standardize("model states", &self.obs_stats, states)?;
         let out = ensemble_step(
             &self.heads,
-            &input,
-            sd + ad,
-            n,
+            &Rows::beside(&s_std, actions)?,
             sd,
             EnsembleSwitches {
                 mean_reward: self.mean_reward_over_heads,
@@ -66,13 +62,16 @@ impl DynamicsModel for ObservationModel {
                 parallel: self.parallel,
             },
         )?;
-        let mut next = Vec::with_capacity(n * sd);
-        for (i, row) in out.own.chunks(sd + 1).enumerate() {
-            for j in 0..sd {
-                let delta = row[j] as f64 * self.delta_stats.std[j] + self.delta_stats.mean[j];
-                next.push((states[i * sd + j] as f64 + delta) as f32);
+        let d = &self.delta_stats;
+        super::stats_fit("state changes", d, sd)?;
+        let next = Rows::from_fn("next observations", states.rows(), sd, |i| {
+            match (out.own.row(i), states.row(i)) {
+                (Some(row), Some(s)) => (0..sd)
+                    .map(|j| (s[j] as f64 + row[j] as f64 * d.std[j] + d.mean[j]) as f32)
+                    .collect(),
+                _ => Vec::new(),
             }
-        }
-        Ok(out.into_step(next, &self.reward_stats))
+        })?;
+        out.into_step(next, &self.reward_stats)
     }
 }
