@@ -11,7 +11,9 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use super::EvalError;
-use super::trained::{EvalConfig, EvalObserver, EvalSummary, evaluate_into, mean_sample_std};
+use super::trained::{
+    EvalConfig, EvalObserver, EvalSummary, evaluate_into, mean_sample_std, stored_summary,
+};
 use crate::algo::ArmConfig;
 use crate::algo::agent::LoadedRun;
 use crate::algo::checkpoint::{RunError, RunManifest};
@@ -360,22 +362,16 @@ impl SweepTable {
         for (k, v) in &self.settings {
             kept.settings.insert(k.clone(), v.clone());
         }
-        let json = serde_json::to_string(&kept).map_err(|e| SweepError::Keep {
-            file: file.display().to_string(),
+        let keep_error = |at: &Path, e: &dyn std::fmt::Display| SweepError::Keep {
+            file: at.display().to_string(),
             detail: e.to_string(),
-        })?;
+        };
+        let json = serde_json::to_string(&kept).map_err(|e| keep_error(file, &e))?;
         if let Some(dir) = file.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).map_err(|e| SweepError::Keep {
-                file: dir.display().to_string(),
-                detail: e.to_string(),
-            })?;
+            std::fs::create_dir_all(dir).map_err(|e| keep_error(dir, &e))?;
         }
-        crate::atomic_file::write(file, format!("{json}\n").as_bytes()).map_err(|e| {
-            SweepError::Keep {
-                file: file.display().to_string(),
-                detail: e.to_string(),
-            }
-        })?;
+        crate::atomic_file::write(file, format!("{json}\n").as_bytes())
+            .map_err(|e| keep_error(file, &e))?;
         Ok(kept)
     }
 }
@@ -417,15 +413,6 @@ pub fn run_dir(path: &Path) -> PathBuf {
 /// Where a (run, setting) evaluation goes.
 pub fn setting_dir(run: &Path, setting: &SweepSetting) -> PathBuf {
     run.join("sweep").join(&setting.name)
-}
-
-/// Whether a stored evaluation was made with these settings.
-fn matches(s: &EvalSummary, eval: &SweepEval, planner: &PlannerConfig, arms: &ArmConfig) -> bool {
-    s.settings.episodes == eval.episodes
-        && s.settings.seed == eval.seed
-        && eval.max_steps.is_none_or(|m| m == s.settings.max_steps)
-        && s.settings.planner.as_ref() == Some(planner)
-        && s.settings.arms.as_ref() == Some(arms)
 }
 
 /// Evaluates every run at every setting, setting-major (each setting gets all its runs before
@@ -471,15 +458,21 @@ pub fn run_sweep(
         for (ri, run) in runs.iter().enumerate() {
             let (planner, arms) = &resolved[ri][si];
             let out = setting_dir(run, setting);
-            let stored = std::fs::read_to_string(out.join("eval.json"))
-                .ok()
-                .and_then(|t| serde_json::from_str::<EvalSummary>(&t).ok());
+            let stored = stored_summary(&out);
             let fail = |source: EvalError| SweepError::Eval {
                 run: run.display().to_string(),
                 setting: setting.name.clone(),
                 source: Box::new(source),
             };
-            let (row, kept) = match stored.filter(|s| matches(s, eval, planner, arms)) {
+            let (row, kept) = match stored.filter(|s| {
+                s.settings.made_the_episodes_of(
+                    eval.episodes,
+                    eval.seed,
+                    eval.max_steps,
+                    Some(planner),
+                    Some(arms),
+                )
+            }) {
                 Some(s) => (SweepRow::of(&s), true),
                 None => {
                     on_event(SweepEvent::Evaluating {

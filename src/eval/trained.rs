@@ -114,6 +114,36 @@ pub struct EvalSettings {
     pub memory_limit_mb: u64,
 }
 
+impl EvalSettings {
+    /// Whether an evaluation with these settings made the episodes of `episodes` episodes
+    /// from `seed` (at most `max_steps` steps; None: the task's limit) with this planner and
+    /// these arms (None: a run that does not plan), on the task's own reward: what a resumed
+    /// sweep or swap keeps instead of evaluating again. The thread count and the memory limit
+    /// do not change an episode, so they are not compared.
+    pub fn made_the_episodes_of(
+        &self,
+        episodes: usize,
+        seed: u64,
+        max_steps: Option<usize>,
+        planner: Option<&PlannerConfig>,
+        arms: Option<&crate::algo::ArmConfig>,
+    ) -> bool {
+        self.episodes == episodes
+            && self.seed == seed
+            && max_steps.is_none_or(|m| m == self.max_steps)
+            && self.reward.is_none()
+            && self.planner.as_ref() == planner
+            && self.arms.as_ref() == arms
+    }
+}
+
+/// The evaluation summary kept in `dir/eval.json`; None when there is none or it does not read
+/// (then the caller evaluates again and replaces it).
+pub fn stored_summary(dir: &std::path::Path) -> Option<EvalSummary> {
+    let text = std::fs::read_to_string(dir.join("eval.json")).ok()?;
+    serde_json::from_str(&text).ok()
+}
+
 impl Default for EvalConfig {
     fn default() -> Self {
         Self {

@@ -599,20 +599,7 @@ pub fn run_experiment(
             on_event,
         );
     }
-    // Candidates without a `score` are measured alone in their dataset's task, once.
-    let picking: Vec<&DatasetEntry> = exp
-        .datasets
-        .iter()
-        .filter(|d| d.extrinsic_pick.is_some())
-        .filter(|d| {
-            cells
-                .iter()
-                .any(|c| c.dataset == d.name && c.algo.extrinsic())
-        })
-        .collect();
-    for d in &picking {
-        measure_unscored(exp, d, base, &reads, out)?;
-    }
+    measure_candidates(exp, &cells, base, &reads, out)?;
     let resolve = || resolve_picks_in(exp, out);
     let waits = |picks: &ResolvedPicks, c: &Cell| {
         c.algo.extrinsic() && picks.pending.iter().any(|(d, _)| d == &c.dataset)
@@ -643,16 +630,7 @@ pub fn run_experiment(
     // each through a temporary name.
     // (A stale result counts as missing: running it again is refused, or done with
     // `--rerun-changed`, as for any other cell.)
-    let missing: Vec<Cell> = picks
-        .pending
-        .iter()
-        .filter(|(d, _)| waiting.iter().any(|c| &c.dataset == d))
-        .flat_map(|(d, ids)| {
-            exp.pick_bc_cells(d)
-                .into_iter()
-                .filter(|c| ids.contains(&c.id))
-        })
-        .collect();
+    let missing = pick_inputs_missing(exp, &picks, &waiting);
     if !missing.is_empty() {
         results.extend(run_cells(
             exp, base, &reads, out, &missing, None, opts, sink, on_event,
@@ -689,6 +667,41 @@ pub fn run_experiment(
         on_event,
     )?);
     Ok(results)
+}
+
+/// Measures, once, the extrinsic candidates without a `score` of the datasets whose
+/// extrinsic cells are selected, each alone in its dataset's task.
+fn measure_candidates(
+    exp: &ExperimentFile,
+    cells: &[Cell],
+    base: &Path,
+    reads: &DatasetReads,
+    out: &Path,
+) -> Result<(), ExperimentError> {
+    let picking = exp.datasets.iter().filter(|d| {
+        d.extrinsic_pick.is_some()
+            && cells
+                .iter()
+                .any(|c| c.dataset == d.name && c.algo.extrinsic())
+    });
+    for d in picking {
+        measure_unscored(exp, d, base, reads, out)?;
+    }
+    Ok(())
+}
+
+/// The BC cells whose scores the `waiting` cells' extrinsic picks still need.
+fn pick_inputs_missing(exp: &ExperimentFile, picks: &ResolvedPicks, waiting: &[Cell]) -> Vec<Cell> {
+    picks
+        .pending
+        .iter()
+        .filter(|(d, _)| waiting.iter().any(|c| &c.dataset == d))
+        .flat_map(|(d, ids)| {
+            exp.pick_bc_cells(d)
+                .into_iter()
+                .filter(|c| ids.contains(&c.id))
+        })
+        .collect()
 }
 
 /// The cells a run takes on, in the order it runs them: the shard's own (those of `--only`),

@@ -326,7 +326,6 @@ pub fn fit_fqe<B: AutodiffBackend>(
         gamma: cfg.gamma as f32,
         q_scale,
     };
-    let inputs = |x: &[f32], idx: &[usize], acts: &[f32]| rows.inputs(x, idx, acts);
     let batch = |rng: &mut Pcg64Mcg| -> Vec<usize> {
         (0..cfg.batch_size.max(1))
             .map(|_| *train.choose(rng).unwrap_or(&train[0]))
@@ -338,7 +337,7 @@ pub fn fit_fqe<B: AutodiffBackend>(
         let idx = batch(&mut rng);
         let y: Vec<f32> = idx.iter().map(|&i| (mc[i] / q_scale) as f32).collect();
         let acts = gather(data.actions, data.a_dim, &idx);
-        let x = tensor2::<B>(inputs(data.x, &idx, &acts), idx.len(), in_dim, device);
+        let x = tensor2::<B>(rows.inputs(data.x, &idx, &acts), idx.len(), in_dim, device);
         let l = (net.forward(x) - tensor2::<B>(y, idx.len(), 1, device))
             .powf_scalar(2.0)
             .mean();
@@ -346,9 +345,6 @@ pub fn fit_fqe<B: AutodiffBackend>(
         net = opt.step(cfg.learning_rate, net, grads);
     }
     let mut target = net.valid();
-    let targets = |target: &Mlp<B::InnerBackend>, idx: &[usize], a2: &[f32]| {
-        rows.targets(target, idx, a2, device)
-    };
     let steps = cfg.td_steps();
     let log_every = cfg.log_every.max(1);
     let (mut sum, mut count) = (0.0, 0usize);
@@ -356,9 +352,9 @@ pub fn fit_fqe<B: AutodiffBackend>(
         let idx = batch(&mut rng);
         let a2 = next_actions(&idx, &mut rng)?;
         crate::nn::ShapeError::check("next actions", &a2, idx.len(), data.a_dim)?;
-        let y = targets(&target, &idx, &a2);
+        let y = rows.targets(&target, &idx, &a2, device);
         let acts = gather(data.actions, data.a_dim, &idx);
-        let x = tensor2::<B>(inputs(data.x, &idx, &acts), idx.len(), in_dim, device);
+        let x = tensor2::<B>(rows.inputs(data.x, &idx, &acts), idx.len(), in_dim, device);
         let y = tensor2::<B>(y, idx.len(), 1, device);
         let l = (net.forward(x) - y).powf_scalar(2.0).mean();
         sum += to_vec(l.clone())[0] as f64;

@@ -19,6 +19,19 @@ pub enum ReturnScale {
     Spread,
 }
 
+impl std::str::FromStr for ReturnScale {
+    type Err = String;
+
+    /// `spread` or `raw`, as the config files spell them.
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "spread" => Ok(Self::Spread),
+            "raw" => Ok(Self::Raw),
+            other => Err(format!("'{other}': expected spread or raw")),
+        }
+    }
+}
+
 /// `returns` on `scale`: unchanged for [`ReturnScale::Raw`]; for [`ReturnScale::Spread`],
 /// finite returns divided by the standard deviation of the finite ones (all equal: zeros, so
 /// the weights are uniform), non-finite ones kept as they are.
@@ -117,6 +130,18 @@ mod tests {
     fn ok(w: &[f64]) {
         assert!(w.iter().all(|x| x.is_finite() && *x >= 0.0), "{w:?}");
         assert!((w.iter().sum::<f64>() - 1.0).abs() < 1e-12, "{w:?}");
+    }
+
+    /// The command line's spelling is the config files' (serde's), and nothing else passes.
+    #[test]
+    fn return_scales_parse_as_the_config_spells_them() {
+        for s in [ReturnScale::Raw, ReturnScale::Spread] {
+            let word = serde_json::to_value(s).expect("json");
+            let word = word.as_str().expect("a string");
+            assert_eq!(word.parse::<ReturnScale>(), Ok(s));
+        }
+        let e = "log".parse::<ReturnScale>().expect_err("unknown");
+        assert!(e.contains("spread or raw"), "{e}");
     }
 
     #[test]

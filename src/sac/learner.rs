@@ -223,10 +223,7 @@ impl<B: AutodiffBackend> SacLearner<B> {
         );
         *critics_ad = Critics { q1, q2 };
 
-        // The actor's loss mean(alpha log pi(a|s) - min Q(s, a)) through the updated critics,
-        // one half of the rows per thread: each critic's dQ/da, the one min Q picks per row
-        // (min_pair's choice: Q2 where Q2 < Q1, else Q1), then the actor's backward with
-        // d loss/da = -(dmin Q/da)/n. The halves' weight gradients add up.
+        // The actor's loss through the updated critics (SB3's order).
         let critics = critics_ad.valid();
         let (grads, min_q_sum) =
             actor_gradients(&actor, &critics, &obs, &pi, &tape, alpha, range, &dev);

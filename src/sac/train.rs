@@ -290,36 +290,29 @@ pub fn train_sac<B: AutodiffBackend>(
     if state.episode_seeds.len() != n {
         state.episode_seeds = (0..n).map(|_| next_seed(cfg, &mut state)).collect();
     }
-    let mut obs = envs.reset(&state.episode_seeds)?;
+    let obs = envs.reset(&state.episode_seeds)?;
     let mut running: Vec<EpisodeData> = vec![EpisodeData::default(); n];
     for (r, o) in running.iter_mut().zip(&obs) {
         r.observations.extend(o.iter().map(|&x| x as f32));
     }
+    let mut collect = Collecting {
+        obs,
+        running,
+        finished,
+    };
     let start = Instant::now();
     let mut last_eval = (Instant::now(), state.step);
     while state.step < cfg.total_steps {
-        let flat: Vec<f32> = obs.iter().flatten().map(|&x| x as f32).collect();
+        let flat: Vec<f32> = collect.obs.iter().flatten().map(|&x| x as f32).collect();
         let actions = collect_actions(&mut learner, &mut state, cfg, &spec, &flat, n);
-        let results = envs.step(&actions);
-        for (i, r) in results.into_iter().enumerate() {
-            let s = r?;
-            let o32: Vec<f32> = obs[i].iter().map(|&x| x as f32).collect();
-            let a32: Vec<f32> = actions[i].iter().map(|&x| x as f32).collect();
-            let n32: Vec<f32> = s.obs.iter().map(|&x| x as f32).collect();
-            buffer.push(&o32, &a32, s.reward as f32, &n32, s.terminated);
-            let ep = &mut running[i];
-            ep.observations.extend_from_slice(&n32);
-            ep.actions.extend_from_slice(&a32);
-            ep.rewards.push(s.reward as f32);
-            ep.terminations.push(s.terminated);
-            ep.truncations.push(s.truncated && !s.terminated);
-            obs[i] = s.obs;
-            if s.terminated || s.truncated {
-                let done = std::mem::take(ep);
-                finished.push_episode(done, "training episode")?;
-                obs[i] = next_episode(i, cfg, &mut state, &mut envs, &mut running[i])?;
-            }
-        }
+        step_envs(
+            &mut envs,
+            &actions,
+            cfg,
+            &mut state,
+            &mut collect,
+            &mut buffer,
+        )?;
         state.step += n;
         if state.step >= cfg.learning_starts && state.step > state.refill_until {
             for _ in 0..n {
@@ -338,22 +331,7 @@ pub fn train_sac<B: AutodiffBackend>(
             evals.push(rec);
         }
         if state.step % cfg.checkpoint_every < n || state.step >= cfg.total_steps {
-            cut_episodes(
-                cfg,
-                &mut state,
-                &mut envs,
-                &mut running,
-                &mut obs,
-                &mut finished,
-            )?;
-            if finished.num_episodes() > 0 {
-                let chunk = dir
-                    .join("episodes")
-                    .join(format!("chunk_{:08}.hdf5", state.step));
-                write_d4rl(&finished, &chunk)?;
-            }
-            finished = Dataset::new(d, a, episode_meta(task));
-            state.last_chunk_step = state.step;
+            write_chunk(&mut envs, cfg, &mut state, &mut collect, dir, task)?;
             state.learner_rng = learner.rng.clone();
             save_checkpoint(&ckpt, &learner, &buffer, &state)?;
             on_event(TrainEvent::Checkpoint(state.step));
@@ -363,6 +341,76 @@ pub fn train_sac<B: AutodiffBackend>(
         dir: dir.to_path_buf(),
         evals,
     })
+}
+
+/// What the training envs are collecting: each env's current observation and running
+/// episode, and the episodes finished since the last checkpoint.
+struct Collecting {
+    obs: Vec<Vec<f64>>,
+    running: Vec<EpisodeData>,
+    finished: Dataset,
+}
+
+/// One step of every env: each transition into the replay buffer and its env's running
+/// episode; an episode that ends moves to the finished ones and its env starts the next.
+fn step_envs(
+    envs: &mut VecTask,
+    actions: &[Vec<f64>],
+    cfg: &SacConfig,
+    state: &mut State,
+    c: &mut Collecting,
+    buffer: &mut ReplayBuffer,
+) -> Result<(), SacRunError> {
+    let results = envs.step(actions);
+    for (i, r) in results.into_iter().enumerate() {
+        let s = r?;
+        let o32: Vec<f32> = c.obs[i].iter().map(|&x| x as f32).collect();
+        let a32: Vec<f32> = actions[i].iter().map(|&x| x as f32).collect();
+        let n32: Vec<f32> = s.obs.iter().map(|&x| x as f32).collect();
+        buffer.push(&o32, &a32, s.reward as f32, &n32, s.terminated);
+        let ep = &mut c.running[i];
+        ep.observations.extend_from_slice(&n32);
+        ep.actions.extend_from_slice(&a32);
+        ep.rewards.push(s.reward as f32);
+        ep.terminations.push(s.terminated);
+        ep.truncations.push(s.truncated && !s.terminated);
+        c.obs[i] = s.obs;
+        if s.terminated || s.truncated {
+            let done = std::mem::take(ep);
+            c.finished.push_episode(done, "training episode")?;
+            c.obs[i] = next_episode(i, cfg, state, envs, &mut c.running[i])?;
+        }
+    }
+    Ok(())
+}
+
+/// At a checkpoint: the running episodes cut where they are, and every episode finished since
+/// the last checkpoint written as one D4RL chunk.
+fn write_chunk(
+    envs: &mut VecTask,
+    cfg: &SacConfig,
+    state: &mut State,
+    c: &mut Collecting,
+    dir: &Path,
+    task: &str,
+) -> Result<(), SacRunError> {
+    cut_episodes(
+        cfg,
+        state,
+        envs,
+        &mut c.running,
+        &mut c.obs,
+        &mut c.finished,
+    )?;
+    if c.finished.num_episodes() > 0 {
+        let chunk = dir
+            .join("episodes")
+            .join(format!("chunk_{:08}.hdf5", state.step));
+        write_d4rl(&c.finished, &chunk)?;
+    }
+    c.finished = Dataset::new(envs.spec().obs_dim, envs.spec().act_dim, episode_meta(task));
+    state.last_chunk_step = state.step;
+    Ok(())
 }
 
 /// Writes the run's settings to `dir/config.json`, after checking that a run already there is

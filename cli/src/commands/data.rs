@@ -287,28 +287,25 @@ fn convert(a: ConvertArgs) -> Result<()> {
     Ok(())
 }
 
-fn generate(a: GenerateArgs) -> Result<()> {
-    use indicatif::{ProgressBar, ProgressStyle};
-    use lmbope::generate::{GenerateConfig, GenerateEvent, GenerateFile, generate, remake};
-    use lmbope::sac::TrainEvent;
-    spec(&a.task)?;
-    let read_file = |p: &std::path::Path| -> Result<GenerateFile> {
-        let text =
-            std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-        toml::from_str(&text).with_context(|| {
-            format!(
-                "{}: expected sections [sac] and [generate] with known keys",
-                p.display()
-            )
-        })
-    };
-    let kept_file = match &a.kept {
-        Some(k) => Some(read_file(&k.join("generate.toml"))?),
-        None => None,
-    };
+fn read_generate_file(p: &std::path::Path) -> Result<lmbope::generate::GenerateFile> {
+    let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+    toml::from_str(&text).with_context(|| {
+        format!(
+            "{}: expected sections [sac] and [generate] with known keys",
+            p.display()
+        )
+    })
+}
+
+/// The generation's settings: the config file (checked against the kept run's when both are
+/// given), else the kept run's, else the defaults; then the flags over them, validated.
+fn generate_settings(a: &GenerateArgs) -> Result<lmbope::generate::GenerateFile> {
+    use lmbope::generate::{GenerateConfig, GenerateFile};
+    let kept_path = a.kept.as_ref().map(|k| k.join("generate.toml"));
+    let kept_file = kept_path.as_deref().map(read_generate_file).transpose()?;
     let mut file: GenerateFile = match (&a.config, &kept_file) {
         (Some(p), kept) => {
-            let f = read_file(p)?;
+            let f = read_generate_file(p)?;
             if let Some(k) = kept {
                 // Thread counts and the step budget do not change what is made.
                 let same_generate = GenerateConfig {
@@ -322,11 +319,7 @@ fn generate(a: GenerateArgs) -> Result<()> {
                     anyhow::bail!(
                         "{}: its [sac] or [generate] settings differ from {}'s, which made the kept datasets",
                         p.display(),
-                        a.kept
-                            .as_ref()
-                            .map(|k| k.join("generate.toml"))
-                            .unwrap_or_default()
-                            .display()
+                        kept_path.unwrap_or_default().display()
                     );
                 }
             }
@@ -353,17 +346,123 @@ fn generate(a: GenerateArgs) -> Result<()> {
     let mut check = lmbope::validation::Checker::new();
     check.section("sac", &file.sac);
     check.finish().map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(file)
+}
+
+/// The generation's progress on one bar, with a line per evaluation, checkpoint and dataset,
+/// keeping the run's small part at each checkpoint when asked.
+struct GenerateProgress {
+    bar: indicatif::ProgressBar,
+    keep_to: Option<PathBuf>,
+    out: PathBuf,
+    /// The last step of a replay-buffer refill after a portable resume.
+    refill_until: usize,
+}
+
+impl GenerateProgress {
+    fn new(total_steps: usize, keep_to: Option<PathBuf>, out: PathBuf) -> Result<Self> {
+        let bar = indicatif::ProgressBar::new(total_steps as u64);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{prefix:>14} [{bar:30}] {pos}/{len} {msg} ({eta})",
+            )?
+            .progress_chars("=> "),
+        );
+        bar.set_prefix("SAC");
+        Ok(Self {
+            bar,
+            keep_to,
+            out,
+            refill_until: 0,
+        })
+    }
+
+    fn line(&self, text: impl Into<String>) {
+        crate::output::progress_line(&self.bar, text.into());
+    }
+
+    fn keep_now(&self) {
+        if let Some(k) = &self.keep_to {
+            match lmbope::generate::kept::keep(&self.out, k) {
+                Ok(p) => self.line(format!(
+                    "kept step {} in {} ({:.1} MB)",
+                    p.step,
+                    k.display(),
+                    p.bytes as f64 / 1e6
+                )),
+                Err(e) => self.line(format!("warning: keeping in {}: {e}", k.display())),
+            }
+        }
+    }
+
+    fn on_event(&mut self, e: lmbope::generate::GenerateEvent) {
+        use lmbope::generate::GenerateEvent;
+        use lmbope::sac::TrainEvent;
+        match e {
+            GenerateEvent::Train(TrainEvent::Step(s)) => self.bar.set_position(s as u64),
+            GenerateEvent::Train(TrainEvent::Resumed(0)) => self.line(
+                "SAC had written no checkpoint yet: it starts again from step 0 (seeded, so as before)",
+            ),
+            GenerateEvent::Train(TrainEvent::Resumed(s)) => {
+                self.line(format!("resumed SAC at step {s}"))
+            }
+            GenerateEvent::Train(TrainEvent::ResumedWithoutReplay(s, until)) => {
+                self.refill_until = until;
+                self.line(format!(
+                    "resumed SAC at step {s} from a portable checkpoint (no replay buffer): the buffer refills with the actor's own actions until step {until}, then learning goes on"
+                ))
+            }
+            GenerateEvent::Train(TrainEvent::Checkpoint(_)) => self.keep_now(),
+            GenerateEvent::Train(TrainEvent::Eval(r)) => self.on_eval(&r),
+            GenerateEvent::Collect(q, n, total) => {
+                if self.bar.prefix() != q {
+                    self.line(format!("collecting {q}: {total} transitions"));
+                    self.bar.set_prefix(q);
+                    self.bar.set_length(total as u64);
+                    self.bar.set_message("");
+                }
+                self.bar.set_position(n as u64);
+            }
+            GenerateEvent::Skipped(q) => self.line(format!("{q}: already made, kept")),
+        }
+    }
+
+    fn on_eval(&self, r: &lmbope::sac::EvalRecord) {
+        self.bar.set_message(format!(
+            "eval {:.1} (score {:.1}, {:.0} steps/s)",
+            r.mean_return, r.normalized_score, r.steps_per_sec
+        ));
+        let left = (self.bar.length().unwrap_or(0) as f64 - r.step as f64).max(0.0);
+        // A window of the refill after a portable resume had no gradient steps: its speed
+        // says nothing of the learning's.
+        let estimate = if r.step <= self.refill_until {
+            "no estimate while the replay buffer refills".to_string()
+        } else {
+            format!(
+                "~{} left",
+                crate::output::clock(left / r.steps_per_sec.max(1e-9))
+            )
+        };
+        self.line(format!(
+            "step {:>8}: deterministic return {:.1} +- {:.1} ({:.0} steps/s, {} elapsed, {estimate})",
+            r.step,
+            r.mean_return,
+            r.std_return,
+            r.steps_per_sec,
+            crate::output::clock(r.wall_secs),
+        ));
+    }
+}
+
+fn generate(a: GenerateArgs) -> Result<()> {
+    use lmbope::generate::{generate, remake};
+    spec(&a.task)?;
+    let file = generate_settings(&a)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let resolved = toml::to_string_pretty(&file)?;
     let resolved_path = a.out.join("generate.toml");
     lmbope::atomic_file::write(&resolved_path, resolved.as_bytes())
         .with_context(|| format!("writing {}", resolved_path.display()))?;
-    let bar = ProgressBar::new(file.sac.total_steps as u64);
-    bar.set_style(
-        ProgressStyle::with_template("{prefix:>14} [{bar:30}] {pos}/{len} {msg} ({eta})")?
-            .progress_chars("=> "),
-    );
-    bar.set_prefix("SAC");
     let dev = Default::default();
     let carry_on = a
         .kept
@@ -378,95 +477,16 @@ fn generate(a: GenerateArgs) -> Result<()> {
             );
         }
     }
-    let keep_to = a.keep_to.clone();
-    let out_dir = a.out.clone();
-    let keep_now = move |bar: &ProgressBar| {
-        if let Some(k) = &keep_to {
-            match lmbope::generate::kept::keep(&out_dir, k) {
-                Ok(p) => crate::output::progress_line(
-                    bar,
-                    format!(
-                        "kept step {} in {} ({:.1} MB)",
-                        p.step,
-                        k.display(),
-                        p.bytes as f64 / 1e6
-                    ),
-                ),
-                Err(e) => crate::output::progress_line(
-                    bar,
-                    format!("warning: keeping in {}: {e}", k.display()),
-                ),
-            }
-        }
-    };
-    let mut refill_until = 0usize;
-    let mut on_event = |e: GenerateEvent| match e {
-        GenerateEvent::Train(TrainEvent::Step(s)) => bar.set_position(s as u64),
-        GenerateEvent::Train(TrainEvent::Resumed(0)) => crate::output::progress_line(
-            &bar,
-            "SAC had written no checkpoint yet: it starts again from step 0 (seeded, so as before)",
-        ),
-        GenerateEvent::Train(TrainEvent::Resumed(s)) => {
-            crate::output::progress_line(&bar, format!("resumed SAC at step {s}"))
-        }
-        GenerateEvent::Train(TrainEvent::ResumedWithoutReplay(s, until)) => {
-            refill_until = until;
-            crate::output::progress_line(
-                &bar,
-                format!(
-                    "resumed SAC at step {s} from a portable checkpoint (no replay buffer): the buffer refills with the actor's own actions until step {until}, then learning goes on"
-                ),
-            )
-        }
-        GenerateEvent::Train(TrainEvent::Checkpoint(_)) => keep_now(&bar),
-        GenerateEvent::Train(TrainEvent::Eval(r)) => {
-            bar.set_message(format!(
-                "eval {:.1} (score {:.1}, {:.0} steps/s)",
-                r.mean_return, r.normalized_score, r.steps_per_sec
-            ));
-            let left = (bar.length().unwrap_or(0) as f64 - r.step as f64).max(0.0);
-            // A window of the refill after a portable resume had no gradient steps: its speed
-            // says nothing of the learning's.
-            let estimate = if r.step <= refill_until {
-                "no estimate while the replay buffer refills".to_string()
-            } else {
-                format!(
-                    "~{} left",
-                    crate::output::clock(left / r.steps_per_sec.max(1e-9))
-                )
-            };
-            crate::output::progress_line(
-                &bar,
-                format!(
-                    "step {:>8}: deterministic return {:.1} +- {:.1} ({:.0} steps/s, {} elapsed, {estimate})",
-                    r.step,
-                    r.mean_return,
-                    r.std_return,
-                    r.steps_per_sec,
-                    crate::output::clock(r.wall_secs),
-                ),
-            );
-        }
-        GenerateEvent::Collect(q, n, total) => {
-            if bar.prefix() != q {
-                crate::output::progress_line(&bar, format!("collecting {q}: {total} transitions"));
-                bar.set_prefix(q);
-                bar.set_length(total as u64);
-                bar.set_message("");
-            }
-            bar.set_position(n as u64);
-        }
-        GenerateEvent::Skipped(q) => {
-            crate::output::progress_line(&bar, format!("{q}: already made, kept"))
-        }
-    };
+    let mut progress =
+        GenerateProgress::new(file.sac.total_steps, a.keep_to.clone(), a.out.clone())?;
+    let mut on_event = |e| progress.on_event(e);
     let summary = match &a.kept {
         Some(k) if !carry_on => {
             remake::<lmbope::nn::TrainBackend>(&a.task, &file, k, &a.out, &dev, &mut on_event)?
         }
         _ => generate::<lmbope::nn::TrainBackend>(&a.task, &file, &a.out, &dev, &mut on_event)?,
     };
-    bar.finish_and_clear();
+    progress.bar.finish_and_clear();
     if let Some(k) = &a.keep_to {
         let p = lmbope::generate::kept::keep(&a.out, k)
             .with_context(|| format!("keeping the finished run in {}", k.display()))?;
@@ -476,6 +496,12 @@ fn generate(a: GenerateArgs) -> Result<()> {
             p.bytes as f64 / 1e6
         );
     }
+    print_generate_summary(&summary)?;
+    outln!("summary: {}", a.out.join("summary.json").display());
+    Ok(())
+}
+
+fn print_generate_summary(summary: &lmbope::generate::GenerateSummary) -> Result<()> {
     for act in &summary.actors {
         outln!(
             "actor {:<14} step {:>8}  return {:>9.1} (re-measured {:>9.1})  score {:>6.1}  {}",
@@ -516,6 +542,5 @@ fn generate(a: GenerateArgs) -> Result<()> {
             }
         }
     }
-    outln!("summary: {}", a.out.join("summary.json").display());
     Ok(())
 }

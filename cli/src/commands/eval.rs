@@ -62,8 +62,8 @@ pub struct EvalArgs {
     kappa: Option<f64>,
     /// The scale kappa applies to instead of the run's: `spread` (returns over their spread
     /// across the step's rollouts) or `raw` (reward units, the paper's form).
-    #[arg(long, value_parser = ["spread", "raw"])]
-    return_scale: Option<String>,
+    #[arg(long)]
+    return_scale: Option<ReturnScale>,
     /// Mixing with the previous plan, beta, instead of the run's.
     #[arg(long, allow_negative_numbers = true)]
     beta: Option<f64>,
@@ -100,10 +100,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
         rollouts: a.rollouts,
         horizon: a.horizon,
         kappa: a.kappa,
-        return_scale: a.return_scale.as_deref().map(|s| match s {
-            "raw" => ReturnScale::Raw,
-            _ => ReturnScale::Spread,
-        }),
+        return_scale: a.return_scale,
         beta: a.beta,
         extrinsic_beta: a.extrinsic_beta,
         bandit_min_rollouts: a.bandit_min_rollouts,

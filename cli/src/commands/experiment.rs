@@ -15,8 +15,8 @@ use lmbope::eval::{EpisodeResult, StepInfo};
 use lmbope::experiment::compare::group_key;
 use lmbope::experiment::{
     Cell, CellLine, CellResult, CellSink, CellState, DataCheck, ExperimentEvent, ExperimentFile,
-    FigureKind, Invocation, RunOptions, Shard, SinkError, cell_states, report, run_experiment,
-    slurm_script,
+    FigureKind, Invocation, Report, RunOptions, Shard, SinkError, cell_states, report,
+    run_experiment, slurm_script,
 };
 use lmbope::planner::StepReport;
 use lmbope_viz::{CellTab, FigureView, Layout, Recorder};
@@ -717,26 +717,31 @@ fn run_cells(a: RunArgs) -> Result<()> {
     result
 }
 
-/// `run_cells` once its output folder exists.
-fn run_cells_into(a: RunArgs, exp: ExperimentFile, shard: Shard, out: &Path) -> Result<()> {
-    let out = out.to_path_buf();
-    // One run writes a folder at a time; the shards of one run side by side, each alone in
-    // its shard.
-    let locks = (|| -> Result<_, lmbope::output_lock::LockError> {
-        use lmbope::output_lock::OutputLock;
-        Ok(match &a.shard {
-            None => (OutputLock::exclusive(&out, ".lmbope-run.lock")?, None),
-            Some(_) => (
-                OutputLock::shared(&out, ".lmbope-run.lock")?,
-                Some(OutputLock::exclusive(
-                    &out,
-                    &format!(".lmbope-shard-{}-of-{}.lock", shard.index, shard.count),
-                )?),
-            ),
-        })
-    })();
-    let _locks = locks?;
-    // A folder another experiment file made holds its cells, not this one's.
+/// One run writes a folder at a time; the shards of one run side by side, each alone in its
+/// shard.
+fn lock_output(
+    a: &RunArgs,
+    shard: Shard,
+    out: &Path,
+) -> Result<(
+    lmbope::output_lock::OutputLock,
+    Option<lmbope::output_lock::OutputLock>,
+)> {
+    use lmbope::output_lock::OutputLock;
+    Ok(match &a.shard {
+        None => (OutputLock::exclusive(out, ".lmbope-run.lock")?, None),
+        Some(_) => (
+            OutputLock::shared(out, ".lmbope-run.lock")?,
+            Some(OutputLock::exclusive(
+                out,
+                &format!(".lmbope-shard-{}-of-{}.lock", shard.index, shard.count),
+            )?),
+        ),
+    })
+}
+
+/// Refuses a folder another experiment file made: it holds that file's cells, not this one's.
+fn refuse_foreign_folder(a: &RunArgs, exp: &ExperimentFile, out: &Path) -> Result<()> {
     let copy_path = out.join("experiment.toml");
     if copy_path.exists() && !a.reuse_folder {
         let theirs = ExperimentFile::read(&copy_path).map_err(anyhow::Error::msg)?;
@@ -751,21 +756,17 @@ fn run_cells_into(a: RunArgs, exp: ExperimentFile, shard: Shard, out: &Path) -> 
             );
         }
     }
-    // The file travels with its results, so `report OUT` needs nothing else; every shard
-    // writes the same bytes, through a temporary name of its own. It is written once the
-    // finished cells are known to match it, so a refused rerun leaves the old copy.
-    let copy = out.join("experiment.toml");
-    let tmp = out.join(format!("experiment.toml.{}.partial", shard.index));
+    Ok(())
+}
+
+/// The experiment file's text as its results folder keeps it: a header naming the file and
+/// its folder, and the command line's evaluation overrides written into `[eval]` (they are
+/// part of what the results depend on, so `report OUT` judges the cells by what they ran
+/// with).
+fn copy_text(a: &RunArgs, base: &Path) -> Result<String> {
     let text = std::fs::read_to_string(&a.file)
         .with_context(|| format!("reading {}", a.file.display()))?;
-    let base = a
-        .file
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
     let abs_base = std::fs::canonicalize(base).unwrap_or_else(|_| base.to_path_buf());
-    // Evaluation overrides of the command line are part of what the results depend on: the
-    // copy carries them, so that `report OUT` judges the cells by what they ran with.
     let text = if a.episodes.is_some() || a.max_steps.is_some() {
         let mut table: toml::Table = text
             .parse()
@@ -792,131 +793,186 @@ fn run_cells_into(a: RunArgs, exp: ExperimentFile, shard: Shard, out: &Path) -> 
     } else {
         text
     };
-    let text = format!(
+    Ok(format!(
         "{COPY_HEADER}{}{COPY_HEADER_BASE}{})\n{text}",
         a.file.display(),
         abs_base.display()
+    ))
+}
+
+/// This binary's commit and command line, for each cell's provenance.
+fn invocation() -> Invocation {
+    Invocation {
+        git_commit: env!("LMBOPE_GIT_COMMIT").into(),
+        git_dirty: match env!("LMBOPE_GIT_DIRTY") {
+            "true" => Some(true),
+            "false" => Some(false),
+            _ => None,
+        },
+        command_line: std::env::args().collect(),
+    }
+}
+
+/// What `experiment run` does as its cells go: a progress bar with a line per cell (for logs
+/// read later), the file's copy written once the finished cells are known to match it, and
+/// each finished cell kept when asked. Errors of the copy and of keeping wait until the run
+/// has ended, so that finished cells are never lost to them.
+struct CellProgress<'a> {
+    bar: ProgressBar,
+    /// Episodes of the current cell.
+    episodes: usize,
+    /// Episodes a cell evaluates.
+    episodes_per_cell: usize,
+    /// Cells run (not skipped) so far.
+    ran: usize,
+    started: std::time::Instant,
+    /// The file's copy: its text, its temporary name and its name.
+    copy: (String, PathBuf, PathBuf),
+    copy_error: Option<anyhow::Error>,
+    keep_to: Option<&'a Path>,
+    keep_error: Option<anyhow::Error>,
+}
+
+impl CellProgress<'_> {
+    fn line(&self, text: String) {
+        crate::output::progress_line(&self.bar, text);
+    }
+
+    fn on_event(&mut self, e: ExperimentEvent<'_>) {
+        match e {
+            ExperimentEvent::InputsChecked { rerun } => {
+                for c in rerun {
+                    self.line(format!(
+                        "{}: changed, run again ({})",
+                        c.cell,
+                        c.changes.first().cloned().unwrap_or_default()
+                    ));
+                }
+                let (text, tmp, copy) = &self.copy;
+                let written = std::fs::write(tmp, text).and_then(|()| std::fs::rename(tmp, copy));
+                if let Err(e) = written {
+                    self.copy_error = Some(anyhow::anyhow!("writing {}: {e}", copy.display()));
+                }
+            }
+            ExperimentEvent::Cell { cell, total, .. } => {
+                // The cells of this shard (and of --only), not the whole grid.
+                self.bar.set_length(total as u64);
+                self.episodes = 0;
+                self.bar
+                    .set_message(format!("{} (training, then evaluating)", cell.id));
+            }
+            ExperimentEvent::Picked(picks) => {
+                for p in picks {
+                    self.line(p.describe());
+                }
+            }
+            ExperimentEvent::Skipped(cell) => {
+                self.bar.inc(1);
+                self.line(format!("{}: finished before, kept", cell.id));
+            }
+            ExperimentEvent::PutOff { cell, holder } => self.line(format!(
+                "{}: being run by {holder}; on with the others",
+                cell.id
+            )),
+            ExperimentEvent::WaitingFor { cell, holder } => self.line(format!(
+                "{}: being run by {holder}; waiting for its result",
+                cell.id
+            )),
+            ExperimentEvent::Episode(r) => {
+                self.episodes += 1;
+                self.bar.set_message(format!(
+                    "episode {}/{}: score {:.1}",
+                    self.episodes, self.episodes_per_cell, r.normalized_score
+                ));
+            }
+            ExperimentEvent::Finished(r) => self.on_finished(r),
+        }
+    }
+
+    fn on_finished(&mut self, r: &lmbope::experiment::CellResult) {
+        self.bar.inc(1);
+        self.ran += 1;
+        if let Some(to) = self.keep_to
+            && self.keep_error.is_none()
+            && let Err(e) = lmbope::experiment::keep::keep_result(r, to)
+        {
+            self.keep_error = Some(anyhow::anyhow!("keeping {}: {e}", r.cell.id));
+        }
+        // Elapsed time and an estimate from the cells run so far, for logs read later.
+        let elapsed = self.started.elapsed().as_secs_f64();
+        let (done, total) = (self.bar.position(), self.bar.length().unwrap_or(0));
+        let left = total.saturating_sub(done);
+        self.line(format!(
+            "{}: score {:.1} ± {:.1} over {} episodes{} [{done}/{total} cells, {} elapsed, ~{} left]",
+            r.cell.id,
+            r.summary.mean_normalized_score,
+            r.summary.std_normalized_score,
+            self.episodes,
+            r.converged_p_t
+                .map_or(String::new(), |p| format!(", converged p_t {p:.2}")),
+            crate::output::clock(elapsed),
+            crate::output::clock(elapsed / self.ran as f64 * left as f64)
+        ));
+    }
+}
+
+/// `run_cells` once its output folder exists.
+fn run_cells_into(a: RunArgs, exp: ExperimentFile, shard: Shard, out: &Path) -> Result<()> {
+    let out = out.to_path_buf();
+    let _locks = lock_output(&a, shard, &out)?;
+    refuse_foreign_folder(&a, &exp, &out)?;
+    let base = a
+        .file
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    // The file travels with its results, so `report OUT` needs nothing else; every shard
+    // writes the same bytes, through a temporary name of its own. It is written once the
+    // finished cells are known to match it, so a refused rerun leaves the old copy.
+    let copy = (
+        copy_text(&a, base)?,
+        out.join(format!("experiment.toml.{}.partial", shard.index)),
+        out.join("experiment.toml"),
     );
-    let mut copy_error: Option<anyhow::Error> = None;
     let opts = RunOptions {
         rerun_changed: a.rerun_changed,
         only: a.only.clone(),
         cache: a.cache.clone(),
-        invocation: Invocation {
-            git_commit: env!("LMBOPE_GIT_COMMIT").into(),
-            git_dirty: match env!("LMBOPE_GIT_DIRTY") {
-                "true" => Some(true),
-                "false" => Some(false),
-                _ => None,
-            },
-            command_line: std::env::args().collect(),
-        },
+        invocation: invocation(),
         then_other_shards: a.then_others,
     };
-    let mut keep_error: Option<anyhow::Error> = None;
     let sink = RerunSink {
         app: format!("lmbope-{}", exp.name),
         open: Mutex::new(HashMap::new()),
     };
     let no_sink = lmbope::experiment::NoSink;
     let sink_ref: &dyn CellSink = if a.no_record { &no_sink } else { &sink };
-    let cells = exp.cells().len();
-    let bar = ProgressBar::new(cells as u64);
+    let bar = ProgressBar::new(exp.cells().len() as u64);
     if let Ok(s) =
         ProgressStyle::with_template("{prefix:>10} [{bar:30}] {pos}/{len} {msg} ({elapsed})")
     {
         bar.set_style(s.progress_chars("=> "));
     }
     bar.set_prefix("cells");
-    let mut episodes = 0usize;
-    let mut ran = 0usize;
-    let started = std::time::Instant::now();
-    let results = run_experiment(&exp, base, &out, shard, &opts, sink_ref, &mut |e| match e {
-        ExperimentEvent::InputsChecked { rerun } => {
-            for c in rerun {
-                crate::output::progress_line(
-                    &bar,
-                    format!(
-                        "{}: changed, run again ({})",
-                        c.cell,
-                        c.changes.first().cloned().unwrap_or_default()
-                    ),
-                );
-            }
-            let written = std::fs::write(&tmp, &text).and_then(|()| std::fs::rename(&tmp, &copy));
-            if let Err(e) = written {
-                copy_error = Some(anyhow::anyhow!("writing {}: {e}", copy.display()));
-            }
-        }
-        ExperimentEvent::Cell { cell, total, .. } => {
-            // The cells of this shard (and of --only), not the whole grid.
-            bar.set_length(total as u64);
-            episodes = 0;
-            bar.set_message(format!("{} (training, then evaluating)", cell.id));
-        }
-        ExperimentEvent::Picked(picks) => {
-            for p in picks {
-                crate::output::progress_line(&bar, p.describe());
-            }
-        }
-        ExperimentEvent::Skipped(cell) => {
-            bar.inc(1);
-            crate::output::progress_line(&bar, format!("{}: finished before, kept", cell.id));
-        }
-        ExperimentEvent::PutOff { cell, holder } => {
-            crate::output::progress_line(
-                &bar,
-                format!("{}: being run by {holder}; on with the others", cell.id),
-            );
-        }
-        ExperimentEvent::WaitingFor { cell, holder } => {
-            crate::output::progress_line(
-                &bar,
-                format!("{}: being run by {holder}; waiting for its result", cell.id),
-            );
-        }
-        ExperimentEvent::Episode(r) => {
-            episodes += 1;
-            bar.set_message(format!(
-                "episode {episodes}/{}: score {:.1}",
-                exp.eval.episodes, r.normalized_score
-            ));
-        }
-        ExperimentEvent::Finished(r) => {
-            bar.inc(1);
-            ran += 1;
-            if let Some(to) = &a.keep_to
-                && keep_error.is_none()
-                && let Err(e) = lmbope::experiment::keep::keep_result(r, to)
-            {
-                keep_error = Some(anyhow::anyhow!("keeping {}: {e}", r.cell.id));
-            }
-            // Elapsed time and an estimate from the cells run so far, for logs read later.
-            let elapsed = started.elapsed().as_secs_f64();
-            let left = bar.length().unwrap_or(0).saturating_sub(bar.position());
-            crate::output::progress_line(
-                &bar,
-                format!(
-                    "{}: score {:.1} ± {:.1} over {} episodes{} [{}/{} cells, {} elapsed, ~{} left]",
-                    r.cell.id,
-                    r.summary.mean_normalized_score,
-                    r.summary.std_normalized_score,
-                    episodes,
-                    r.converged_p_t
-                        .map_or(String::new(), |p| format!(", converged p_t {p:.2}")),
-                    bar.position(),
-                    bar.length().unwrap_or(0),
-                    crate::output::clock(elapsed),
-                    crate::output::clock(elapsed / ran as f64 * left as f64)
-                ),
-            );
-        }
+    let mut progress = CellProgress {
+        bar,
+        episodes: 0,
+        episodes_per_cell: exp.eval.episodes,
+        ran: 0,
+        started: std::time::Instant::now(),
+        copy,
+        copy_error: None,
+        keep_to: a.keep_to.as_deref(),
+        keep_error: None,
+    };
+    let results = run_experiment(&exp, base, &out, shard, &opts, sink_ref, &mut |e| {
+        progress.on_event(e)
     });
-    bar.finish_and_clear();
+    progress.bar.finish_and_clear();
     // What finished is kept even when a later cell failed.
     if let Some(to) = &a.keep_to {
         let kept = keep_into(&exp, &a.file, &out, to, false, true);
-        if let Err(e) = kept.and(keep_error.map_or(Ok(()), Err)) {
+        if let Err(e) = kept.and(progress.keep_error.map_or(Ok(()), Err)) {
             eprintln!("lmbope: keeping into {}: {e:#}", to.display());
             if results.is_ok() {
                 return Err(e);
@@ -924,7 +980,7 @@ fn run_cells_into(a: RunArgs, exp: ExperimentFile, shard: Shard, out: &Path) -> 
         }
     }
     let results = results?;
-    if let Some(e) = copy_error {
+    if let Some(e) = progress.copy_error {
         return Err(e);
     }
     eprintln!(
@@ -1101,51 +1157,11 @@ fn make_report(a: ReportArgs) -> Result<()> {
     };
     let data = data_check(&exp, &file, a.no_data_check);
     let (rep, results) = report(&exp, &a.out, data.as_ref()).map_err(anyhow::Error::msg)?;
-    if !rep.stale.is_empty() {
-        eprintln!(
-            "lmbope: warning: {} finished cell(s) left out of the report, made with other \
-             settings than {} (listed in report.md):{}",
-            rep.stale.len(),
-            file.display(),
-            lmbope::experiment::inputs::describe_changed(&rep.stale, 3)
-        );
-    }
-    if !rep.waiting.is_empty() {
-        eprintln!(
-            "lmbope: {} finished cell(s) left out until their dataset's extrinsic pick is \
-             decided by its BC cells (listed in report.md)",
-            rep.waiting.len()
-        );
-    }
+    warn_left_out(&rep, &file);
     write_tables(&a.out, &rep)?;
     let figure = exp.name.clone();
-    let (axis, xs) = exp.sweep_axis();
-    // A result kept without its recording (copied from another machine, or run with
-    // --no-record) gets a tab drawn from what result.json holds; those are named below.
-    // A recording cut short (a full disk, a killed copy) or not a recording at all is left
-    // out the same way, and named.
-    let mut tabs: Vec<(CellTab, &CellResult)> = Vec::new();
-    for r in &results {
-        let id = r.cell.id.clone();
-        let file = recording_of(&a.out, r);
-        let whole = file.exists()
-            && match lmbope_viz::recording_problem(&file)? {
-                None => true,
-                Some(why) => {
-                    eprintln!(
-                        "lmbope: {}: {why}; cell {id}'s tab is drawn from its result.json",
-                        file.display()
-                    );
-                    false
-                }
-            };
-        if whole {
-            tabs.push((CellTab::Recorded(id), r));
-        } else {
-            let planner = has_planner_signals(r);
-            tabs.push((CellTab::Kept { id, planner }, r));
-        }
-    }
+    let (axis, _) = exp.sweep_axis();
+    let tabs = cell_tabs(&a.out, &results)?;
     let layout = Layout {
         figures: match exp.figure {
             FigureKind::Table => vec![],
@@ -1168,59 +1184,7 @@ fn make_report(a: ReportArgs) -> Result<()> {
         &layout,
     )?;
     rec.log_table("results", &rep.markdown);
-    match exp.figure {
-        FigureKind::Table => {}
-        FigureKind::ScoreVsParameter => {
-            let values = exp.sweep_values();
-            let x_of = |v: &Option<String>| -> i64 {
-                let i = values.iter().position(|x| Some(x) == v.as_ref());
-                i.and_then(|i| xs.get(i).copied()).unwrap_or(0)
-            };
-            let mut series: Vec<(String, Vec<SeriesPoint>)> = Vec::new();
-            for g in &rep.groups {
-                let name = format!("{}_{}", g.dataset, g.variant);
-                // A variant the sweep does not touch has one group: a flat reference line.
-                let pts: Vec<SeriesPoint> = match &g.sweep_value {
-                    Some(_) => vec![(x_of(&g.sweep_value), g.score_mean, g.score_spread)],
-                    None => values
-                        .iter()
-                        .map(|v| (x_of(&Some(v.clone())), g.score_mean, g.score_spread))
-                        .collect(),
-                };
-                match series.iter_mut().find(|(n, _)| *n == name) {
-                    Some((_, v)) => v.extend(pts),
-                    None => series.push((name, pts)),
-                }
-            }
-            for (i, (name, mut pts)) in series.into_iter().enumerate() {
-                pts.sort_by_key(|p| p.0);
-                rec.log_series(&figure, &axis, &name, &pts, PALETTE[i % PALETTE.len()]);
-            }
-        }
-        FigureKind::PtHeatmap => {
-            let rows: Vec<String> = exp.datasets.iter().map(|d| d.name.clone()).collect();
-            let cols = exp.sweep_values();
-            let values: Vec<Vec<f64>> = rows
-                .iter()
-                .map(|r| {
-                    cols.iter()
-                        .map(|c| {
-                            rep.groups
-                                .iter()
-                                .find(|g| {
-                                    &g.dataset == r
-                                        && g.sweep_value.as_deref() == Some(c.as_str())
-                                        && g.converged_p_t.is_some()
-                                })
-                                .and_then(|g| g.converged_p_t)
-                                .unwrap_or(f64::NAN)
-                        })
-                        .collect()
-                })
-                .collect();
-            rec.log_heatmap(&figure, &rows, &cols, &values);
-        }
-    }
+    log_figure(&rec, &exp, &rep);
     // Per-step mean and spread over episodes and seeds, one band per group.
     for (i, g) in rep.groups.iter().enumerate() {
         let stats = group_step_stats(&results, g);
@@ -1252,6 +1216,123 @@ fn make_report(a: ReportArgs) -> Result<()> {
         a.out.join("report.csv").display(),
         path.display()
     );
+    print_report_notes(&rep, &tabs, results.len());
+    Ok(())
+}
+
+/// Says which finished cells the report leaves out, and why.
+fn warn_left_out(rep: &Report, file: &Path) {
+    if !rep.stale.is_empty() {
+        eprintln!(
+            "lmbope: warning: {} finished cell(s) left out of the report, made with other \
+             settings than {} (listed in report.md):{}",
+            rep.stale.len(),
+            file.display(),
+            lmbope::experiment::inputs::describe_changed(&rep.stale, 3)
+        );
+    }
+    if !rep.waiting.is_empty() {
+        eprintln!(
+            "lmbope: {} finished cell(s) left out until their dataset's extrinsic pick is \
+             decided by its BC cells (listed in report.md)",
+            rep.waiting.len()
+        );
+    }
+}
+
+/// Each finished cell's tab: its recording when it is whole, else one drawn from its
+/// `result.json`.
+fn cell_tabs<'r>(out: &Path, results: &'r [CellResult]) -> Result<Vec<(CellTab, &'r CellResult)>> {
+    // A result kept without its recording (copied from another machine, or run with
+    // --no-record) gets a tab drawn from what result.json holds; those are named below.
+    // A recording cut short (a full disk, a killed copy) or not a recording at all is left
+    // out the same way, and named.
+    let mut tabs: Vec<(CellTab, &CellResult)> = Vec::new();
+    for r in results {
+        let id = r.cell.id.clone();
+        let file = recording_of(out, r);
+        let whole = file.exists()
+            && match lmbope_viz::recording_problem(&file)? {
+                None => true,
+                Some(why) => {
+                    eprintln!(
+                        "lmbope: {}: {why}; cell {id}'s tab is drawn from its result.json",
+                        file.display()
+                    );
+                    false
+                }
+            };
+        if whole {
+            tabs.push((CellTab::Recorded(id), r));
+        } else {
+            let planner = has_planner_signals(r);
+            tabs.push((CellTab::Kept { id, planner }, r));
+        }
+    }
+    Ok(tabs)
+}
+
+/// The experiment's figure: score against the swept parameter, or the p_t heat map.
+fn log_figure(rec: &Recorder, exp: &ExperimentFile, rep: &Report) {
+    let figure = exp.name.as_str();
+    let (axis, xs) = exp.sweep_axis();
+    match exp.figure {
+        FigureKind::Table => {}
+        FigureKind::ScoreVsParameter => {
+            let values = exp.sweep_values();
+            let x_of = |v: &Option<String>| -> i64 {
+                let i = values.iter().position(|x| Some(x) == v.as_ref());
+                i.and_then(|i| xs.get(i).copied()).unwrap_or(0)
+            };
+            let mut series: Vec<(String, Vec<SeriesPoint>)> = Vec::new();
+            for g in &rep.groups {
+                let name = format!("{}_{}", g.dataset, g.variant);
+                // A variant the sweep does not touch has one group: a flat reference line.
+                let pts: Vec<SeriesPoint> = match &g.sweep_value {
+                    Some(_) => vec![(x_of(&g.sweep_value), g.score_mean, g.score_spread)],
+                    None => values
+                        .iter()
+                        .map(|v| (x_of(&Some(v.clone())), g.score_mean, g.score_spread))
+                        .collect(),
+                };
+                match series.iter_mut().find(|(n, _)| *n == name) {
+                    Some((_, v)) => v.extend(pts),
+                    None => series.push((name, pts)),
+                }
+            }
+            for (i, (name, mut pts)) in series.into_iter().enumerate() {
+                pts.sort_by_key(|p| p.0);
+                rec.log_series(figure, &axis, &name, &pts, PALETTE[i % PALETTE.len()]);
+            }
+        }
+        FigureKind::PtHeatmap => {
+            let rows: Vec<String> = exp.datasets.iter().map(|d| d.name.clone()).collect();
+            let cols = exp.sweep_values();
+            let values: Vec<Vec<f64>> = rows
+                .iter()
+                .map(|r| {
+                    cols.iter()
+                        .map(|c| {
+                            rep.groups
+                                .iter()
+                                .find(|g| {
+                                    &g.dataset == r
+                                        && g.sweep_value.as_deref() == Some(c.as_str())
+                                        && g.converged_p_t.is_some()
+                                })
+                                .and_then(|g| g.converged_p_t)
+                                .unwrap_or(f64::NAN)
+                        })
+                        .collect()
+                })
+                .collect();
+            rec.log_heatmap(figure, &rows, &cols, &values);
+        }
+    }
+}
+
+/// Which tabs hold less than a recording, and the cells' wall times.
+fn print_report_notes(rep: &Report, tabs: &[(CellTab, &CellResult)], finished: usize) {
     // Say which tabs hold less, so that a missing trace is not a mystery.
     let kept: Vec<&str> = tabs
         .iter()
@@ -1267,7 +1348,7 @@ fn make_report(a: ReportArgs) -> Result<()> {
              and spread of p_t, ESS and arm returns), no step traces, training curves or PCA \
              maps: {}{}",
             kept.len(),
-            results.len(),
+            finished,
             kept[..kept.len().min(5)].join(", "),
             if kept.len() > 5 { ", ..." } else { "" }
         );
@@ -1286,5 +1367,4 @@ fn make_report(a: ReportArgs) -> Result<()> {
     if !stages.is_empty() {
         eprint!("{stages}");
     }
-    Ok(())
 }

@@ -7,7 +7,7 @@ use anyhow::Result;
 use clap::Args;
 use lmbope::algo::agent::LoadedRun;
 use lmbope::algo::component_swap::swap_component;
-use lmbope::eval::trained::{EvalConfig, EvalSummary, evaluate_into};
+use lmbope::eval::trained::{EvalConfig, evaluate_into, stored_summary};
 
 /// Arguments of `swap-component`.
 #[derive(Args)]
@@ -47,21 +47,25 @@ pub fn run(a: SwapArgs) -> Result<()> {
     };
     for (name, dir) in [("a-with-b", &paths.a_with_b), ("b-with-a", &paths.b_with_a)] {
         let eval = dir.join("eval");
-        let stored = std::fs::read_to_string(eval.join("eval.json"))
-            .ok()
-            .and_then(|t| serde_json::from_str::<EvalSummary>(&t).ok())
-            .filter(|s| s.settings.episodes == a.episodes && s.settings.seed == a.seed);
+        let run = LoadedRun::load(dir)?;
+        let plans = run.manifest.algo != lmbope::algo::Algo::Bc;
+        let stored = stored_summary(&eval).filter(|s| {
+            s.settings.made_the_episodes_of(
+                a.episodes,
+                a.seed,
+                None,
+                plans.then_some(&run.manifest.config.planner),
+                plans.then_some(&run.arm_config),
+            )
+        });
         let s = match stored {
             Some(s) => s,
-            None => {
-                let run = LoadedRun::load(dir)?;
-                evaluate_into(
-                    &run,
-                    &cfg,
-                    &eval,
-                    &super::eval::PrintEpisodes { quiet: true },
-                )?
-            }
+            None => evaluate_into(
+                &run,
+                &cfg,
+                &eval,
+                &super::eval::PrintEpisodes { quiet: true },
+            )?,
         };
         outln!(
             "{name} ({} swapped): {:.1} +- {:.1} over {} episodes ({})",
