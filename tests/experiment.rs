@@ -752,6 +752,14 @@ fn the_demo_experiment_runs_at_a_tiny_size_and_its_recordings_hold_every_entity(
         table.contains("| hopper-medium-replay-15k |") && table.contains("l-mbop-e"),
         "{table}"
     );
+    // Where each arm led: the two-arm planner's cell only, a row per arm.
+    assert!(
+        table.contains("Where each arm led")
+            && table.contains("| hopper-medium-replay-15k__l-mbop-e__seed0 | bc |")
+            && table.contains("| hopper-medium-replay-15k__l-mbop-e__seed0 | extrinsic_0 |")
+            && !table.contains("__mbop__seed0 | bc |"),
+        "{table}"
+    );
     // Listed against the file, the cells match only with the run's own overrides.
     let cells = |extra: &[&str]| {
         let mut args = vec!["experiment", "cells", s(&demo), "--out", s(&out)];
@@ -770,12 +778,28 @@ fn the_demo_experiment_runs_at_a_tiny_size_and_its_recordings_hold_every_entity(
             "return/episode_0",
             "scores/return",
             "pca/latent",
+            "robot/world/floor",
         ] {
             let path = format!("/cells/{cell}/{suffix}");
             assert!(
                 e["entities"][&path].as_u64().is_some_and(|n| n > 0),
                 "{path}: {e}"
             );
+        }
+        // The robot: each body geom's shape once and its pose at each of the 8 steps; the
+        // maps' marker of the current state at each step.
+        for suffix in [
+            "robot/episode_0/torso_geom",
+            "robot/episode_0/thigh_geom",
+            "robot/episode_0/leg_geom",
+            "robot/episode_0/foot_geom",
+        ] {
+            let path = format!("/cells/{cell}/{suffix}");
+            assert_eq!(e["entities"][&path].as_u64(), Some(1 + 8), "{path}: {e}");
+        }
+        for map in ["latent", "observation"] {
+            let path = format!("/cells/{cell}/pca/{map}/now/episode_0");
+            assert_eq!(e["entities"][&path].as_u64(), Some(8), "{path}: {e}");
         }
     }
     if let Some(e) = entities(&out.join("report.rrd")) {

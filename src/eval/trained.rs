@@ -267,6 +267,13 @@ pub fn mean_std(v: &[f64]) -> (f64, f64) {
 /// What an evaluation reports while it runs, from its worker threads: recorders and progress
 /// bars implement it. Episode `i` is the i-th of the evaluation (seed `cfg.seed + i`).
 pub trait EvalObserver: Sync {
+    /// Whether the observer draws the robot: then it gets the task's scene before the first
+    /// episode and every step's geom poses ([`StepInfo::poses`]).
+    fn wants_poses(&self) -> bool {
+        false
+    }
+    /// The robot's drawable geoms, once before the first episode (when [`Self::wants_poses`]).
+    fn on_scene(&self, _scene: &crate::task::Scene) {}
     /// After every step; `report` is what the planner computed for it (None for BC).
     fn on_step(&self, _episode: usize, _step: &StepInfo<'_>, _report: Option<&StepReport>) {}
     /// After every episode.
@@ -291,6 +298,11 @@ pub fn evaluate_run(
         .clone()
         .unwrap_or_else(|| run.manifest.config.planner.clone());
     check_evaluation(run, cfg, &spec, &task_name, &planner_cfg)?;
+    if observer.wants_poses()
+        && let Some(scene) = crate::task::Task::scene(&crate::task::make(&task_name)?)
+    {
+        observer.on_scene(&scene);
+    }
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(cfg.threads.max(1))
         .build()
@@ -395,6 +407,7 @@ impl EpisodeRun<'_> {
             max_steps: self.max_steps,
             log: log.as_deref(),
             reference: Some(self.reference),
+            with_poses: observer.wants_poses(),
         };
         let plan_reward = cfg.reward.filter(|_| cfg.reward_in_rollouts);
         let mut sums = (0.0f64, 0.0f64, 0usize);

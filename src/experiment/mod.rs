@@ -8,6 +8,7 @@
 //! passes the Rerun recorder of `viz/`).
 
 pub mod adopt;
+pub mod arm_lead;
 pub mod compare;
 mod data_check;
 pub mod diff;
@@ -108,6 +109,10 @@ pub struct CellResult {
     /// results written before they were recorded).
     #[serde(default)]
     pub step_stats: Option<step_stats::StepStats>,
+    /// Where each arm led the planning ([`arm_lead`]); absent for cells without a planner of
+    /// two or more arms, and in results written before it existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub arm_lead: Option<arm_lead::ArmLead>,
 }
 
 /// How `run_experiment` treats finished cells, and what it records of its caller.
@@ -271,15 +276,35 @@ impl ExperimentError {
     }
 }
 
-/// Keeps every episode's planning reports (p_t, ESS, arm returns by step), and forwards
-/// everything.
+/// What a cell's evaluation gives its result.
+struct Evaluated {
+    summary: EvalSummary,
+    converged_p_t: Option<f64>,
+    step_stats: Option<step_stats::StepStats>,
+    arm_lead: Option<arm_lead::ArmLead>,
+}
+
+/// Keeps every episode's planning reports (p_t, ESS, arm returns by step) and contested steps,
+/// and forwards everything.
 struct PtCollector<'a> {
     inner: &'a dyn EvalObserver,
     on_episode: &'a (dyn Fn(&EpisodeResult) + Sync),
     per_episode: std::sync::Mutex<HashMap<usize, Vec<step_stats::StepSignals>>>,
+    /// The task's state features for the lead table.
+    features: Vec<(&'static str, usize)>,
+    /// Each episode's contested steps and the number of arms.
+    leads: std::sync::Mutex<HashMap<usize, (usize, Vec<arm_lead::LeadStep>)>>,
 }
 
 impl EvalObserver for PtCollector<'_> {
+    fn wants_poses(&self) -> bool {
+        self.inner.wants_poses()
+    }
+
+    fn on_scene(&self, scene: &crate::task::Scene) {
+        self.inner.on_scene(scene);
+    }
+
     fn on_step(&self, episode: usize, step: &StepInfo<'_>, report: Option<&StepReport>) {
         if let Some(r) = report {
             self.per_episode
@@ -288,6 +313,15 @@ impl EvalObserver for PtCollector<'_> {
                 .entry(episode)
                 .or_default()
                 .push(step_stats::StepSignals::of(step.step, r));
+            let mut leads = self.leads.lock().unwrap_or_else(|p| p.into_inner());
+            let e = leads.entry(episode).or_default();
+            e.0 = r.arm_mean_returns.len();
+            e.1.extend(arm_lead::LeadStep::of(
+                r,
+                step.obs,
+                step.action,
+                &self.features,
+            ));
         }
         self.inner.on_step(episode, step, report);
     }
@@ -311,6 +345,20 @@ impl PtCollector<'_> {
             })
             .collect();
         (!tails.is_empty()).then(|| tails.iter().sum::<f64>() / tails.len() as f64)
+    }
+
+    /// Where each arm led, over the episodes in order (the same bits whatever thread ran
+    /// which episode).
+    fn arm_lead(&self) -> Option<arm_lead::ArmLead> {
+        let m = self.leads.lock().unwrap_or_else(|p| p.into_inner());
+        let mut episodes: Vec<&usize> = m.keys().collect();
+        episodes.sort();
+        let arms = m.values().map(|(a, _)| *a).max().unwrap_or(0);
+        let steps: Vec<arm_lead::LeadStep> = episodes
+            .iter()
+            .flat_map(|e| m[e].1.iter().cloned())
+            .collect();
+        arm_lead::ArmLead::of(&steps, arms, &self.features)
     }
 
     /// The per-step moments, summed in episode order (the same bits whatever thread ran
@@ -1082,12 +1130,18 @@ impl CellRun<'_> {
         });
         let started = provenance::now_utc();
         let (manifest, train_secs, stage_secs) = self.train(cell, inputs, &dir)?;
-        let (summary, converged_p_t, step_stats) = self.evaluate(cell, inputs, &dir, on_event)?;
+        let Evaluated {
+            summary,
+            converged_p_t,
+            step_stats,
+            arm_lead,
+        } = self.evaluate(cell, inputs, &dir, on_event)?;
         let result = CellResult {
             schema_version: RESULT_SCHEMA_VERSION,
             cell: cell.clone(),
             summary,
             converged_p_t,
+            arm_lead,
             train_secs,
             stage_secs,
             stages: manifest.stages,
@@ -1165,14 +1219,15 @@ impl CellRun<'_> {
         Ok((manifest, train_secs, stage_secs))
     }
 
-    /// Evaluates the cell's trained run: its summary, converged p_t and per-step signals.
+    /// Evaluates the cell's trained run: its summary, converged p_t, per-step signals and
+    /// where each arm led.
     fn evaluate(
         &self,
         cell: &Cell,
         inputs: &CellInputs,
         dir: &Path,
         on_event: &mut dyn FnMut(ExperimentEvent<'_>),
-    ) -> Result<(EvalSummary, Option<f64>, Option<step_stats::StepStats>), ExperimentError> {
+    ) -> Result<Evaluated, ExperimentError> {
         let (exp, sink) = (self.exp, self.sink);
         let run = LoadedRun::load(&dir.join("run"))?;
         let eval_cfg = EvalConfig {
@@ -1196,12 +1251,19 @@ impl CellRun<'_> {
                     let _ = tx.lock().unwrap_or_else(|p| p.into_inner()).send(r.clone());
                 },
                 per_episode: Default::default(),
+                features: arm_lead::state_features(&run.manifest.task),
+                leads: Default::default(),
             };
             let summary = evaluate_run(&run, &eval_cfg, &collector)?;
             for r in rx.try_iter() {
                 on_event(ExperimentEvent::Episode(&r));
             }
-            (summary, collector.converged(), collector.step_stats())
+            Evaluated {
+                summary,
+                converged_p_t: collector.converged(),
+                step_stats: collector.step_stats(),
+                arm_lead: collector.arm_lead(),
+            }
         };
         Ok(evaluated)
     }

@@ -178,6 +178,7 @@ pub fn report(
     let mut md = table_markdown(exp, &cells, &groups, results.len());
     md.push_str(&picks_markdown(&resolved, &waiting, &cells));
     md.push_str(&references_markdown(&results));
+    md.push_str(&leads_markdown(&results));
     md.push_str(&notes_markdown(&results, &stale));
     let csv = csv_of(&groups, sweep_key.as_deref());
     Ok((
@@ -379,6 +380,25 @@ fn references_markdown(results: &[CellResult]) -> String {
         }
     }
     md
+}
+
+/// Where each arm led the planning, per cell that measured it (nothing when none did, so that
+/// reports of results kept before it existed stay as they were).
+fn leads_markdown(results: &[CellResult]) -> String {
+    let rows: String = results
+        .iter()
+        .filter_map(|r| r.arm_lead.as_ref().map(|l| l.markdown(&r.cell.id)))
+        .collect();
+    if rows.is_empty() {
+        return rows;
+    }
+    format!(
+        "\nWhere each arm led: at each planning step where two or more arms had rollouts, the arm \
+         of the highest mean rollout return leads; the state features are means over the steps \
+         it led, and \"followed\" is the fraction of those steps whose executed action was \
+         closest to the leader's mean first action.\n\n\
+         | cell | arm | led | state where it led | followed |\n|---|---|---|---|---|\n{rows}"
+    )
 }
 
 /// The notes under the table: model stages that ended at their budget, and finished cells

@@ -352,6 +352,11 @@ pub struct StepReport {
     pub rollout_returns: Vec<f64>,
     /// Mean rollout return of each arm this step (None for an arm no rollout followed).
     pub arm_mean_returns: Vec<Option<f64>>,
+    /// Mean first action of each arm's rollouts, mixed with the previous plan as the MPPI
+    /// average reads it (None for an arm no rollout followed): what the executed action is
+    /// compared with to say which arm it followed.
+    #[serde(default)]
+    pub arm_first_actions: Vec<Option<Vec<f32>>>,
     /// Whether each rollout took part in the MPPI average: not pruned, and not one of the
     /// bandit floor's probes.
     pub kept: Vec<bool>,
@@ -440,6 +445,20 @@ impl Planner<'_> {
             self.cfg.kappa,
         );
         let plan = weighted_plan(&w, &r.actions, h_len * a_dim);
+        let arm_first_actions = rows_of
+            .iter()
+            .map(|rows| {
+                (!rows.is_empty()).then(|| {
+                    let mut mean = vec![0.0f32; a_dim];
+                    for &i in rows {
+                        let first = &r.actions[i * h_len * a_dim..i * h_len * a_dim + a_dim];
+                        mean.iter_mut().zip(first).for_each(|(m, v)| *m += v);
+                    }
+                    mean.iter_mut().for_each(|m| *m /= rows.len() as f32);
+                    mean
+                })
+            })
+            .collect();
         let action = plan[..a_dim].to_vec();
         state.prev_plan = plan;
         state.prev_action = action.clone();
@@ -455,6 +474,7 @@ impl Planner<'_> {
                 .iter()
                 .map(|r| (!r.is_empty()).then(|| r.iter().sum::<f64>() / r.len() as f64))
                 .collect(),
+            arm_first_actions,
             kept,
             effective_sample_size: effective_sample_size(&w),
             latent: z0,

@@ -11,11 +11,13 @@ mod locomotion;
 mod mujoco_task;
 mod physics;
 pub mod replay;
+pub mod scene;
 mod spec;
 pub mod tolerance;
 mod vector;
 
 pub use mujoco_task::MujocoTask;
+pub use scene::{GeomPoses, Scene};
 pub use spec::{
     ReferenceScores, RewardOverride, TASK_NAMES, TaskFamily, TaskSpec, TerminationRule, spec,
 };
@@ -105,6 +107,16 @@ pub trait Task: Send {
 
     /// Control steps since the episode started.
     fn elapsed_steps(&self) -> usize;
+
+    /// The robot's drawable geoms; None for a task with nothing to draw.
+    fn scene(&self) -> Option<Scene> {
+        None
+    }
+
+    /// The world poses of [`Task::scene`]'s geoms at the current state, in its order.
+    fn geom_poses(&mut self) -> Option<GeomPoses> {
+        None
+    }
 }
 
 /// Builds the task called `name` (one of [`TASK_NAMES`]).

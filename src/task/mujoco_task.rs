@@ -8,7 +8,10 @@ use super::dm_control::{DmControl, Humanoid, Quadruped};
 use super::locomotion::{Locomotion, Robot};
 use super::physics::Physics;
 use super::spec::{d4rl_scores, dmc_scores};
-use super::{RewardOverride, Step, Task, TaskError, TaskFamily, TaskSpec, TerminationRule, assets};
+use super::{
+    GeomPoses, RewardOverride, Scene, Step, Task, TaskError, TaskFamily, TaskSpec, TerminationRule,
+    assets,
+};
 
 /// Which simulation rules a task follows.
 #[derive(Debug, Clone)]
@@ -22,6 +25,8 @@ pub struct MujocoTask {
     spec: TaskSpec,
     rules: Rules,
     physics: Physics,
+    /// The model's drawable geoms, read once.
+    scene: Scene,
     steps: usize,
     over: bool,
     obs: Vec<f64>,
@@ -133,6 +138,7 @@ impl MujocoTask {
         let mut task = Self {
             spec,
             rules,
+            scene: physics.scene(),
             physics,
             steps: 0,
             over: true,
@@ -148,6 +154,7 @@ impl MujocoTask {
             spec: self.spec.clone(),
             rules: self.rules.clone(),
             physics: self.physics.try_clone()?,
+            scene: self.scene.clone(),
             steps: 0,
             over: true,
             obs: Vec::new(),
@@ -272,6 +279,14 @@ impl Task for MujocoTask {
 
     fn elapsed_steps(&self) -> usize {
         self.steps
+    }
+
+    fn scene(&self) -> Option<Scene> {
+        Some(self.scene.clone())
+    }
+
+    fn geom_poses(&mut self) -> Option<GeomPoses> {
+        Some(self.physics.geom_poses(&self.scene.ids))
     }
 }
 

@@ -5,6 +5,7 @@ use mujoco_rs::mujoco_c::mjtDisableBit;
 use mujoco_rs::prelude::{MjData, MjModel, MjtObjBase};
 
 use super::TaskError;
+use super::scene::{Geom, GeomPoses, GeomShape, Scene, quaternion_of};
 
 /// A compiled model and its simulation state.
 pub(crate) struct Physics {
@@ -115,6 +116,54 @@ impl Physics {
         self.model()
             .name_to_id(kind, name)
             .ok_or_else(|| TaskError::Model(format!("the model has no {kind:?} named {name}")))
+    }
+
+    /// The model's drawable geoms (see [`super::scene`]).
+    pub(crate) fn scene(&self) -> Scene {
+        let m = self.model();
+        let (kinds, sizes, rgba) = (m.geom_type(), m.geom_size(), m.geom_rgba());
+        let (materials, mat_rgba, bodies) = (m.geom_matid(), m.mat_rgba(), m.geom_bodyid());
+        let mut scene = Scene::default();
+        for id in 0..kinds.len() {
+            let Some(shape) = GeomShape::of_mujoco(kinds[id] as u32, sizes[id]) else {
+                continue;
+            };
+            // MuJoCo draws a geom in its own rgba when it was given one (not the default
+            // grey), else in its material's.
+            let color = usize::try_from(materials[id])
+                .ok()
+                .filter(|_| rgba[id] == [0.5, 0.5, 0.5, 1.0])
+                .and_then(|k| mat_rgba.get(k))
+                .unwrap_or(&rgba[id]);
+            let name = m
+                .id_to_name(MjtObjBase::mjOBJ_GEOM, id)
+                .filter(|n| !n.is_empty())
+                .map_or_else(|| format!("geom_{id}"), str::to_string);
+            scene.geoms.push(Geom {
+                name,
+                shape,
+                rgba: *color,
+                fixed: bodies[id] == 0,
+            });
+            scene.ids.push(id);
+        }
+        scene
+    }
+
+    /// The world poses of geoms `ids` at the current state. The kinematics are computed for
+    /// it (after `mj_step` they lag the state by one integration step); that changes no
+    /// state, since every step computes them again first.
+    pub(crate) fn geom_poses(&mut self, ids: &[usize]) -> GeomPoses {
+        self.data.kinematics();
+        let (xpos, xmat) = (self.data.geom_xpos(), self.data.geom_xmat());
+        let mut poses = GeomPoses::default();
+        for &id in ids {
+            if let (Some(p), Some(r)) = (xpos.get(id), xmat.get(id)) {
+                poses.positions.push(p.map(|v| v as f32));
+                poses.rotations.push(quaternion_of(r));
+            }
+        }
+        poses
     }
 
     /// Position of body `id` in the world frame.

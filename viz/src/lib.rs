@@ -17,6 +17,11 @@
 //! | `cells/<cell>/note` | TextDocument (static, markdown) | a cell kept without its recording: what its tab shows and where it came from |
 //! | `cells/<cell>/{bandit/p_t,ess,arm_return/<arm>}/{mean,upper,lower}` | Scalars [step] | such a cell: mean +- spread over its episodes, from its result |
 //! | `cells/<cell>/pca/latent`, `cells/<cell>/pca/observation` | Points2D (static) | visited states, red where the extrinsic arm's rollouts had the higher mean return |
+//! | `cells/<cell>/pca/{latent,observation}/now/episode_<i>` | Points2D [step] | the episode's state at the step, over the faint map |
+//! | `cells/<cell>/robot` | ViewCoordinates (static) | MuJoCo's frame: right-handed, z up |
+//! | `cells/<cell>/robot/world/<geom>` | Capsules3D, Boxes3D, ... and Transform3D (static) | the world's geoms (the floor) |
+//! | `cells/<cell>/robot/episode_<i>` | Transform3D (static) | the episode's lane, y = 1.5 m x i |
+//! | `cells/<cell>/robot/episode_<i>/<geom>` | Capsules3D, Cylinders3D, Ellipsoids3D or Boxes3D (static), Transform3D [step] | each body geom of the robot, posed at every step |
 //! | `figures/<figure>/<series>/{mean,upper,lower}` | Scalars [swept value] | score against the swept value (on a sequence timeline named after the swept key), mean +- spread over seeds |
 //! | `figures/<figure>/heatmap` | Boxes2D (static) | one labelled cell per (row, column) |
 //! | `tables/<name>` | TextDocument (static, markdown) | result tables (Table I) |
@@ -34,6 +39,7 @@ use lmbope::eval::trained::EvalObserver;
 use lmbope::eval::{EpisodeResult, StepInfo};
 use lmbope::experiment::step_stats::{Moments, StepStats};
 use lmbope::planner::StepReport;
+use lmbope::task::scene::{Geom, GeomPoses, GeomShape, Scene};
 use rerun::RecordingStream;
 
 mod sink;
@@ -122,6 +128,8 @@ struct Visited {
     obs: Vec<f32>,
     obs_dim: usize,
     extrinsic_better: Vec<bool>,
+    /// Each visited state's (episode, step), for the maps' marker of the current state.
+    at: Vec<(usize, usize)>,
 }
 
 /// How long a flush may wait for the SDK's batcher: the sink itself never waits (a failed
@@ -137,11 +145,16 @@ pub struct Recorder {
     visited: Mutex<HashMap<String, Visited>>,
     /// Series already given a legend name (each once, as a static `SeriesLines`).
     named: Mutex<std::collections::HashSet<String>>,
+    /// Each cell's robot, to draw at every step's poses.
+    scenes: Mutex<HashMap<String, Scene>>,
+    /// Cells whose world geoms (the floor) are drawn.
+    world_drawn: Mutex<std::collections::HashSet<String>>,
 }
 
 fn blueprint(layout: &Layout) -> rerun::blueprint::Blueprint {
     use rerun::blueprint::{
-        Blueprint, ContainerLike, Grid, Spatial2DView, Tabs, TextDocumentView, TimeSeriesView,
+        Blueprint, ContainerLike, Grid, Spatial2DView, Spatial3DView, Tabs, TextDocumentView,
+        TimeSeriesView,
     };
     let mut tabs: Vec<ContainerLike> = Vec::new();
     let mut first: Vec<ContainerLike> = layout
@@ -206,6 +219,11 @@ fn blueprint(layout: &Layout) -> rerun::blueprint::Blueprint {
         };
         let views = match tab {
             CellTab::Recorded(_) => vec![
+                ContainerLike::from(
+                    Spatial3DView::new("the robot at the step (episode i in lane y = i)")
+                        .with_origin(format!("cells/{c}/robot"))
+                        .with_contents(["$origin/**"]),
+                ),
                 series("p_t and P(x_b >= x_c)", "bandit"),
                 series("mean rollout return per arm", "arm_return"),
                 series("episode return", "return"),
@@ -291,6 +309,8 @@ impl Recorder {
             partial,
             visited: Mutex::new(HashMap::new()),
             named: Mutex::new(std::collections::HashSet::new()),
+            scenes: Mutex::new(HashMap::new()),
+            world_drawn: Mutex::new(std::collections::HashSet::new()),
         })
     }
 
@@ -379,6 +399,9 @@ impl Recorder {
         step: &StepInfo<'_>,
         report: Option<&StepReport>,
     ) {
+        if let Some(poses) = step.poses {
+            self.log_robot(cell, episode, step.step, poses);
+        }
         let (base, ep) = (format!("cells/{cell}"), format!("episode_{episode}"));
         self.rec.set_time_sequence("step", step.step as i64);
         self.scalar(format!("{base}/reward/{ep}"), step.reward);
@@ -420,6 +443,7 @@ impl Recorder {
         e.obs_dim = step.obs.len();
         e.obs.extend(step.obs.iter().map(|&x| x as f32));
         e.extrinsic_better.push(better);
+        e.at.push((episode, step.step));
     }
 
     /// A finished episode of `cell`.
@@ -494,11 +518,26 @@ impl Recorder {
             let points: Vec<(f32, f32)> = xy.chunks(2).map(|p| (p[0], p[1])).collect();
             let _ = self.rec.log_static(
                 format!("cells/{cell}/pca/{name}"),
-                &rerun::Points2D::new(points)
-                    .with_colors(colors.clone())
+                &rerun::Points2D::new(points.iter().copied())
+                    // Faint: the current state's marker goes over them.
+                    .with_colors(colors.iter().map(|c| {
+                        let [r, g, b, _] = c.to_array();
+                        rerun::Color::from_unmultiplied_rgba(r, g, b, 90)
+                    }))
                     // Screen-sized points: the two spaces' extents differ by orders of magnitude.
                     .with_radii([rerun::components::Radius::new_ui_points(2.5)]),
             );
+            // The state of each episode at the step the timeline is at.
+            for (&(episode, step), (p, c)) in e.at.iter().zip(points.iter().zip(&colors)) {
+                self.rec.set_time_sequence("step", step as i64);
+                let _ = self.rec.log(
+                    format!("cells/{cell}/pca/{name}/now/episode_{episode}"),
+                    &rerun::Points2D::new([*p])
+                        .with_colors([*c])
+                        .with_radii([rerun::components::Radius::new_ui_points(7.0)]),
+                );
+            }
+            self.rec.reset_time();
         }
         e.extrinsic_better.len()
     }
@@ -706,12 +745,158 @@ pub struct CellObserver<'a> {
 }
 
 impl EvalObserver for CellObserver<'_> {
+    fn wants_poses(&self) -> bool {
+        true
+    }
+
+    fn on_scene(&self, scene: &Scene) {
+        self.rec.log_scene(self.cell, scene);
+    }
+
     fn on_step(&self, episode: usize, step: &StepInfo<'_>, report: Option<&StepReport>) {
         self.rec.log_step(self.cell, episode, step, report);
     }
 
     fn on_episode(&self, episode: usize, result: &EpisodeResult) {
         self.rec.log_episode(self.cell, episode, result);
+    }
+}
+
+/// Lateral distance between the lanes the episodes' robots are drawn in, metres: episode `i`
+/// walks at y = `i` lanes, so that all of a cell's episodes are seen at once.
+const LANE_WIDTH: f32 = 1.5;
+
+/// The largest half size a floor is drawn with, metres.
+const FLOOR_HALF_SIZE: f32 = 3.0;
+
+fn geom_color(rgba: [f32; 4]) -> rerun::Color {
+    let [r, g, b, a] = rgba.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8);
+    rerun::Color::from_unmultiplied_rgba(r, g, b, a)
+}
+
+impl Recorder {
+    /// The robot of `cell`'s task: its geoms' shapes, drawn by [`Self::log_robot`] at each
+    /// step's poses. Logged once per cell, before its episodes.
+    pub fn log_scene(&self, cell: &str, scene: &Scene) {
+        let _ = self.rec.log_static(
+            format!("cells/{cell}/robot"),
+            &rerun::ViewCoordinates::RIGHT_HAND_Z_UP(),
+        );
+        let mut s = self.scenes.lock().unwrap_or_else(|p| p.into_inner());
+        s.insert(cell.to_string(), scene.clone());
+    }
+
+    /// One geom's shape at `path`, centred on the geom's frame as MuJoCo's are.
+    fn log_shape(&self, path: String, g: &Geom) {
+        let color = [geom_color(g.rgba)];
+        let solid = rerun::components::FillMode::Solid;
+        let _ = match g.shape {
+            GeomShape::Capsule {
+                radius,
+                half_length,
+            } => self.rec.log_static(
+                path,
+                &rerun::Capsules3D::from_lengths_and_radii([2.0 * half_length], [radius])
+                    // Rerun's capsule starts at the origin; MuJoCo's is centred on it.
+                    .with_translations([(0.0, 0.0, -half_length)])
+                    .with_colors(color),
+            ),
+            GeomShape::Cylinder {
+                radius,
+                half_length,
+            } => self.rec.log_static(
+                path,
+                &rerun::Cylinders3D::from_lengths_and_radii([2.0 * half_length], [radius])
+                    .with_colors(color)
+                    .with_fill_mode(solid),
+            ),
+            GeomShape::Sphere { radius } => self.rec.log_static(
+                path,
+                &rerun::Ellipsoids3D::from_radii([radius])
+                    .with_colors(color)
+                    .with_fill_mode(solid),
+            ),
+            GeomShape::Ellipsoid { radii } => self.rec.log_static(
+                path,
+                &rerun::Ellipsoids3D::from_half_sizes([radii])
+                    .with_colors(color)
+                    .with_fill_mode(solid),
+            ),
+            GeomShape::Box { half_sizes } => self.rec.log_static(
+                path,
+                &rerun::Boxes3D::from_half_sizes([half_sizes])
+                    .with_colors(color)
+                    .with_fill_mode(solid),
+            ),
+            // A floor the size of the model's (40 m for gymnasium's) would set the view's
+            // framing and leave the robot a dot: drawn at most FLOOR_HALF_SIZE across, faint.
+            GeomShape::Plane { half_sizes } => self.rec.log_static(
+                path,
+                &rerun::Boxes3D::from_half_sizes([(
+                    half_sizes[0].min(FLOOR_HALF_SIZE),
+                    half_sizes[1].min(FLOOR_HALF_SIZE),
+                    0.0,
+                )])
+                .with_colors([geom_color([g.rgba[0], g.rgba[1], g.rgba[2], 0.4])])
+                .with_fill_mode(solid),
+            ),
+        };
+    }
+
+    /// The robot of episode `episode` of `cell` at this step's geom poses (on the step
+    /// timeline), in the episode's lane. The world's geoms (the floor) are drawn once, where the
+    /// first poses put them.
+    pub fn log_robot(&self, cell: &str, episode: usize, step: usize, poses: &GeomPoses) {
+        let scenes = self.scenes.lock().unwrap_or_else(|p| p.into_inner());
+        let Some(scene) = scenes.get(cell) else {
+            return;
+        };
+        let base = format!("cells/{cell}/robot");
+        let lane = format!("{base}/episode_{episode}");
+        let placed = scene
+            .geoms
+            .iter()
+            .zip(poses.positions.iter().zip(&poses.rotations));
+        if step == 0 {
+            let _ = self.rec.log_static(
+                lane.clone(),
+                &rerun::Transform3D::from_translation((0.0, LANE_WIDTH * episode as f32, 0.0)),
+            );
+            let first_world = {
+                let mut w = self.world_drawn.lock().unwrap_or_else(|p| p.into_inner());
+                w.insert(cell.to_string())
+            };
+            for (g, (p, q)) in placed.clone() {
+                if g.fixed && !first_world {
+                    continue;
+                }
+                let path = if g.fixed {
+                    format!("{base}/world/{}", g.name)
+                } else {
+                    format!("{lane}/{}", g.name)
+                };
+                self.log_shape(path.clone(), g);
+                if g.fixed {
+                    let _ = self.rec.log_static(
+                        path,
+                        &rerun::Transform3D::from_translation_rotation(
+                            *p,
+                            rerun::Quaternion::from_xyzw(*q),
+                        ),
+                    );
+                }
+            }
+        }
+        self.rec.set_time_sequence("step", step as i64);
+        for (g, (p, q)) in placed.filter(|(g, _)| !g.fixed) {
+            let _ = self.rec.log(
+                format!("{lane}/{}", g.name),
+                &rerun::Transform3D::from_translation_rotation(
+                    *p,
+                    rerun::Quaternion::from_xyzw(*q),
+                ),
+            );
+        }
     }
 }
 

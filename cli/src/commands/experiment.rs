@@ -579,6 +579,14 @@ struct CellObserver {
 }
 
 impl EvalObserver for CellObserver {
+    fn wants_poses(&self) -> bool {
+        true
+    }
+
+    fn on_scene(&self, scene: &lmbope::task::Scene) {
+        self.rec.log_scene(&self.cell, scene);
+    }
+
     fn on_step(&self, episode: usize, step: &StepInfo<'_>, report: Option<&StepReport>) {
         self.rec.log_step(&self.cell, episode, step, report);
     }
