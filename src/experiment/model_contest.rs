@@ -6,7 +6,9 @@
 //! every run shares (`base`) and rounds of candidates. A round's candidates are laid over the
 //! winner of the rounds before it, so the rounds go one knob at a time in the file's order.
 //! Each (dataset, candidate) trains into `OUT/DATASET/ROUND-CANDIDATE` (a killed contest
-//! resumes there; stages are shared through `OUT/cache`), and its decoded state MSE at h =
+//! resumes there; stages are shared through `OUT/cache`; with `--keep-to KEEP` its measurement
+//! is kept in `KEEP/DATASET/ROUND-CANDIDATE.json`, which stands in for the run where its folder
+//! is gone), and its decoded state MSE at h =
 //! `rule.horizon` on the held-out episodes is divided by the reference's. A candidate's
 //! criterion is the geometric mean of that ratio over the datasets; the lowest wins, but a
 //! candidate listed earlier (the cheaper) wins when within `rule.tolerance` of it. The latent
@@ -240,6 +242,29 @@ pub struct ContestReport {
     pub chosen_latent_dim: Option<usize>,
 }
 
+/// What the contest needs of one trained run, kept outside its folder (`--keep-to`): a contest
+/// on another machine, or after its run folders are gone, resumes from it without training
+/// that run again. It is used only where the run would be trained with the same settings on the
+/// same data and measured at the same horizon; otherwise the run is trained and it is replaced.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct KeptMeasure {
+    /// The run's algorithm.
+    pub algo: String,
+    /// The run's config, resolved.
+    pub config: TrainConfig,
+    /// The dataset's files as the contest file gives them (relative to it).
+    pub dataset_files: Vec<String>,
+    /// Transitions in the dataset.
+    pub transitions: usize,
+    /// The measured horizon.
+    pub horizon: usize,
+    /// The held-out errors.
+    pub error: crate::eval::model_quality::CompoundingError,
+    /// How the run's stages ended.
+    pub stops: BTreeMap<String, StageStop>,
+}
+
 /// Why a contest stopped.
 #[derive(Debug, thiserror::Error)]
 pub enum ContestError {
@@ -320,6 +345,13 @@ pub enum ContestEvent<'a> {
         /// Its folder.
         run: &'a Path,
     },
+    /// A run's measurement was found kept (`--keep-to`): it is not trained.
+    Kept {
+        /// Its folder.
+        run: &'a Path,
+        /// The kept measurement.
+        file: &'a Path,
+    },
     /// An event of that run's training.
     Train(TrainEvent<'a>),
     /// A round ended.
@@ -348,29 +380,81 @@ struct Tuning {
     name: String,
     task: String,
     paths: Vec<PathBuf>,
+    /// The files as the contest file gives them (what a kept measurement records).
+    files: Vec<String>,
     data: Dataset,
 }
 
-/// Trains (or resumes) one run and measures its model on its held-out episodes.
+/// What every run of a contest shares: the stage cache, the measured horizon and where
+/// measurements are kept.
+struct Places<'a> {
+    cache: &'a Path,
+    horizon: usize,
+    /// `--keep-to`: a kept measurement per (dataset, run), `KEEP/DATASET/RUN.json`.
+    keep: Option<&'a Path>,
+}
+
+/// A run's measurement: its held-out errors and how its stages ended.
+type Measured = (
+    crate::eval::model_quality::CompoundingError,
+    BTreeMap<String, StageStop>,
+);
+
+impl KeptMeasure {
+    /// The kept measurement in `file`; None where there is none. A file that is not one is
+    /// refused by name rather than overwritten.
+    fn read(file: &Path) -> Result<Option<Self>, ContestError> {
+        let text = match std::fs::read_to_string(file) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+            Err(e) => return Err(ContestError::Input(format!("{}: {e}", file.display()))),
+        };
+        serde_json::from_str(&text).map(Some).map_err(|e| {
+            ContestError::Input(format!(
+                "{}: not a kept contest measurement ({e}); move it away to measure that run \
+                 again",
+                file.display()
+            ))
+        })
+    }
+
+    /// Whether it measured the run that `algo` and `config` would train on `t` at `horizon`.
+    fn measured(&self, algo: Algo, config: &TrainConfig, t: &Tuning, horizon: usize) -> bool {
+        self.algo == algo.name()
+            && &self.config == config
+            && self.dataset_files == t.files
+            && self.transitions == t.data.num_transitions()
+            && self.horizon == horizon
+    }
+}
+
+/// Trains (or resumes) one run and measures its model on its held-out episodes; a kept
+/// measurement of the same run stands in for both.
 fn trained(
     run: &Path,
     algo: Algo,
     config: TrainConfig,
     t: &Tuning,
-    cache: &Path,
-    horizon: usize,
+    at: &Places<'_>,
     on_event: &mut dyn FnMut(ContestEvent<'_>),
-) -> Result<
-    (
-        crate::eval::model_quality::CompoundingError,
-        BTreeMap<String, StageStop>,
-    ),
-    ContestError,
-> {
+) -> Result<Measured, ContestError> {
     let fail = |d: String| ContestError::Run {
         run: run.display().to_string(),
         detail: d,
     };
+    let kept_file = at.keep.map(|k| {
+        k.join(&t.name).join(format!(
+            "{}.json",
+            run.file_name().unwrap_or_default().to_string_lossy()
+        ))
+    });
+    if let Some(file) = &kept_file
+        && let Some(k) = KeptMeasure::read(file)?
+        && k.measured(algo, &config, t, at.horizon)
+    {
+        on_event(ContestEvent::Kept { run, file });
+        return Ok((k.error, k.stops));
+    }
     on_event(ContestEvent::Training { run });
     let input = TrainInput {
         dataset: &t.data,
@@ -383,9 +467,9 @@ fn trained(
             .join(" + "),
         task: t.task.clone(),
         algo,
-        config,
+        config: config.clone(),
         extrinsic: Vec::new(),
-        cache: Some(cache.to_path_buf()),
+        cache: Some(at.cache.to_path_buf()),
         memory_limit_mb: crate::planner::DEFAULT_MEMORY_LIMIT_MB,
     };
     let m = train_run(&input, run, &mut |e| on_event(ContestEvent::Train(e)))
@@ -402,8 +486,25 @@ fn trained(
             m.config.held_out_seed(),
         )
         .1;
-    let e = compounding_error(model, &held, horizon, 10).map_err(|e| fail(e.to_string()))?;
+    let e = compounding_error(model, &held, at.horizon, 10).map_err(|e| fail(e.to_string()))?;
     let stops = stage_stops(run, &m).map_err(|e| fail(e.to_string()))?;
+    if let Some(file) = &kept_file {
+        let kept = KeptMeasure {
+            algo: algo.name().to_string(),
+            config,
+            dataset_files: t.files.clone(),
+            transitions: t.data.num_transitions(),
+            horizon: at.horizon,
+            error: e.clone(),
+            stops: stops.clone(),
+        };
+        let json =
+            serde_json::to_string_pretty(&kept).map_err(|e| ContestError::Input(e.to_string()))?;
+        file.parent()
+            .map_or(Ok(()), std::fs::create_dir_all)
+            .and_then(|()| crate::atomic_file::write(file, format!("{json}\n").as_bytes()))
+            .map_err(|e| ContestError::Input(format!("{}: {e}", file.display())))?;
+    }
     Ok((e, stops))
 }
 
@@ -489,6 +590,7 @@ fn tuning_sets(c: &ContestFile, file: &Path) -> Result<Vec<Tuning>, ContestError
             name: d.name.clone(),
             task,
             paths,
+            files: d.paths.clone(),
             data,
         });
     }
@@ -532,6 +634,11 @@ fn per_task_choice(
 /// `OUT/contest.json`, through a temporary name.
 fn write_report(out: &Path, report: &ContestReport) -> Result<(), ContestError> {
     let p = out.join("contest.json");
+    // A contest that found every run kept has made no folder there yet.
+    std::fs::create_dir_all(out).map_err(|e| ContestError::Run {
+        run: out.display().to_string(),
+        detail: e.to_string(),
+    })?;
     let json =
         serde_json::to_string_pretty(report).map_err(|e| ContestError::Input(e.to_string()))?;
     crate::atomic_file::write(&p, format!("{json}\n").as_bytes()).map_err(|e| ContestError::Run {
@@ -541,15 +648,23 @@ fn write_report(out: &Path, report: &ContestReport) -> Result<(), ContestError> 
 }
 
 /// Runs the contest of `file` into `out`; `contest.json` is rewritten after every round.
+/// With `keep_to`, each run's measurement is kept there as it ends, with `contest.json`, and a
+/// kept measurement of the same run is used instead of training it.
 pub fn run_contest(
     file: &Path,
     out: &Path,
     stop_after: Option<&str>,
+    keep_to: Option<&Path>,
     on_event: &mut dyn FnMut(ContestEvent<'_>),
 ) -> Result<ContestReport, ContestError> {
     let c = ContestFile::read(file)?;
     let sets = tuning_sets(&c, file)?;
     let cache = out.join("cache");
+    let at = Places {
+        cache: &cache,
+        horizon: c.rule.horizon,
+        keep: keep_to,
+    };
     let config = |algo: Algo, layers: &[&toml::Table], what: &str| {
         let mut seed = toml::Table::new();
         seed.insert("seed".into(), toml::Value::Integer(c.seed as i64));
@@ -579,15 +694,7 @@ pub fn run_contest(
                 &[&c.base, &c.reference.config],
                 &format!("{}: reference", file.display()),
             )?;
-            let (r, r_stops) = trained(
-                &ref_run,
-                ref_algo,
-                ref_cfg,
-                t,
-                &cache,
-                c.rule.horizon,
-                on_event,
-            )?;
+            let (r, r_stops) = trained(&ref_run, ref_algo, ref_cfg, t, &at, on_event)?;
             let ref_mse = r.state_mse[c.rule.horizon - 1];
             for row in rows.iter_mut() {
                 let run = out
@@ -602,7 +709,7 @@ pub fn run_contest(
                     &[&c.base, &row.config, &size],
                     &format!("{}: candidate '{}'", file.display(), row.name),
                 )?;
-                let (e, stops) = trained(&run, algo, cfg, t, &cache, c.rule.horizon, on_event)?;
+                let (e, stops) = trained(&run, algo, cfg, t, &at, on_event)?;
                 row.datasets.insert(
                     t.name.clone(),
                     CandidateOnDataset {
@@ -646,6 +753,9 @@ pub fn run_contest(
         report.chosen_latent_scale = win_scale;
         report.chosen_latent_dim = win_dim;
         write_report(out, &report)?;
+        if let Some(k) = keep_to {
+            write_report(k, &report)?;
+        }
         if stop_after == Some(round.name.as_str()) {
             break;
         }
@@ -696,8 +806,9 @@ candidates = [{{ name = "x0.5", latent_scale = 0.5 }}, {{ name = "x1", latent_sc
         let dir = tempfile::tempdir().expect("tmp");
         let file = tiny_file(dir.path());
         let out = dir.path().join("out");
+        let kept = dir.path().join("kept");
         let mut trained_runs = 0;
-        let report = run_contest(&file, &out, None, &mut |e| {
+        let report = run_contest(&file, &out, None, Some(&kept), &mut |e| {
             if let ContestEvent::Train(TrainEvent::Start { .. }) = e {
                 trained_runs += 1;
             }
@@ -741,7 +852,7 @@ candidates = [{{ name = "x0.5", latent_scale = 0.5 }}, {{ name = "x1", latent_sc
         assert!(trained_runs > 0);
         // Run again: every run is found trained, nothing trains, and the choice is the same.
         let mut again = 0;
-        let second = run_contest(&file, &out, None, &mut |e| {
+        let second = run_contest(&file, &out, None, Some(&kept), &mut |e| {
             if let ContestEvent::Train(TrainEvent::Start { .. }) = e {
                 again += 1;
             }
@@ -749,6 +860,49 @@ candidates = [{{ name = "x0.5", latent_scale = 0.5 }}, {{ name = "x1", latent_sc
         .expect("resumes");
         assert_eq!(again, 0);
         assert_eq!(second.rounds[0].chosen, report.rounds[0].chosen);
+        // The run folders gone (another machine): the kept measurements stand in for every
+        // run, nothing trains, and every figure is the same.
+        std::fs::remove_dir_all(&out).expect("rm");
+        let (mut trained, mut found) = (0, 0);
+        let third = run_contest(&file, &out, None, Some(&kept), &mut |e| match e {
+            ContestEvent::Train(TrainEvent::Start { .. }) => trained += 1,
+            ContestEvent::Kept { .. } => found += 1,
+            _ => {}
+        })
+        .expect("resumes from the kept measurements");
+        assert_eq!((trained, found > 0), (0, true));
+        let ratios = |r: &ContestReport| -> Vec<f64> {
+            r.rounds
+                .iter()
+                .flat_map(|x| x.candidates.iter().map(|c| c.datasets["demo"].ratio))
+                .collect()
+        };
+        assert_eq!(ratios(&third), ratios(&report));
+        assert!(kept.join("contest.json").is_file());
+        // A kept measurement of other settings is not used: that run trains again.
+        let k1 = kept.join("demo/heads-k1.json");
+        let mut m: KeptMeasure =
+            serde_json::from_str(&std::fs::read_to_string(&k1).expect("kept")).expect("parse");
+        m.horizon = 7;
+        std::fs::write(&k1, serde_json::to_string(&m).expect("json")).expect("write");
+        std::fs::remove_dir_all(&out).expect("rm");
+        let mut trained = 0;
+        run_contest(&file, &out, Some("heads"), Some(&kept), &mut |e| {
+            if let ContestEvent::Train(TrainEvent::Start { .. }) = e {
+                trained += 1;
+            }
+        })
+        .expect("runs");
+        assert!(trained > 0, "the stale measurement is measured again");
+        let m: KeptMeasure =
+            serde_json::from_str(&std::fs::read_to_string(&k1).expect("kept")).expect("parse");
+        assert_eq!(m.horizon, 3, "and replaced");
+        // A file there that is not a kept measurement is refused by name, not overwritten.
+        std::fs::write(&k1, "not json").expect("write");
+        let e =
+            run_contest(&file, &out, None, Some(&kept), &mut |_| {}).expect_err("a foreign file");
+        assert!(e.to_string().contains("heads-k1.json"), "{e}");
+        assert_eq!(std::fs::read_to_string(&k1).expect("kept"), "not json");
     }
 
     #[test]
@@ -770,7 +924,7 @@ candidates = [{{ name = "x0.5", latent_scale = 0.5 }}, {{ name = "x1", latent_sc
             .to_string();
         assert!(e.contains("foo"), "{e}");
         std::fs::write(&bad, text.replace("obs_dim = 11", "obs_dim = 12")).expect("write");
-        let e = run_contest(&bad, &dir.path().join("o"), None, &mut |_| {})
+        let e = run_contest(&bad, &dir.path().join("o"), None, None, &mut |_| {})
             .expect_err("obs_dim")
             .to_string();
         assert!(e.contains("obs_dim = 12") && e.contains("11"), "{e}");

@@ -17,6 +17,10 @@ pub struct ModelContestArgs {
     /// Output folder: one run per dataset and candidate, the stage cache, contest.json.
     #[arg(long)]
     out: PathBuf,
+    /// Keep each run's measurement here as it ends (with contest.json): a contest whose run
+    /// folders are gone (another machine) resumes from them without training again.
+    #[arg(long)]
+    keep_to: Option<PathBuf>,
     /// Stop after this round.
     #[arg(long)]
     only: Option<String>,
@@ -27,27 +31,38 @@ pub struct ModelContestArgs {
 
 /// Runs `model-contest`.
 pub fn run(a: ModelContestArgs) -> Result<()> {
-    let report = run_contest(&a.file, &a.out, a.only.as_deref(), &mut |e| match e {
-        ContestEvent::Training { run } => eprintln!("{}", run.display()),
-        ContestEvent::Train(TrainEvent::Start { stage, .. }) => eprintln!("  {stage}: training"),
-        ContestEvent::Train(TrainEvent::Stopped { stage, stop }) => {
-            let flag = if stop.at_budget() {
-                " (did not converge)"
-            } else {
-                ""
-            };
-            eprintln!("  {stage}: {}{flag}", stop.describe());
-        }
-        ContestEvent::Train(_) => {}
-        ContestEvent::Round(r) => {
-            let criteria: Vec<String> = r
-                .candidates
-                .iter()
-                .map(|c| format!("{} {:.3}", c.name, c.criterion))
-                .collect();
-            eprintln!("round {}: {}", r.name, criteria.join(", "));
-        }
-    })?;
+    let report = run_contest(
+        &a.file,
+        &a.out,
+        a.only.as_deref(),
+        a.keep_to.as_deref(),
+        &mut |e| match e {
+            ContestEvent::Training { run } => eprintln!("{}", run.display()),
+            ContestEvent::Kept { run, file } => {
+                eprintln!("{} (kept: {})", run.display(), file.display())
+            }
+            ContestEvent::Train(TrainEvent::Start { stage, .. }) => {
+                eprintln!("  {stage}: training")
+            }
+            ContestEvent::Train(TrainEvent::Stopped { stage, stop }) => {
+                let flag = if stop.at_budget() {
+                    " (did not converge)"
+                } else {
+                    ""
+                };
+                eprintln!("  {stage}: {}{flag}", stop.describe());
+            }
+            ContestEvent::Train(_) => {}
+            ContestEvent::Round(r) => {
+                let criteria: Vec<String> = r
+                    .candidates
+                    .iter()
+                    .map(|c| format!("{} {:.3}", c.name, c.criterion))
+                    .collect();
+                eprintln!("round {}: {}", r.name, criteria.join(", "));
+            }
+        },
+    )?;
     if a.json {
         outln!("{}", serde_json::to_string_pretty(&report)?);
         return Ok(());
