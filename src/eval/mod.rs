@@ -4,6 +4,7 @@ use serde::{Deserialize, Serialize};
 
 pub mod calibration;
 pub mod model_quality;
+pub mod model_report;
 pub mod pca;
 pub mod sweep;
 pub mod trained;
@@ -56,6 +57,7 @@ pub fn run_episode_scored(
         max_steps,
         log: None,
         reference: Some(reference),
+        with_poses: false,
     };
     run_episode_observed(task, policy, seed, &opts, &mut |_, _| {})
 }
@@ -69,6 +71,8 @@ pub struct EpisodeOptions<'a> {
     pub log: Option<&'a Path>,
     /// Reference returns of the normalised score; None: the task's own.
     pub reference: Option<&'a ReferenceScores>,
+    /// Give observers the robot's geom poses at every step ([`StepInfo::poses`]).
+    pub with_poses: bool,
 }
 
 /// Errors of a logged episode.
@@ -109,6 +113,7 @@ pub fn run_episode_logged(
         max_steps,
         log,
         reference: None,
+        with_poses: false,
     };
     run_episode_observed(task, policy, seed, &opts, &mut |_, _| {})
 }
@@ -126,6 +131,9 @@ pub struct StepInfo<'a> {
     pub reward: f64,
     /// The return so far, this step included.
     pub episode_return: f64,
+    /// The robot's geom poses at the state the action was chosen for, when the episode was
+    /// asked for them ([`EpisodeOptions::with_poses`]) and the task can draw its robot.
+    pub poses: Option<&'a crate::task::GeomPoses>,
 }
 
 /// [`run_episode_logged`], calling `on_step(policy, step)` after every step (the policy is
@@ -158,6 +166,11 @@ pub fn run_episode_observed<P: Policy + ?Sized>(
         let action = policy.act(&obs)?;
         act_secs += t0.elapsed().as_secs_f64();
         let (qpos, qvel) = task.state();
+        let poses = if opts.with_poses {
+            task.geom_poses()
+        } else {
+            None
+        };
         let step = task.step(&action)?;
         if let Some(w) = &mut writer {
             w.log_step(&StepLog {
@@ -181,6 +194,7 @@ pub fn run_episode_observed<P: Policy + ?Sized>(
                 action: &action,
                 reward: step.reward,
                 episode_return,
+                poses: poses.as_ref(),
             },
         );
         steps += 1;

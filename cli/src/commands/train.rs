@@ -70,38 +70,14 @@ pub fn run(a: TrainArgs) -> Result<()> {
             ALGOS.map(|x| x.name()).join(", ")
         )
     })?;
-    let mut config = match &a.config {
-        Some(p) => {
-            let text =
-                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            TrainConfig::from_toml(algo, &text, &p.display().to_string())?
-        }
-        None => TrainConfig::preset(algo),
-    };
-    if let Some(s) = a.seed {
-        config.seed = s;
-    }
-    if let Some(r) = &a.relabel {
-        config.relabel = Some(reward_override(r)?);
-    }
-    config.resolve();
+    let config = config_of(&a, algo)?;
     let mut extrinsic = Vec::new();
     for p in &a.extrinsic {
         let policy = ExtrinsicPolicy::load(p)?;
         extrinsic.push((p.display().to_string(), policy));
     }
     let ds = super::data::load(&a.dataset, a.drop_nonfinite)?;
-    let task = match (&a.task, &ds.meta.task) {
-        (Some(t), _) => {
-            ds.check_fits(&spec(t)?)?;
-            t.clone()
-        }
-        (None, Some(t)) => t.clone(),
-        (None, None) => bail!(
-            "{}: the dataset does not say which task it is of; pass --task",
-            a.dataset[0].display()
-        ),
-    };
+    let task = task_of(&a, &ds)?;
     let input = TrainInput {
         dataset: &ds,
         dataset_path: a
@@ -119,13 +95,70 @@ pub fn run(a: TrainArgs) -> Result<()> {
     };
     // train_run checks the inputs (`validate`) before it writes anything.
     let start = std::time::Instant::now();
-    let mut bar: Option<ProgressBar> = None;
-    let quiet = a.quiet;
-    let out = a.out.clone();
-    crate::locked::with_output_lock(&out, ".lmbope-train.lock", || {
-        Ok(train_run(&input, &a.out, &mut |e| match e {
+    let mut progress = Progress {
+        quiet: a.quiet,
+        bar: None,
+    };
+    crate::locked::with_output_lock(&a.out, ".lmbope-train.lock", || {
+        Ok(train_run(&input, &a.out, &mut |e| progress.show(e))?)
+    })?;
+    eprintln!(
+        "trained {} on {} in {:.1} s -> {}",
+        algo,
+        input.dataset_path,
+        start.elapsed().as_secs_f64(),
+        a.out.display()
+    );
+    Ok(())
+}
+
+/// The preset of `algo` with the config file, seed and relabelling of the arguments laid
+/// over it, resolved.
+fn config_of(a: &TrainArgs, algo: Algo) -> Result<TrainConfig> {
+    let mut config = match &a.config {
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            TrainConfig::from_toml(algo, &text, &p.display().to_string())?
+        }
+        None => TrainConfig::preset(algo),
+    };
+    if let Some(s) = a.seed {
+        config.seed = s;
+    }
+    if let Some(r) = &a.relabel {
+        config.relabel = Some(reward_override(r)?);
+    }
+    config.resolve();
+    Ok(config)
+}
+
+/// The task: `--task` (checked against the data) or the one the dataset names.
+fn task_of(a: &TrainArgs, ds: &lmbope::dataset::Dataset) -> Result<String> {
+    match (&a.task, &ds.meta.task) {
+        (Some(t), _) => {
+            ds.check_fits(&spec(t)?)?;
+            Ok(t.clone())
+        }
+        (None, Some(t)) => Ok(t.clone()),
+        (None, None) => bail!(
+            "{}: the dataset does not say which task it is of; pass --task",
+            a.dataset[0].display()
+        ),
+    }
+}
+
+/// A progress bar per stage (or a line per stage with `--quiet`).
+struct Progress {
+    quiet: bool,
+    bar: Option<ProgressBar>,
+}
+
+impl Progress {
+    fn show(&mut self, e: TrainEvent<'_>) {
+        match e {
             TrainEvent::Start { stage, epochs } => {
-                if quiet {
+                if self.quiet {
                     eprintln!("{stage}: training");
                     return;
                 }
@@ -136,10 +169,10 @@ pub fn run(a: TrainArgs) -> Result<()> {
                     b.set_style(s.progress_chars("=> "));
                 }
                 b.set_prefix(stage.to_string());
-                bar = Some(b);
+                self.bar = Some(b);
             }
             TrainEvent::Epoch { loss, .. } => {
-                if let Some(b) = &bar {
+                if let Some(b) = &self.bar {
                     b.inc(1);
                     b.set_message(format!(
                         "train {:.4} val {:.4}",
@@ -154,7 +187,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
                 )
             }
             TrainEvent::Done { stage, secs } => {
-                if let Some(b) = bar.take() {
+                if let Some(b) = self.bar.take() {
                     b.finish();
                 }
                 match secs {
@@ -172,14 +205,6 @@ pub fn run(a: TrainArgs) -> Result<()> {
                     eprintln!("{stage}: {}", stop.describe())
                 }
             }
-        })?)
-    })?;
-    eprintln!(
-        "trained {} on {} in {:.1} s -> {}",
-        algo,
-        input.dataset_path,
-        start.elapsed().as_secs_f64(),
-        a.out.display()
-    );
-    Ok(())
+        }
+    }
 }
