@@ -59,7 +59,23 @@ enum Command {
     View(commands::view::ViewArgs),
 }
 
+/// glibc's malloc returns freed memory to the system and maps it again on the next request;
+/// a planning step frees and re-allocates the same megabyte-sized buffers, so that churn (page
+/// faults, `madvise`) cost up to a third of a latent planning step (`bench plan`). Keep freed
+/// memory (trim threshold), serve buffers up to 32 MiB from the heap, and grow it 64 MiB at a
+/// time. Numerics are untouched; only the resident size keeps its peak.
+fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only sets malloc's tunables; it is called before any thread starts.
+    unsafe {
+        libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TOP_PAD, 64 << 20);
+    }
+}
+
 fn main() {
+    keep_freed_memory();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Task(c) => commands::task::run(c),
