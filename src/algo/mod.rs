@@ -512,6 +512,13 @@ impl TrainConfig {
         self.split_seed.unwrap_or(self.seed)
     }
 
+    /// The episodes of `data` that every fit of a run at this config holds out (when no stage
+    /// asks for its own split): the ones a model report or contest measures on.
+    pub fn held_out_episodes(&self, data: &crate::dataset::Dataset) -> crate::dataset::Dataset {
+        data.split(self.latent.validation_fraction, self.held_out_seed())
+            .1
+    }
+
     /// The split seed a stage asked for beyond the run's own: its `stage_split_seeds` entry,
     /// else `split_seed` (None: the stage holds out the episodes of `seed`).
     pub fn stage_split_override(&self, stage: SplitStage) -> Option<u64> {

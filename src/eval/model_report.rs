@@ -171,10 +171,5 @@ fn held_out_of(m: &RunManifest, data_dir: Option<&Path>) -> Result<Dataset, Stri
             ds.num_transitions()
         ));
     }
-    Ok(ds
-        .split(
-            m.config.latent.validation_fraction,
-            m.config.held_out_seed(),
-        )
-        .1)
+    Ok(m.config.held_out_episodes(&ds))
 }

@@ -298,6 +298,8 @@ pub fn evaluate_run(
         .clone()
         .unwrap_or_else(|| run.manifest.config.planner.clone());
     check_evaluation(run, cfg, &spec, &task_name, &planner_cfg)?;
+    // A task of its own for the scene, because each episode makes its task on the pool's
+    // thread; the cost is one model compile per evaluation, against thousands of steps.
     if observer.wants_poses()
         && let Some(scene) = crate::task::Task::scene(&crate::task::make(&task_name)?)
     {

@@ -479,13 +479,7 @@ fn trained(
         .model
         .as_deref()
         .ok_or_else(|| fail(format!("a {} run has no dynamics model", m.algo)))?;
-    let held = t
-        .data
-        .split(
-            m.config.latent.validation_fraction,
-            m.config.held_out_seed(),
-        )
-        .1;
+    let held = m.config.held_out_episodes(&t.data);
     let e = compounding_error(model, &held, at.horizon, 10).map_err(|e| fail(e.to_string()))?;
     let stops = stage_stops(run, &m).map_err(|e| fail(e.to_string()))?;
     if let Some(file) = &kept_file {

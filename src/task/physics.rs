@@ -125,7 +125,7 @@ impl Physics {
         let (materials, mat_rgba, bodies) = (m.geom_matid(), m.mat_rgba(), m.geom_bodyid());
         let mut scene = Scene::default();
         for id in 0..kinds.len() {
-            let Some(shape) = GeomShape::of_mujoco(kinds[id] as u32, sizes[id]) else {
+            let Some(shape) = GeomShape::of_mujoco(kinds[id], sizes[id]) else {
                 continue;
             };
             // MuJoCo draws a geom in its own rgba when it was given one (not the default

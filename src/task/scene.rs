@@ -3,6 +3,7 @@
 //! them into 3-D primitives. Meshes, height fields and signed-distance geoms have no primitive
 //! and are left out (none of the built-in locomotion models uses them for the robot).
 
+use mujoco_rs::prelude::MjtGeomBase;
 use serde::{Deserialize, Serialize};
 
 /// A geom's shape, in the model's units (metres), centred on the geom's frame.
@@ -80,26 +81,28 @@ pub struct GeomPoses {
 }
 
 impl GeomShape {
-    /// The shape of MuJoCo geom type `kind` (`mjtGeom`) with size parameters `size`; None for
-    /// the types without a primitive (height field, mesh, SDF).
-    pub fn of_mujoco(kind: u32, size: [f64; 3]) -> Option<Self> {
+    /// The shape of a MuJoCo geom of type `kind` with size parameters `size`; None for the
+    /// types without a primitive (height field, mesh, SDF).
+    pub fn of_mujoco(kind: MjtGeomBase, size: [f64; 3]) -> Option<Self> {
         let s = size.map(|v| v as f32);
         Some(match kind {
-            0 => GeomShape::Plane {
+            MjtGeomBase::mjGEOM_PLANE => GeomShape::Plane {
                 half_sizes: [s[0], s[1]].map(|h| if h > 0.0 { h } else { PLANE_HALF_SIZE }),
             },
-            2 => GeomShape::Sphere { radius: s[0] },
-            3 => GeomShape::Capsule {
+            MjtGeomBase::mjGEOM_SPHERE => GeomShape::Sphere { radius: s[0] },
+            MjtGeomBase::mjGEOM_CAPSULE => GeomShape::Capsule {
                 radius: s[0],
                 half_length: s[1],
             },
-            4 => GeomShape::Ellipsoid { radii: s },
-            5 => GeomShape::Cylinder {
+            MjtGeomBase::mjGEOM_ELLIPSOID => GeomShape::Ellipsoid { radii: s },
+            MjtGeomBase::mjGEOM_CYLINDER => GeomShape::Cylinder {
                 radius: s[0],
                 half_length: s[1],
             },
-            6 => GeomShape::Box { half_sizes: s },
-            _ => return None,
+            MjtGeomBase::mjGEOM_BOX => GeomShape::Box { half_sizes: s },
+            MjtGeomBase::mjGEOM_HFIELD | MjtGeomBase::mjGEOM_MESH | MjtGeomBase::mjGEOM_SDF => {
+                return None;
+            }
         })
     }
 }
@@ -169,19 +172,23 @@ mod tests {
     #[test]
     fn mujoco_types_map_to_primitives_and_rotations_to_unit_quaternions() {
         assert_eq!(
-            GeomShape::of_mujoco(3, [0.05, 0.2, 0.0]),
+            GeomShape::of_mujoco(MjtGeomBase::mjGEOM_CAPSULE, [0.05, 0.2, 0.0]),
             Some(GeomShape::Capsule {
                 radius: 0.05,
                 half_length: 0.2
             })
         );
         assert_eq!(
-            GeomShape::of_mujoco(0, [0.0, 0.0, 0.1]),
+            GeomShape::of_mujoco(MjtGeomBase::mjGEOM_PLANE, [0.0, 0.0, 0.1]),
             Some(GeomShape::Plane {
                 half_sizes: [PLANE_HALF_SIZE; 2]
             })
         );
-        assert_eq!(GeomShape::of_mujoco(7, [1.0; 3]), None, "a mesh");
+        assert_eq!(
+            GeomShape::of_mujoco(MjtGeomBase::mjGEOM_MESH, [1.0; 3]),
+            None,
+            "a mesh"
+        );
         assert_eq!(
             quaternion_of(&[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]),
             [0.0, 0.0, 0.0, 1.0]

@@ -146,7 +146,7 @@ pub struct Recorder {
     /// Series already given a legend name (each once, as a static `SeriesLines`).
     named: Mutex<std::collections::HashSet<String>>,
     /// Each cell's robot, to draw at every step's poses.
-    scenes: Mutex<HashMap<String, Scene>>,
+    scenes: Mutex<HashMap<String, std::sync::Arc<Scene>>>,
     /// Cells whose world geoms (the floor) are drawn.
     world_drawn: Mutex<std::collections::HashSet<String>>,
 }
@@ -783,7 +783,7 @@ impl Recorder {
             &rerun::ViewCoordinates::RIGHT_HAND_Z_UP(),
         );
         let mut s = self.scenes.lock().unwrap_or_else(|p| p.into_inner());
-        s.insert(cell.to_string(), scene.clone());
+        s.insert(cell.to_string(), std::sync::Arc::new(scene.clone()));
     }
 
     /// One geom's shape at `path`, centred on the geom's frame as MuJoCo's are.
@@ -847,8 +847,12 @@ impl Recorder {
     /// timeline), in the episode's lane. The world's geoms (the floor) are drawn once, where the
     /// first poses put them.
     pub fn log_robot(&self, cell: &str, episode: usize, step: usize, poses: &GeomPoses) {
-        let scenes = self.scenes.lock().unwrap_or_else(|p| p.into_inner());
-        let Some(scene) = scenes.get(cell) else {
+        // A clone of the Arc, so that the lock is not held while logging.
+        let scene = {
+            let scenes = self.scenes.lock().unwrap_or_else(|p| p.into_inner());
+            scenes.get(cell).cloned()
+        };
+        let Some(scene) = scene else {
             return;
         };
         let base = format!("cells/{cell}/robot");
