@@ -339,6 +339,10 @@ pub struct ExperimentFile {
     /// it.
     #[serde(default)]
     pub run_order: Vec<Vec<String>>,
+    /// A contest over the grid's planner configurations: the report picks each algorithm's
+    /// winner by this rule ([`super::planner_contest`]). Default none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub contest: Option<super::planner_contest::PlannerContestRule>,
 }
 
 fn value_text(v: &toml::Value) -> String {
@@ -392,6 +396,9 @@ impl ExperimentFile {
         )?;
         let mut c = Checker::new();
         c.section("eval", &exp.eval);
+        if let Some(rule) = &exp.contest {
+            c.section("contest", rule);
+        }
         c.finish().map_err(|e| invalid(what, e.to_string()))?;
         exp.check_variants(what)?;
         exp.check_datasets(what)?;

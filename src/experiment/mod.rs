@@ -18,6 +18,7 @@ pub mod inputs;
 pub mod keep;
 pub mod migrate;
 pub mod model_contest;
+pub mod planner_contest;
 pub mod provenance;
 mod report;
 pub mod results_page;

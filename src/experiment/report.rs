@@ -179,6 +179,10 @@ pub fn report(
     md.push_str(&picks_markdown(&resolved, &waiting, &cells));
     md.push_str(&references_markdown(&results));
     md.push_str(&leads_markdown(&results));
+    if let Some(rule) = &exp.contest {
+        let contests = super::planner_contest::planner_contest(exp, &results, rule)?;
+        md.push_str(&super::planner_contest::contest_markdown(&contests, rule));
+    }
     md.push_str(&notes_markdown(&results, &stale));
     let csv = csv_of(&groups, sweep_key.as_deref());
     Ok((

@@ -1199,3 +1199,137 @@ paths = ["c.hdf5"]
         assert!(err.contains("o.toml") && err.contains(says), "{err}");
     }
 }
+
+/// The planner part of the latent-model contest gives every planning variant the same number
+/// of cells, at kappa 1, 3 and 10 crossed with two K_Q values, with part 1's model budgets.
+#[test]
+fn the_planner_contest_gives_every_planning_variant_the_same_cells() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments/contest");
+    let text = std::fs::read_to_string(dir.join("planners.toml")).expect("readable");
+    let e = ExperimentFile::parse(&text, "planners.toml").expect("parses");
+    assert!(e.contest.is_some(), "the rule is in the file");
+    let mut per_algo: std::collections::BTreeMap<&str, (usize, Vec<(u64, usize)>)> =
+        Default::default();
+    for c in e.cells() {
+        let cfg = e.config_of(&c).expect("config");
+        assert_eq!(
+            (cfg.latent.max_epochs, cfg.ensemble.fit.max_epochs),
+            (100, 100),
+            "{}",
+            c.id
+        );
+        let entry = per_algo.entry(c.algo.name()).or_default();
+        entry.0 += 1;
+        let knobs = ((cfg.planner.kappa * 10.0) as u64, cfg.arms.k_q);
+        if !entry.1.contains(&knobs) {
+            entry.1.push(knobs);
+        }
+    }
+    assert!(per_algo.len() >= 3, "{per_algo:?}");
+    for (algo, (cells, knobs)) in &per_algo {
+        assert_eq!(
+            *cells, 36,
+            "{algo}: 6 configurations x 3 datasets x 2 seeds"
+        );
+        assert_eq!(knobs.len(), 6, "{algo}: {knobs:?}");
+        let kappas: std::collections::BTreeSet<u64> = knobs.iter().map(|k| k.0).collect();
+        assert_eq!(kappas, [10, 30, 100].into(), "{algo}");
+    }
+}
+
+/// A finished cell of `cell` scoring `score` with ESS / N `ess`.
+fn scored(cell: &Cell, score: f64, ess: f64) -> CellResult {
+    let planning = crate::eval::trained::PlanningStats {
+        settings: crate::planner::PlannerConfig::default(),
+        mean_effective_sample_size: ess * 100.0,
+        mean_ess_fraction: ess,
+        mean_p_t: 1.0,
+    };
+    serde_json::from_value(serde_json::json!({
+        "cell": cell,
+        "summary": {"run": "r", "algo": cell.algo.name(), "task": "hopper", "episodes": [],
+            "mean_return": 0.0, "std_return": 0.0, "mean_normalized_score": score,
+            "std_normalized_score": 0.0, "score_reference": "s", "wall_secs": 0.0,
+            "planning_ms_per_step": 0.0, "planning": planning},
+        "converged_p_t": null,
+        "train_secs": 0.0,
+    }))
+    .expect("a result")
+}
+
+/// The contest's rule on a hand-made grid: the best configuration wins, unless one nearer the
+/// preset is within the margin; no choice while a cell is missing; a low ESS is marked.
+#[test]
+fn the_report_chooses_each_algorithms_configuration_by_the_contest_rule() {
+    let text = r#"
+name = "c"
+figure = "score-vs-parameter"
+seeds = [0, 1]
+datasets = [{ name = "d", paths = ["x.hdf5"] }, { name = "e", paths = ["y.hdf5"] }]
+[sweep]
+key = "planner.kappa"
+values = [1.0, 3.0]
+[[variants]]
+name = "mbop-kq1"
+algo = "mbop"
+config = { arms = { k_q = 1 } }
+[[variants]]
+name = "mbop-kq3"
+algo = "mbop"
+config = { arms = { k_q = 3 } }
+[contest]
+margin = 1.0
+"#;
+    let e = ExperimentFile::parse(text, "c.toml").expect("parses");
+    let rule = e.contest.clone().expect("a rule");
+    // The preset (kappa 3, K_Q 1) scores 51.5, K_Q 3 at kappa 1 (two knobs off) 52: within
+    // 1 point, the preset stays; at 53 the other wins. Seeds differ by 1 point.
+    let results = |best: f64| -> Vec<CellResult> {
+        e.cells()
+            .iter()
+            .map(|c| {
+                let base = match (c.variant.as_str(), c.sweep_value.as_deref()) {
+                    ("mbop-kq1", Some("3.0")) => 51.5,
+                    ("mbop-kq3", Some("1.0")) => best,
+                    _ => 40.0,
+                };
+                let ess = if c.variant == "mbop-kq3" { 0.01 } else { 0.2 };
+                scored(c, base + c.seed as f64 - 0.5, ess)
+            })
+            .collect()
+    };
+    let chosen = |rs: &[CellResult]| {
+        let c = planner_contest::planner_contest(&e, rs, &rule).expect("contest");
+        assert_eq!(c.len(), 1);
+        c[0].winner.map(|i| {
+            let k = &c[0].configurations[i];
+            (k.variant.clone(), k.kappa, k.finished, k.mean_score)
+        })
+    };
+    assert_eq!(
+        chosen(&results(52.0)),
+        Some(("mbop-kq1".into(), 3.0, 4, 51.5)),
+        "within the margin"
+    );
+    assert_eq!(
+        chosen(&results(53.0)),
+        Some(("mbop-kq3".into(), 1.0, 4, 53.0)),
+        "clear of it"
+    );
+    let mut partial = results(53.0);
+    partial.pop();
+    assert_eq!(chosen(&partial), None, "a cell to run");
+    let c = planner_contest::planner_contest(&e, &results(53.0), &rule).expect("contest");
+    let md = planner_contest::contest_markdown(&c, &rule);
+    assert!(
+        md.contains(
+            "| mbop | mbop-kq3 | 1 | 3 | 2 | 4/4 | 53.0 ± 0.6 | 0.010 (!) | 1.00 | **chosen** |"
+        ),
+        "{md}"
+    );
+    let md = planner_contest::contest_markdown(
+        &planner_contest::planner_contest(&e, &partial, &rule).expect("contest"),
+        &rule,
+    );
+    assert!(md.contains("mbop: no choice yet, 1 cells to run."), "{md}");
+}
