@@ -1208,8 +1208,9 @@ fn the_planner_contest_gives_every_planning_variant_the_same_cells() {
     let text = std::fs::read_to_string(dir.join("planners.toml")).expect("readable");
     let e = ExperimentFile::parse(&text, "planners.toml").expect("parses");
     assert!(e.contest.is_some(), "the rule is in the file");
-    let mut per_algo: std::collections::BTreeMap<&str, (usize, Vec<(u64, usize)>)> =
-        Default::default();
+    // Per algorithm: its cells, and its (10 kappa, K_Q) configurations.
+    type Knobs = (usize, Vec<(u64, usize)>);
+    let mut per_algo: std::collections::BTreeMap<&str, Knobs> = Default::default();
     for c in e.cells() {
         let cfg = e.config_of(&c).expect("config");
         assert_eq!(
