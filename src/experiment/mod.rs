@@ -13,6 +13,7 @@ pub mod compare;
 mod data_check;
 pub mod diff;
 pub mod extrinsic_score;
+pub mod figure_claims;
 mod file;
 pub mod inputs;
 pub mod keep;

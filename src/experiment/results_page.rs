@@ -32,6 +32,10 @@ pub struct ResultsManifest {
     pub paper: PathBuf,
     /// One kept experiment per task of Table I.
     pub table1: Vec<Table1Source>,
+    /// The paper's figure claims and the experiments that measure them (a
+    /// [`super::figure_claims::PaperFigures`] file); none: the page has no figures section.
+    #[serde(default)]
+    pub figures: Option<PathBuf>,
 }
 
 /// Where one task's rows of Table I come from.
@@ -225,6 +229,9 @@ pub struct Table1 {
     pub rows: Vec<Table1Row>,
     /// Per task, the kept experiment.
     pub sources: Vec<SourceStatus>,
+    /// Figures 2-4, each claim judged from its kept experiment (empty when the manifest
+    /// names no figures file).
+    pub figures: Vec<super::figure_claims::FigureJudgement>,
 }
 
 fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, ResultsPageError> {
@@ -456,10 +463,18 @@ pub fn table1(manifest: &Path) -> Result<Table1, ResultsPageError> {
             verdicts,
         });
     }
+    let figures = match &m.figures {
+        Some(f) => {
+            let claims = super::figure_claims::PaperFigures::read(&root.join(f))?;
+            super::figure_claims::judge_figures(root, &claims)?
+        }
+        None => Vec::new(),
+    };
     Ok(Table1 {
         paper,
         rows,
         sources,
+        figures,
     })
 }
 
@@ -612,6 +627,10 @@ impl Table1 {
 /// The markers around the README's block of claim counts, which `lmbope results` rewrites.
 pub const README_BLOCK: (&str, &str) = ("<!-- results:claims -->", "<!-- results:end -->");
 
+/// The README's markers around the figures' table.
+pub const README_FIGURES_BLOCK: (&str, &str) =
+    ("<!-- results:figures -->", "<!-- results:figures-end -->");
+
 impl Table1 {
     /// Per claim, on how many rows it holds beyond the spreads, by the means only, or not, and
     /// the rows not measured: the README's short form of [`Table1::claims_markdown`].
@@ -641,7 +660,13 @@ impl Table1 {
 /// `text` with what stands between the markers [`README_BLOCK`] replaced by `block`; None
 /// where the markers are missing or out of order.
 pub fn with_readme_block(text: &str, block: &str) -> Option<String> {
-    let (start, end) = README_BLOCK;
+    with_block(text, README_BLOCK, block)
+}
+
+/// `text` with what stands between `markers` replaced by `block`; None where the markers are
+/// missing or out of order.
+pub fn with_block(text: &str, markers: (&str, &str), block: &str) -> Option<String> {
+    let (start, end) = markers;
     let a = text.find(start)? + start.len();
     let b = a + text[a..].find(end)?;
     Some(format!("{}\n{}{}", &text[..a], block, &text[b..]))
@@ -683,6 +708,17 @@ pub fn results_page(t: &Table1, manifest: &Path) -> String {
     md.push_str(&t.claims_markdown());
     md.push_str("\n## What the rows stand on\n\n");
     md.push_str(&t.sources_markdown());
+    if !t.figures.is_empty() {
+        md.push_str("\n## Figures 2-4: the paper's claims\n\n");
+        md.push_str(
+            "Each figure's claim as `experiments/paper/figures.toml` writes it down, checked on \
+             the figure's kept cells (a stale cell is left out): `holds` every check does (a \
+             comparison beyond both spreads), `partly` some do or a comparison holds by the \
+             means only, `does not` none does, `not measured` a check's cells are not all kept \
+             yet.\n\n",
+        );
+        md.push_str(&super::figure_claims::figures_markdown(&t.figures));
+    }
     md
 }
 

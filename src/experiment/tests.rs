@@ -1334,3 +1334,96 @@ margin = 1.0
     );
     assert!(md.contains("mbop: no choice yet, 1 cells to run."), "{md}");
 }
+
+/// The figures' claims judged on a small hand-made set of kept results: each kind of check
+/// reads the series it names, a figure holds only when every check does, and a figure whose
+/// kept folder does not exist yet is "not measured".
+#[test]
+fn figure_claims_are_judged_from_hand_made_kept_results() {
+    use figure_claims::{FigureVerdict, PaperFigures, figures_markdown, judge_figures};
+    let root = tempfile::tempdir().expect("temp dir");
+    let exp_text = r#"
+name = "fig"
+figure = "score-vs-parameter"
+seeds = [0, 1]
+algos = ["mbop"]
+datasets = [{ name = "d", paths = ["x.hdf5"] }]
+[sweep]
+key = "planner.kappa"
+values = [1.0, 3.0, 10.0]
+"#;
+    std::fs::write(root.path().join("fig.toml"), exp_text).expect("write");
+    let exp = ExperimentFile::parse(exp_text, "fig.toml").expect("parses");
+    let kept = root.path().join("kept");
+    for c in exp.cells() {
+        let base = match c.sweep_value.as_deref() {
+            Some("1.0") => 40.0,
+            Some("3.0") => 45.0,
+            _ => 50.0,
+        };
+        let mut r = scored(&c, base + c.seed as f64 - 0.5, 0.2);
+        r.inputs = Some(inputs_of(&exp, &c, &|_| {}));
+        let text = serde_json::to_string_pretty(&r).expect("json");
+        crate::algo::checkpoint::write_atomic(&result_path(&kept, &c), text.as_bytes())
+            .expect("write");
+    }
+    let claims = r#"
+source = "a hand-made paper"
+[[figures]]
+id = "1"
+claim = "it rises, peaks and stays near its best"
+experiment = "fig.toml"
+kept = "kept"
+checks = [
+  { kind = "robust", dataset = "d", variant = "mbop", within = 0.2, share = 0.66 },
+  { kind = "rises", dataset = "d", variant = "mbop" },
+  { kind = "peaks", dataset = "d", variant = "mbop" },
+  { kind = "beats", dataset = "d", better = { variant = "mbop", value = "10.0" }, than = { variant = "mbop", value = "1.0" } },
+]
+[[figures]]
+id = "2"
+claim = "not run yet"
+experiment = "fig.toml"
+kept = "nothing-kept"
+checks = [{ kind = "rises", dataset = "d", variant = "mbop" }]
+"#;
+    let path = root.path().join("figures.toml");
+    std::fs::write(&path, claims).expect("write");
+    let judged =
+        judge_figures(root.path(), &PaperFigures::read(&path).expect("reads")).expect("judged");
+    let verdicts: Vec<Option<FigureVerdict>> = judged[0].checks.iter().map(|c| c.verdict).collect();
+    use FigureVerdict::*;
+    assert_eq!(
+        verdicts,
+        [Some(Holds), Some(Holds), Some(No), Some(Holds)],
+        "{:?}",
+        judged[0].checks
+    );
+    assert_eq!(judged[0].verdict, Some(Partly));
+    assert_eq!((judged[0].finished, judged[0].cells), (6, 6));
+    assert_eq!((judged[1].verdict, judged[1].finished), (None, 0));
+    let md = figures_markdown(&judged);
+    assert!(
+        md.contains(
+            "| 1 | it rises, peaks and stays near its best | MBOP on d: 3 of 3 values within 20% of \
+             the best (50.0 at 10.0) (holds); MBOP on d: 40.0 → 45.0 → 50.0 (0 steps down beyond \
+             the spreads) (holds); MBOP on d: best 50.0 at 10.0 (range 1.0 .. 10.0) (does not); \
+             MBOP at 10.0 50.0 ± 0.7 against MBOP at 1.0 40.0 ± 0.7 on d (holds) | partly |"
+        ),
+        "{md}"
+    );
+    assert!(md.contains("| not measured (0 of 6 cells kept) |"), "{md}");
+    // A check on a dataset the experiment lacks is refused by figure and name.
+    std::fs::write(
+        &path,
+        claims.replace(
+            "dataset = \"d\", variant = \"mbop\" }]",
+            "dataset = \"e\", variant = \"mbop\" }]",
+        ),
+    )
+    .expect("write");
+    let err = judge_figures(root.path(), &PaperFigures::read(&path).expect("reads"))
+        .expect_err("refused")
+        .to_string();
+    assert!(err.contains("figure 2") && err.contains("'e'"), "{err}");
+}

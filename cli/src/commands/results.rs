@@ -6,7 +6,10 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, anyhow};
 use clap::Args;
-use lmbope::experiment::results_page::{README_BLOCK, results_page, table1, with_readme_block};
+use lmbope::experiment::figure_claims::figures_markdown;
+use lmbope::experiment::results_page::{
+    README_BLOCK, README_FIGURES_BLOCK, results_page, table1, with_block, with_readme_block,
+};
 
 use crate::output::write_or_check;
 
@@ -20,7 +23,9 @@ pub struct ResultsArgs {
     #[arg(long, default_value = "docs/results.md")]
     out: PathBuf,
     /// The README whose block between `<!-- results:claims -->` and `<!-- results:end -->`
-    /// gets the claims' counts; `none` leaves every README alone.
+    /// gets the claims' counts (and, when the manifest names figure claims, the block between
+    /// `<!-- results:figures -->` and `<!-- results:figures-end -->` the figures' table);
+    /// `none` leaves every README alone.
     #[arg(long, default_value = "README.md")]
     readme: PathBuf,
     /// Write nothing; fail when a file differs from what the kept results make now.
@@ -45,6 +50,24 @@ pub fn run(a: ResultsArgs) -> Result<()> {
                 README_BLOCK.1
             )
         })?;
+        let updated = if t.figures.is_empty() {
+            updated
+        } else {
+            with_block(
+                &updated,
+                README_FIGURES_BLOCK,
+                &figures_markdown(&t.figures),
+            )
+            .ok_or_else(|| {
+                anyhow!(
+                    "{}: no block between '{}' and '{}' for the figures' table (give \
+                         --readme none to leave it out)",
+                    a.readme.display(),
+                    README_FIGURES_BLOCK.0,
+                    README_FIGURES_BLOCK.1
+                )
+            })?
+        };
         Some(updated)
     };
     write_or_check(
