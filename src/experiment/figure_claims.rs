@@ -209,194 +209,201 @@ fn measured(g: &Group) -> Measured {
     g.into()
 }
 
+fn missing(what: String) -> CheckOutcome {
+    CheckOutcome {
+        text: format!("{what}: not measured"),
+        verdict: None,
+    }
+}
+
+fn holds_if(ok: bool) -> Option<FigureVerdict> {
+    Some(if ok {
+        FigureVerdict::Holds
+    } else {
+        FigureVerdict::No
+    })
+}
+
 impl Check {
     /// Judges the check on a figure's kept results.
     fn judge(&self, k: &Kept<'_>) -> CheckOutcome {
-        let missing = |what: String| CheckOutcome {
-            text: format!("{what}: not measured"),
-            verdict: None,
-        };
         match self {
             Check::Robust {
                 dataset,
                 variant,
                 within,
                 share,
-            } => {
-                let Some(s) = complete(&k.series(dataset, variant)) else {
-                    return missing(format!("{} on {dataset}", variant.to_uppercase()));
-                };
-                let values = k.exp.sweep_values();
-                let (bi, best) = best_of(&s);
-                let near = s
-                    .iter()
-                    .filter(|g| g.score_mean >= best * (1.0 - within))
-                    .count();
-                let ok = near as f64 >= share * s.len() as f64;
-                CheckOutcome {
-                    text: format!(
-                        "{} on {dataset}: {near} of {} values within {:.0}% of the best ({best:.1} \
-                         at {})",
-                        variant.to_uppercase(),
-                        s.len(),
-                        within * 100.0,
-                        values[bi]
-                    ),
-                    verdict: Some(if ok {
-                        FigureVerdict::Holds
-                    } else {
-                        FigureVerdict::No
-                    }),
-                }
-            }
-            Check::Rises { dataset, variant } => {
-                let Some(s) = complete(&k.series(dataset, variant)) else {
-                    return missing(format!("{} on {dataset}", variant.to_uppercase()));
-                };
-                let (first, last) = (measured(s[0]), measured(s[s.len() - 1]));
-                let falls = s
-                    .windows(2)
-                    .filter(|w| Verdict::of(&measured(w[0]), &measured(w[1])) == Verdict::Beyond)
-                    .count();
-                let verdict = match (Verdict::of(&last, &first), falls) {
-                    (Verdict::Beyond, 0) => FigureVerdict::Holds,
-                    (Verdict::No, _) => FigureVerdict::No,
-                    _ => FigureVerdict::Partly,
-                };
-                let means: Vec<String> = s.iter().map(|g| format!("{:.1}", g.score_mean)).collect();
-                CheckOutcome {
-                    text: format!(
-                        "{} on {dataset}: {} ({falls} steps down beyond the spreads)",
-                        variant.to_uppercase(),
-                        means.join(" → ")
-                    ),
-                    verdict: Some(verdict),
-                }
-            }
-            Check::Peaks { dataset, variant } => {
-                let Some(s) = complete(&k.series(dataset, variant)) else {
-                    return missing(format!("{} on {dataset}", variant.to_uppercase()));
-                };
-                let values = k.exp.sweep_values();
-                let (bi, best) = best_of(&s);
-                let inside = bi > 0 && bi + 1 < s.len();
-                CheckOutcome {
-                    text: format!(
-                        "{} on {dataset}: best {best:.1} at {} (range {} .. {})",
-                        variant.to_uppercase(),
-                        values[bi],
-                        values[0],
-                        values[values.len() - 1]
-                    ),
-                    verdict: Some(if inside {
-                        FigureVerdict::Holds
-                    } else {
-                        FigureVerdict::No
-                    }),
-                }
-            }
+            } => robust(k, dataset, variant, *within, *share),
+            Check::Rises { dataset, variant } => rises(k, dataset, variant),
+            Check::Peaks { dataset, variant } => peaks(k, dataset, variant),
             Check::Beats {
                 dataset,
                 better,
                 than,
-            } => {
-                let (Some(a), Some(b)) = (k.group(dataset, better), k.group(dataset, than)) else {
-                    return missing(format!(
-                        "{} against {} on {dataset}",
-                        label(better),
-                        label(than)
-                    ));
-                };
-                let verdict = match Verdict::of(&measured(a), &measured(b)) {
-                    Verdict::Beyond => FigureVerdict::Holds,
-                    Verdict::MeanOnly => FigureVerdict::Partly,
-                    Verdict::No => FigureVerdict::No,
-                };
-                CheckOutcome {
-                    text: format!(
-                        "{} {:.1} ± {:.1} against {} {:.1} ± {:.1} on {dataset}",
-                        label(better),
-                        a.score_mean,
-                        a.score_spread,
-                        label(than),
-                        b.score_mean,
-                        b.score_spread
-                    ),
-                    verdict: Some(verdict),
-                }
-            }
+            } => beats(k, dataset, better, than),
             Check::ConvergedPt {
                 dataset,
                 at,
                 below,
                 above,
-            } => {
-                let Some(p) = k.group(dataset, at).and_then(|g| g.converged_p_t) else {
-                    return missing(format!("p_t of {} on {dataset}", label(at)));
-                };
-                let ok = below.is_none_or(|b| p < b) && above.is_none_or(|a| p > a);
-                let mark = match (below, above) {
-                    (Some(b), Some(a)) => format!("between {a} and {b}"),
-                    (Some(b), None) => format!("below {b}"),
-                    (None, Some(a)) => format!("above {a}"),
-                    (None, None) => "any".into(),
-                };
-                CheckOutcome {
-                    text: format!(
-                        "converged p_t of {} on {dataset}: {p:.2} (claimed {mark})",
-                        label(at)
-                    ),
-                    verdict: Some(if ok {
-                        FigureVerdict::Holds
-                    } else {
-                        FigureVerdict::No
-                    }),
-                }
-            }
+            } => converged_pt(k, dataset, at, *below, *above),
             Check::ArmsLead {
                 dataset,
                 variant,
                 at_least,
-            } => {
-                let leads: Vec<_> = k
-                    .results
-                    .iter()
-                    .filter(|r| &r.cell.dataset == dataset && &r.cell.variant == variant)
-                    .filter_map(|r| r.arm_lead.as_ref())
-                    .collect();
-                if leads.is_empty() {
-                    return missing(format!(
-                        "where each arm of {} led on {dataset}",
-                        variant.to_uppercase()
-                    ));
-                }
-                let mut share: BTreeMap<&str, f64> = BTreeMap::new();
-                for l in &leads {
-                    for a in &l.arms {
-                        *share.entry(a.arm.as_str()).or_default() +=
-                            a.led_fraction / leads.len() as f64;
-                    }
-                }
-                let ok = share.len() >= 2 && share.values().all(|&s| s >= *at_least);
-                let parts: Vec<String> = share
-                    .iter()
-                    .map(|(arm, s)| format!("{arm} {s:.2}"))
-                    .collect();
-                CheckOutcome {
-                    text: format!(
-                        "share of contested steps each arm of {} led on {dataset} ({} cells): {}",
-                        variant.to_uppercase(),
-                        leads.len(),
-                        parts.join(", ")
-                    ),
-                    verdict: Some(if ok {
-                        FigureVerdict::Holds
-                    } else {
-                        FigureVerdict::No
-                    }),
-                }
-            }
+            } => arms_lead(k, dataset, variant, *at_least),
         }
+    }
+}
+
+fn robust(k: &Kept<'_>, dataset: &str, variant: &str, within: f64, share: f64) -> CheckOutcome {
+    let Some(s) = complete(&k.series(dataset, variant)) else {
+        return missing(format!("{} on {dataset}", variant.to_uppercase()));
+    };
+    let values = k.exp.sweep_values();
+    let (bi, best) = best_of(&s);
+    let near = s
+        .iter()
+        .filter(|g| g.score_mean >= best * (1.0 - within))
+        .count();
+    CheckOutcome {
+        text: format!(
+            "{} on {dataset}: {near} of {} values within {:.0}% of the best ({best:.1} at {})",
+            variant.to_uppercase(),
+            s.len(),
+            within * 100.0,
+            values[bi]
+        ),
+        verdict: holds_if(near as f64 >= share * s.len() as f64),
+    }
+}
+
+fn rises(k: &Kept<'_>, dataset: &str, variant: &str) -> CheckOutcome {
+    let Some(s) = complete(&k.series(dataset, variant)) else {
+        return missing(format!("{} on {dataset}", variant.to_uppercase()));
+    };
+    let (first, last) = (measured(s[0]), measured(s[s.len() - 1]));
+    let falls = s
+        .windows(2)
+        .filter(|w| Verdict::of(&measured(w[0]), &measured(w[1])) == Verdict::Beyond)
+        .count();
+    let verdict = match (Verdict::of(&last, &first), falls) {
+        (Verdict::Beyond, 0) => FigureVerdict::Holds,
+        (Verdict::No, _) => FigureVerdict::No,
+        _ => FigureVerdict::Partly,
+    };
+    let means: Vec<String> = s.iter().map(|g| format!("{:.1}", g.score_mean)).collect();
+    CheckOutcome {
+        text: format!(
+            "{} on {dataset}: {} ({falls} steps down beyond the spreads)",
+            variant.to_uppercase(),
+            means.join(" → ")
+        ),
+        verdict: Some(verdict),
+    }
+}
+
+fn peaks(k: &Kept<'_>, dataset: &str, variant: &str) -> CheckOutcome {
+    let Some(s) = complete(&k.series(dataset, variant)) else {
+        return missing(format!("{} on {dataset}", variant.to_uppercase()));
+    };
+    let values = k.exp.sweep_values();
+    let (bi, best) = best_of(&s);
+    CheckOutcome {
+        text: format!(
+            "{} on {dataset}: best {best:.1} at {} (range {} .. {})",
+            variant.to_uppercase(),
+            values[bi],
+            values[0],
+            values[values.len() - 1]
+        ),
+        verdict: holds_if(bi > 0 && bi + 1 < s.len()),
+    }
+}
+
+fn beats(k: &Kept<'_>, dataset: &str, better: &Point, than: &Point) -> CheckOutcome {
+    let (Some(a), Some(b)) = (k.group(dataset, better), k.group(dataset, than)) else {
+        return missing(format!(
+            "{} against {} on {dataset}",
+            label(better),
+            label(than)
+        ));
+    };
+    let verdict = match Verdict::of(&measured(a), &measured(b)) {
+        Verdict::Beyond => FigureVerdict::Holds,
+        Verdict::MeanOnly => FigureVerdict::Partly,
+        Verdict::No => FigureVerdict::No,
+    };
+    CheckOutcome {
+        text: format!(
+            "{} {:.1} ± {:.1} against {} {:.1} ± {:.1} on {dataset}",
+            label(better),
+            a.score_mean,
+            a.score_spread,
+            label(than),
+            b.score_mean,
+            b.score_spread
+        ),
+        verdict: Some(verdict),
+    }
+}
+
+fn converged_pt(
+    k: &Kept<'_>,
+    dataset: &str,
+    at: &Point,
+    below: Option<f64>,
+    above: Option<f64>,
+) -> CheckOutcome {
+    let Some(p) = k.group(dataset, at).and_then(|g| g.converged_p_t) else {
+        return missing(format!("p_t of {} on {dataset}", label(at)));
+    };
+    let mark = match (below, above) {
+        (Some(b), Some(a)) => format!("between {a} and {b}"),
+        (Some(b), None) => format!("below {b}"),
+        (None, Some(a)) => format!("above {a}"),
+        (None, None) => "any".into(),
+    };
+    CheckOutcome {
+        text: format!(
+            "converged p_t of {} on {dataset}: {p:.2} (claimed {mark})",
+            label(at)
+        ),
+        verdict: holds_if(below.is_none_or(|b| p < b) && above.is_none_or(|a| p > a)),
+    }
+}
+
+fn arms_lead(k: &Kept<'_>, dataset: &str, variant: &str, at_least: f64) -> CheckOutcome {
+    let leads: Vec<_> = k
+        .results
+        .iter()
+        .filter(|r| r.cell.dataset == dataset && r.cell.variant == variant)
+        .filter_map(|r| r.arm_lead.as_ref())
+        .collect();
+    if leads.is_empty() {
+        return missing(format!(
+            "where each arm of {} led on {dataset}",
+            variant.to_uppercase()
+        ));
+    }
+    let mut share: BTreeMap<&str, f64> = BTreeMap::new();
+    for l in &leads {
+        for a in &l.arms {
+            *share.entry(a.arm.as_str()).or_default() += a.led_fraction / leads.len() as f64;
+        }
+    }
+    let parts: Vec<String> = share
+        .iter()
+        .map(|(arm, s)| format!("{arm} {s:.2}"))
+        .collect();
+    CheckOutcome {
+        text: format!(
+            "share of contested steps each arm of {} led on {dataset} ({} cells): {}",
+            variant.to_uppercase(),
+            leads.len(),
+            parts.join(", ")
+        ),
+        verdict: holds_if(share.len() >= 2 && share.values().all(|&s| s >= at_least)),
     }
 }
 
