@@ -128,7 +128,11 @@ pub fn keep(out: &Path, kept: &Path) -> Result<KeptProgress, GenerateError> {
     if kept_settings.exists() {
         let kept_text =
             std::fs::read_to_string(&kept_settings).map_err(|e| at(&kept_settings, e))?;
-        if kept_text != settings_text {
+        // Compared as settings, not as text: a kept file laid out by hand is the same run.
+        let parse = |text: &str, path: &Path| {
+            toml::from_str::<super::GenerateFile>(text).map_err(|e| at(path, e))
+        };
+        if parse(&kept_text, &kept_settings)? != parse(&settings_text, &settings)? {
             return Err(at(
                 &kept_settings,
                 format!(

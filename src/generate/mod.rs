@@ -47,6 +47,12 @@ pub struct GenerateConfig {
     /// (gymnasium; the worst evaluation if negative) or from the random policy's return (DMC).
     /// Default 1/3.
     pub medium_fraction: f64,
+    /// Per task, a normalised score the medium actor is picked by instead: the first
+    /// evaluation reaching it (D4RL v2's medium datasets sit at other fractions of their
+    /// experts than D4RL's stated third: walker2d's at 58%). Tasks not listed use
+    /// `medium_fraction`. Default none.
+    #[serde(skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub medium_score: std::collections::BTreeMap<String, f64>,
     /// low = first actor reaching this fraction. Default 1/6.
     pub low_fraction: f64,
     /// medium-expert actor = first actor reaching this fraction. Default 0.8.
@@ -64,6 +70,7 @@ impl Default for GenerateConfig {
         Self {
             size: 1_000_000,
             medium_fraction: 1.0 / 3.0,
+            medium_score: std::collections::BTreeMap::new(),
             low_fraction: 1.0 / 6.0,
             medium_expert_fraction: 0.8,
             collect_envs: 8,
@@ -213,7 +220,9 @@ pub fn generate<B: burn::tensor::backend::AutodiffBackend>(
         )));
     }
     let spec = crate::task::spec(task)?;
-    let mut actors = choose_actors(&evals, &file.generate, return_floor(&spec, &evals), out)?;
+    let floor = return_floor(&spec, &evals);
+    let medium_score = file.generate.medium_score.get(task).copied();
+    let mut actors = choose_actors(&evals, &file.generate, floor, medium_score, out)?;
     measure_actors(task, &mut actors, file.sac.eval_episodes, out)?;
     let info = checkpoint_info(&sac_dir)?;
     let portable_resumes = info
@@ -469,6 +478,11 @@ fn check_settings(g: &GenerateConfig) -> Result<(), GenerateError> {
                 .into(),
         ));
     }
+    if let Some((task, s)) = g.medium_score.iter().find(|(_, s)| !s.is_finite()) {
+        return Err(GenerateError::Other(format!(
+            "generate: medium_score.{task} = {s}: expected a finite normalised score"
+        )));
+    }
     if g.size == 0 || g.collect_envs == 0 {
         return Err(GenerateError::Other(
             "generate: size and collect_envs must be positive".into(),
@@ -624,11 +638,13 @@ fn return_floor(spec: &crate::task::TaskSpec, evals: &[EvalRecord]) -> f64 {
 }
 
 /// The evaluation each kept actor comes from: low, medium and medium-expert the first to reach
-/// their fraction of the way from `floor` to the best evaluation, expert the best.
+/// their fraction of the way from `floor` to the best evaluation, expert the best; with
+/// `medium_score`, medium the first whose normalised score reaches it.
 fn pick_evaluations<'a>(
     evals: &'a [EvalRecord],
     g: &GenerateConfig,
     floor: f64,
+    medium_score: Option<f64>,
 ) -> Result<[(&'static str, &'a EvalRecord); 4], GenerateError> {
     let best = evals
         .iter()
@@ -641,9 +657,16 @@ fn pick_evaluations<'a>(
             .find(|e| e.mean_return >= target)
             .unwrap_or(best)
     };
+    let medium = match medium_score {
+        Some(s) => evals
+            .iter()
+            .find(|e| e.normalized_score >= s)
+            .unwrap_or(best),
+        None => first_reaching(g.medium_fraction),
+    };
     Ok([
         ("low", first_reaching(g.low_fraction)),
-        ("medium", first_reaching(g.medium_fraction)),
+        ("medium", medium),
         ("medium-expert", first_reaching(g.medium_expert_fraction)),
         ("expert", best),
     ])
@@ -654,9 +677,10 @@ fn choose_actors(
     evals: &[EvalRecord],
     g: &GenerateConfig,
     floor: f64,
+    medium_score: Option<f64>,
     out: &Path,
 ) -> Result<Vec<ActorChoice>, GenerateError> {
-    let picks = pick_evaluations(evals, g, floor)?;
+    let picks = pick_evaluations(evals, g, floor, medium_score)?;
     std::fs::create_dir_all(out.join("policies"))
         .map_err(|e| GenerateError::Other(e.to_string()))?;
     let mut chosen = Vec::new();
@@ -907,7 +931,7 @@ mod tests {
         let g = GenerateConfig::default();
         let steps = |task: &str| {
             let spec = crate::task::spec(task).expect("spec");
-            pick_evaluations(&evals, &g, return_floor(&spec, &evals))
+            pick_evaluations(&evals, &g, return_floor(&spec, &evals), None)
                 .expect("picks")
                 .map(|(q, e)| (q, e.step))
         };
@@ -932,5 +956,38 @@ mod tests {
                 ("expert", 110_000)
             ]
         );
+    }
+
+    /// A task's `medium_score` picks medium by normalised score (the first evaluation reaching
+    /// it), leaving the other qualities and the other tasks to the fractions.
+    #[test]
+    fn a_medium_score_picks_the_first_evaluation_reaching_it() {
+        let mut evals = curve();
+        for e in &mut evals {
+            e.normalized_score = e.mean_return / 10.0;
+        }
+        let mut g = GenerateConfig::default();
+        g.medium_score.insert("walker2d".into(), 36.0);
+        let picks = |score| {
+            pick_evaluations(&evals, &g, 0.0, score)
+                .expect("picks")
+                .map(|(q, e)| (q, e.step))
+        };
+        // 364 (36.4) at 90k is the first to reach 36; a third of 768 (256) is reached at 30k.
+        assert_eq!(
+            picks(g.medium_score.get("walker2d").copied())[1],
+            ("medium", 90_000)
+        );
+        assert_eq!(
+            picks(g.medium_score.get("hopper").copied())[1],
+            ("medium", 30_000)
+        );
+        assert_eq!(picks(Some(36.0))[0], picks(None)[0], "low is unchanged");
+        // Without medium_score the settings serialise as before (kept generate.toml files
+        // compare by text).
+        let text = toml::to_string_pretty(&GenerateConfig::default()).expect("toml");
+        assert!(!text.contains("medium_score"), "{text}");
+        g.medium_score.insert("hopper".into(), f64::NAN);
+        assert!(check_settings(&g).is_err());
     }
 }
