@@ -470,7 +470,7 @@ impl PaperFigures {
     }
 }
 
-fn datasets_of(c: &Check) -> &str {
+fn dataset_of(c: &Check) -> &str {
     match c {
         Check::Robust { dataset, .. }
         | Check::Rises { dataset, .. }
@@ -498,12 +498,12 @@ pub fn judge_figures(
         if let Some(c) = f
             .checks
             .iter()
-            .find(|c| !exp.datasets.iter().any(|d| d.name == datasets_of(c)))
+            .find(|c| !exp.datasets.iter().any(|d| d.name == dataset_of(c)))
         {
             return Err(err(format!(
                 "figure {}: a check names dataset '{}', which the experiment does not have",
                 f.id,
-                datasets_of(c)
+                dataset_of(c)
             )));
         }
         let kept = root.join(&f.kept);

@@ -113,7 +113,7 @@ pub fn planner_contest(
     }
     for contest in &mut contests {
         for k in &mut contest.configurations {
-            summarise(k, &cells, results);
+            summarise(k, results);
         }
         contest.winner = winner(&contest.configurations, rule.margin);
     }
@@ -141,14 +141,11 @@ fn configuration_of(cell: &Cell, cfg: &TrainConfig) -> Configuration {
 }
 
 /// Fills `k`'s figures from the finished cells among `results` that belong to it.
-fn summarise(k: &mut Configuration, cells: &[Cell], results: &[CellResult]) {
+fn summarise(k: &mut Configuration, results: &[CellResult]) {
+    // A result carries its cell, so its variant and value say whose it is.
     let mine: Vec<&CellResult> = results
         .iter()
-        .filter(|r| {
-            cells.iter().any(|c| {
-                c.id == r.cell.id && c.variant == k.variant && c.sweep_value == k.sweep_value
-            })
-        })
+        .filter(|r| r.cell.variant == k.variant && r.cell.sweep_value == k.sweep_value)
         .collect();
     k.finished = mine.len();
     if mine.is_empty() {
